@@ -1,0 +1,44 @@
+"""kneejax: 3D knee rotations (FE, IE, AA) from two IMUs, after Vitali et al. 2017 (Sensors 17:1970).
+
+The paper's method as one jit-compiled, vmappable JAX pipeline::
+
+    import kneejax
+    session = kneejax.load_session("session.npz")
+    calibration = kneejax.calibrate(session)
+    result = kneejax.estimate(session, calibration)   # result.angles: (N, 3) degrees [FE, IE, AA]
+
+Conventions (quaternions scalar-first, sensor -> world; SI units inside, degrees at the boundary)
+are in ``docs/CONVENTIONS.md``.
+"""
+
+from .calibration import Calibration, HingeFit, anatomical_frame, fit_hinge_axes, superior_axis
+from .criteria import HingeCriteria, gate, hinge_criteria
+from .params import Params, load_params
+from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_signals
+from .session import Session, SessionError, load_session, validate_session
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Calibration",
+    "HingeCriteria",
+    "HingeFit",
+    "Params",
+    "RESULTS",
+    "Result",
+    "Session",
+    "SessionError",
+    "Signals",
+    "anatomical_frame",
+    "batch_windows",
+    "calibrate",
+    "estimate",
+    "estimate_signals",
+    "fit_hinge_axes",
+    "gate",
+    "hinge_criteria",
+    "load_params",
+    "load_session",
+    "superior_axis",
+    "validate_session",
+]

@@ -1,0 +1,131 @@
+"""Command line: ``python -m kneejax <command>`` (or the ``kneejax`` console script).
+
+Commands:
+  estimate   knee angles of a session NPZ, written as CSV
+  reproduce  the paper's Tables 1-2 on the simulated knee analog (the main job)
+  simulate   write simulated knee-analog sessions as NPZ
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import io
+import sys
+import warnings
+
+import numpy as np
+
+from .params import CORRECTIONS
+from .session import SessionError
+
+
+class CliError(Exception):
+    """A problem to report in one line, with exit status 2."""
+
+
+# --------------------------------------------------------------------------- estimate
+def _format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
+    buf = io.StringIO()
+    buf.write("t,fe,ie,aa,case1a,case1b,update\n")
+    c1a = (case1a > 0.5).astype(int)
+    c1b = (case1b > 0.5).astype(int)
+    data = np.column_stack([t, angles, c1a, c1b, c1a | c1b])
+    np.savetxt(buf, data, fmt=["%.6f", "%.4f", "%.4f", "%.4f", "%d", "%d", "%d"], delimiter=",")
+    return buf.getvalue()
+
+
+def run_estimate(args) -> int:
+    import kneejax
+    from .metrics import agreement
+    from .session import atomic_write
+
+    session = kneejax.load_session(args.session)
+    cal_session = kneejax.load_session(args.calibration) if args.calibration else session
+    params = kneejax.load_params(args.params) if args.params else kneejax.Params()
+    correction = "none" if args.no_correction else (args.correction or params.correction)
+    params = dataclasses.replace(params, correction=correction)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        calibration = kneejax.calibrate(cal_session)
+    cal_warnings = [str(w.message) for w in caught]
+    result = kneejax.estimate(session, calibration, params)
+    angles = np.asarray(result.angles, dtype=np.float64)
+    if not np.all(np.isfinite(angles)):
+        bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
+        raise CliError(f"{args.session}: non-finite angles from sample {bad} on; nothing written")
+
+    problems = list(cal_warnings)
+    if not (result.result == kneejax.RESULTS.successful):
+        problems.append(kneejax.RESULTS[result.result])
+    elif float(result.longest_gap_s) > args.max_gap:
+        problems.append(f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {args.max_gap:g} s): the correction is interpolated over long drift")
+    if args.strict and problems and correction != "none":
+        raise CliError(f"{args.session}: --strict: " + "; ".join(problems) + "; nothing written")
+
+    text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
+    atomic_write(args.out, lambda f: f.write(text))
+
+    c1a = float(np.mean(np.asarray(result.case1a)))
+    c1b = float(np.mean(np.asarray(result.case1b)))
+    print(f"kneejax estimate: {args.session} -> {args.out}")
+    print(f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}")
+    print(
+        f"  calibration  {'from ' + args.calibration if args.calibration else 'from the session'}: hinge fit residual "
+        f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
+        f"sign agreement {float(calibration.sign_agreement):.2f}"
+    )
+    print(
+        f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
+        f"longest gap {float(result.longest_gap_s):.1f} s"
+    )
+    if session.truth_deg is not None:
+        mask = np.zeros(session.n, bool)
+        if session.trials is not None:
+            for a, b in session.trials:
+                mask[a:b] = True
+        else:
+            mask[:] = True
+        m = agreement(angles, session.truth_deg, mask).as_dict()
+        where = "trial windows" if session.trials is not None else "all samples"
+        print("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
+    for p in problems:
+        print(f"  warning: {p}")
+    return 0
+
+
+# --------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kneejax", description="3D knee rotations from two IMUs (Vitali et al. 2017).")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("estimate", help="knee angles of a session NPZ, written as CSV")
+    e.add_argument("session", help="session NPZ (see docs/CONVENTIONS.md)")
+    e.add_argument("--out", required=True, help="output CSV (t,fe,ie,aa,case1a,case1b,update; degrees)")
+    e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
+    e.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
+    e.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.correction)")
+    e.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
+    e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
+    e.add_argument("--max-gap", type=float, default=60.0, help="warn when the longest time without an update exceeds this (s)")
+    e.set_defaults(func=run_estimate)
+
+    from . import reproduce
+
+    reproduce.add_commands(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (SessionError, CliError, ValueError) as e:
+        print(f"kneejax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

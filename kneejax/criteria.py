@@ -1,0 +1,105 @@
+"""Hinge criteria: when does the knee act as a hinge (Eqs. 10-13)?
+
+Every comparison goes through one :func:`gate`: a step for the paper's hard path (temperature 0)
+and a sigmoid of the relative margin for the soft, differentiable path. The cases combine as
+products of gates, so the hard path is the exact Boolean logic of the paper and the soft path tends
+to it as the temperature goes to 0.
+
+How the paper's formulas are read:
+
+* Eq. 10, ``max{|a_T - g|, |a_S - g|} <= 0.02 g``: ``a`` is measured in the sensor frame and ``g``
+  in the world, so the comparison is of magnitudes, ``| |a| - g |`` (the specific force's deviation
+  from gravity), with ``g = 9.81 m/s^2``.
+* Eq. 11: the angle between ``a(t)`` and ``a(0)``, the mean still-period acceleration of the same
+  IMU, averaged over the two IMUs; computed with ``atan2(|a x a0|, a . a0)``, which equals the
+  paper's arccos but is accurate and differentiable at 0.
+* Case 1a holds when Eqs. 10 and 11 hold.
+* Eq. 12, ``min{|w_T|, |w_S|} >= 30 deg/s``.
+* Eq. 13 is read with absolute values, ``mean(|w_T . n_T| / |w_T|, |w_S . n_S| / |w_S|) > 0.99``:
+  the thigh and the shank may turn in opposite senses about the hinge (a flexing knee), and the
+  hinge axes' signs are a convention, so only alignment, not direction, can be required.
+* Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
+  does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import units
+from .params import Params
+from .rotations import angle_between, dot, safe_norm
+
+
+class HingeCriteria(eqx.Module):
+    """Per-sample case weights in [0, 1] (exactly 0/1 on the hard path)."""
+
+    case1a: Float[Array, " N"]
+    case1b: Float[Array, " N"]
+
+    @property
+    def update(self) -> Float[Array, " N"]:
+        """Update weight: Case 1a or Case 1b (they are exclusive)."""
+        return self.case1a + self.case1b
+
+
+def gate(value: Float[Array, "..."], threshold: Float[Array, ""], temperature: Float[Array, ""], *, upper: bool) -> Float[Array, "..."]:
+    """Weight of ``value <= threshold`` (``upper=True``) or ``value >= threshold`` (``upper=False``).
+
+    Hard (``temperature == 0``): the paper's comparison as 0/1. Soft: ``sigmoid(margin / (T * |threshold|))``
+    with ``margin = threshold - value`` (or its negative), so ``T`` is a relative, dimensionless
+    temperature. Gradients are finite for every input (the soft branch's divisor is never 0).
+    """
+    margin = (threshold - value) if upper else (value - threshold)
+    hard = (margin >= 0).astype(value.dtype)
+    scale = temperature * jnp.maximum(jnp.abs(threshold), 1e-6)
+    soft_on = scale > 0
+    soft = jax.nn.sigmoid(margin / jnp.where(soft_on, scale, 1.0))
+    return jnp.where(soft_on, soft, hard)
+
+
+def hinge_criteria(
+    thigh_acc: Float[Array, "N 3"],
+    shank_acc: Float[Array, "N 3"],
+    thigh_gyr: Float[Array, "N 3"],
+    shank_gyr: Float[Array, "N 3"],
+    a0_thigh: Float[Array, "3"],
+    a0_shank: Float[Array, "3"],
+    n_thigh: Float[Array, "3"],
+    n_shank: Float[Array, "3"],
+    params: Params,
+) -> HingeCriteria:
+    """Cases 1a (Eqs. 10-11) and 1b (Eqs. 12-13) for every sample.
+
+    Args:
+        thigh_acc, shank_acc: specific force in m/s^2, each in its sensor frame.
+        thigh_gyr, shank_gyr: angular rate in rad/s, each in its sensor frame.
+        a0_thigh, a0_shank: mean still-period specific force (sensor frame), Eq. 11's ``a(0)``.
+        n_thigh, n_shank: unit hinge axes in the sensor frames (Eq. 13's ``n_T``, ``n_S``).
+        params: thresholds and gate temperature.
+    """
+    T = params.temperature
+    g = units.G
+    # Eq. 10: deviation of the specific-force magnitude from gravity, worst of the two IMUs
+    dev = jnp.maximum(jnp.abs(safe_norm(thigh_acc) - g), jnp.abs(safe_norm(shank_acc) - g))
+    eq10 = gate(dev, params.acc_tol * g, T, upper=True)
+    # Eq. 11: mean tilt from the still-period direction
+    tilt = 0.5 * (angle_between(thigh_acc, a0_thigh) + angle_between(shank_acc, a0_shank))
+    eq11 = gate(tilt, params.tilt_max, T, upper=True)
+    case1a = eq10 * eq11
+    # Eq. 12: both segments turn fast enough
+    rate_t = safe_norm(thigh_gyr)
+    rate_s = safe_norm(shank_gyr)
+    eq12 = gate(jnp.minimum(rate_t, rate_s), params.rate_min, T, upper=False)
+    # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
+    align = 0.5 * (
+        jnp.abs(dot(thigh_gyr, n_thigh)) / jnp.maximum(rate_t, 1e-9)
+        + jnp.abs(dot(shank_gyr, n_shank)) / jnp.maximum(rate_s, 1e-9)
+    )
+    # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
+    eq13 = gate(align, params.align_min, T, upper=False)
+    case1b = (1.0 - case1a) * eq12 * eq13
+    return HingeCriteria(case1a=case1a, case1b=case1b)

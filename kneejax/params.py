@@ -1,0 +1,98 @@
+"""The estimator's parameters as one pytree.
+
+Thresholds of the hinge criteria (Eqs. 10-13) with the paper's values as defaults, the gate
+temperature that selects the hard (paper) or soft (differentiable) path, and the correction
+variant. Every numeric field is a JAX leaf, so ``jit``, ``vmap`` and ``grad`` see through a
+``Params``; the correction variant is a static field (changing it compiles a new function).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import units
+
+#: correction variants understood by :func:`kneejax.estimate` (``"none"`` is Eq. 5)
+CORRECTIONS = ("paper", "absolute", "none")
+
+
+def _f(x) -> Float[Array, ""]:
+    return jnp.asarray(x, dtype=jnp.float32)
+
+
+class Params(eqx.Module):
+    """Hinge-criteria thresholds (SI units) and the gate temperature.
+
+    Attributes:
+        acc_tol: Eq. 10, tolerance on ``| |a| - g |`` as a fraction of ``g`` (paper: 0.02).
+        tilt_max: Eq. 11, largest mean tilt from the still-period acceleration, rad (paper: 3 deg).
+        rate_min: Eq. 12, smallest angular rate of both segments, rad/s (paper: 30 deg/s).
+        align_min: Eq. 13, smallest mean ``|w . n| / |w|`` (paper: 0.99).
+        temperature: gate temperature. 0 gives the paper's hard comparisons; > 0 replaces each
+            comparison ``value <= threshold`` by ``sigmoid((threshold - value) / (temperature * scale))``
+            with ``scale`` the threshold itself, so the temperature is relative and dimensionless.
+        correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
+            interpolation), ``"absolute"`` (Eqs. 6-8 literally) or ``"none"`` (Eq. 5). See
+            :mod:`kneejax.correction`.
+    """
+
+    acc_tol: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.02), converter=_f)
+    tilt_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(units.deg2rad(3.0)), converter=_f)
+    rate_min: Float[Array, ""] = eqx.field(default_factory=lambda: _f(units.deg2rad(30.0)), converter=_f)
+    align_min: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.99), converter=_f)
+    temperature: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.0), converter=_f)
+    correction: str = eqx.field(default="paper", static=True)
+
+    def __check_init__(self):
+        if self.correction not in CORRECTIONS:
+            raise ValueError(f"Params.correction must be one of {CORRECTIONS}, got {self.correction!r}")
+
+    # -- user-facing (degrees) serialisation -------------------------------------------------
+    def to_json_dict(self) -> dict:
+        """Human-readable form: angles in degrees, rates in deg/s."""
+        return {
+            "acc_tol_g": float(self.acc_tol),
+            "tilt_max_deg": float(units.rad2deg(self.tilt_max)),
+            "rate_min_dps": float(units.rad2deg(self.rate_min)),
+            "align_min": float(self.align_min),
+            "temperature": float(self.temperature),
+            "correction": self.correction,
+        }
+
+    @classmethod
+    def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
+        known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction"}
+        unknown = set(d) - known - {"calibration", "meta"}
+        if unknown:
+            raise ValueError(f"{source}: unknown parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+        p = cls()
+        kw = dict(
+            acc_tol=d.get("acc_tol_g", float(p.acc_tol)),
+            tilt_max=units.deg2rad(d.get("tilt_max_deg", float(units.rad2deg(p.tilt_max)))),
+            rate_min=units.deg2rad(d.get("rate_min_dps", float(units.rad2deg(p.rate_min)))),
+            align_min=d.get("align_min", float(p.align_min)),
+            temperature=d.get("temperature", 0.0),
+            correction=d.get("correction", "paper"),
+        )
+        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature"):
+            v = float(kw[k])
+            if not (v == v) or v < 0:
+                raise ValueError(f"{source}: parameter {k} must be a finite non-negative number, got {v}")
+        return cls(**kw)
+
+
+def load_params(path: str | os.PathLike) -> Params:
+    """Read a ``PARAMS.json`` (as written by ``kneejax tune``)."""
+    try:
+        with open(path) as f:
+            d = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: cannot read parameters: {e}") from e
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: parameters must be a JSON object")
+    return Params.from_json_dict(d.get("params", d), source=str(path))

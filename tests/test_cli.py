@@ -1,0 +1,71 @@
+"""The command line, run in-process (so it shares compiled functions with the other tests)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from kneejax.cli import main
+from kneejax.sim import save_session
+
+
+@pytest.fixture(scope="module")
+def session_file(fe_session, tmp_path_factory):
+    d, _, _ = fe_session
+    p = tmp_path_factory.mktemp("cli") / "session.npz"
+    save_session(p, d)
+    return p, d
+
+
+def test_estimate_writes_csv_and_summary(session_file, tmp_path, capsys):
+    path, d = session_file
+    out = tmp_path / "angles.csv"
+    assert main(["estimate", str(path), "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("t,fe,ie,aa")
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data.shape == (len(d["thigh_gyr"]), 7)
+    assert np.all(np.isfinite(data))
+    np.testing.assert_allclose(data[1, 0], 1.0 / 128.0, atol=1e-6)
+    m = np.zeros(len(data), bool)
+    for a, b in d["trials"]:
+        m[a:b] = True
+    rms = np.sqrt(np.mean((data[m, 1:4] - d["truth_deg"][m]) ** 2, axis=0))
+    assert np.all(rms < 0.6)
+    text = capsys.readouterr().out
+    assert "updates" in text and "longest gap" in text and "residual" in text and "vs truth_deg" in text
+
+
+def test_no_correction_and_calibration_file(session_file, tmp_path):
+    path, d = session_file
+    out = tmp_path / "eq5.csv"
+    assert main(["estimate", str(path), "--out", str(out), "--no-correction", "--calibration", str(path)]) == 0
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert np.sqrt(np.mean((data[:, 1:4] - d["truth_deg"]) ** 2)) > 5.0
+
+
+def test_bad_input_fails_cleanly(session_file, tmp_path, capsys):
+    path, d = session_file
+    bad = tmp_path / "bad.npz"
+    dd = dict(d)
+    dd["thigh_gyr"] = np.degrees(d["thigh_gyr"])
+    save_session(bad, dd)
+    out = tmp_path / "never.csv"
+    assert main(["estimate", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.npz" in err and "thigh_gyr" in err and "deg/s" in err
+    assert not out.exists()
+    assert list(tmp_path.glob(".tmp-*")) == []
+
+
+def test_params_file_and_strict(session_file, tmp_path, capsys):
+    path, _ = session_file
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"acc_tol_g": 0.0, "tilt_max_deg": 0.0, "rate_min_dps": 1e5}))
+    out = tmp_path / "strict.csv"
+    assert main(["estimate", str(path), "--out", str(out), "--params", str(params), "--strict"]) == 2
+    assert "never held" in capsys.readouterr().err
+    assert not out.exists()
+    params.write_text(json.dumps({"acc_tol": 0.02}))
+    assert main(["estimate", str(path), "--out", str(out), "--params", str(params)]) == 2
+    assert "unknown parameter" in capsys.readouterr().err

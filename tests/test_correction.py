@@ -1,0 +1,94 @@
+"""Eqs. 6-8 and the Case 2 interpolation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kneejax import rotations as R
+from kneejax.correction import (
+    aligned_correction,
+    heading_alignment,
+    interpolate_corrections,
+)
+
+Z = jnp.array([0.0, 0.0, 1.0])
+
+
+def _qz(deg):
+    return R.quat_from_axis_angle(Z, jnp.radians(jnp.asarray(deg, jnp.float32)))
+
+
+def _deg(q):
+    return np.degrees(np.asarray(R.quat_angle(q)))
+
+
+def test_interpolation_hand_case():
+    # updates at samples 2 (0 deg) and 6 (80 deg about z): linear in between, held outside
+    w = jnp.array([0, 0, 1, 0, 0, 0, 1, 0, 0], jnp.float32)
+    meas = jnp.stack([_qz(0.0)] * 6 + [_qz(80.0)] * 3)
+    out = interpolate_corrections(meas, w)
+    yaw = np.degrees(np.asarray(R.quat_to_rotvec(out.correction))[:, 2])
+    np.testing.assert_allclose(yaw, [0, 0, 0, 20, 40, 60, 80, 80, 80], atol=1e-4)
+    np.testing.assert_allclose(out.since_update, [1, 2, 0, 1, 2, 3, 0, 1, 2])
+    np.testing.assert_allclose(out.until_update[2:7], [0, 3, 2, 1, 0])
+
+
+def test_interpolation_without_updates_is_identity():
+    out = interpolate_corrections(jnp.tile(_qz(30.0), (5, 1)), jnp.zeros(5))
+    np.testing.assert_allclose(out.correction, np.tile([1, 0, 0, 0], (5, 1)), atol=1e-7)
+
+
+def test_interpolation_gradient_in_weights_is_finite():
+    meas = jnp.stack([_qz(d) for d in (0.0, 10, 20, 30, 40, 50)])
+
+    def f(w):
+        return jnp.sum(interpolate_corrections(meas, w).correction[:, 3])
+
+    for w in (jnp.zeros(6), jnp.ones(6), jnp.array([0, 1, 0, 0, 1, 0.0]), jnp.full(6, 0.3)):
+        assert np.all(np.isfinite(jax.grad(f)(w)))
+
+
+def test_heading_alignment_any_offset():
+    a = jnp.array([0.8, 0.0, 0.6])  # a tilted hinge
+    for psi in (0.0, 45.0, 179.0, 180.0, -150.0):
+        b = R.quat_rotate(_qz(psi), a)
+        q = heading_alignment(a, b)
+        assert abs(_deg(R.quat_mul(q, R.quat_conj(_qz(psi))))) < 1e-3
+
+
+def test_paper_correction_recovers_heading_offset_where_the_minimal_rotation_fails():
+    """A 150 deg heading offset and a tilted hinge: the bare minimal rotation (Eqs. 6-8 literally)
+    turns about the hinge by ~2 e tan(psi/2); heading first, then Eqs. 6-8, is exact."""
+    rng = np.random.default_rng(0)
+    n = 50
+    elev = np.radians(rng.uniform(-20, 20, n))
+    azim = rng.uniform(0, 2 * np.pi, n)
+    a = jnp.asarray(np.stack([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)], 1), jnp.float32)
+    for psi in (150.0, 180.0, -179.0):
+        true = _qz(psi)
+        b = R.quat_rotate(true, a)
+        assert np.max(_deg(R.quat_mul(aligned_correction(a, b), R.quat_conj(true)))) < 0.05
+    bare = R.quat_from_two_vectors(a, R.quat_rotate(_qz(150.0), a))
+    assert np.max(_deg(R.quat_mul(bare, R.quat_conj(_qz(150.0))))) > 10.0
+
+
+def test_paper_correction_error_is_bounded_by_the_tilt_between_frames():
+    rng = np.random.default_rng(1)
+    n = 200
+    elev = np.radians(rng.uniform(-15, 15, n))
+    azim = rng.uniform(0, 2 * np.pi, n)
+    a = jnp.asarray(np.stack([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)], 1), jnp.float32)
+    tilt_deg = 0.7
+    tilt = R.quat_from_rotvec(jnp.asarray(np.radians([tilt_deg * 0.6, tilt_deg * 0.8, 0.0]), jnp.float32))
+    true = R.quat_mul(tilt, _qz(120.0))
+    b = R.quat_rotate(true, a)
+    err = _deg(R.quat_mul(aligned_correction(a, b), R.quat_conj(true)))
+    assert err.max() < 1.05 * tilt_deg
+    assert np.isclose(_deg(R.quat_mul(aligned_correction(a, b), R.quat_conj(true))).min(), 0.0, atol=tilt_deg)
+
+
+def test_paper_correction_gradients_finite():
+    a = jnp.tile(jnp.array([1.0, 0, 0]), (3, 1))
+    for b in (a, -a, R.quat_rotate(_qz(30.0), a), jnp.tile(jnp.array([0.0, 0, 1.0]), (3, 1))):
+        g = jax.grad(lambda a, b: jnp.sum(aligned_correction(a, b) * jnp.arange(4.0)), argnums=(0, 1))(a, b)
+        assert all(np.all(np.isfinite(x)) for x in g)

@@ -1,0 +1,80 @@
+"""Hinge criteria, Eqs. 10-13: hand cases on both sides of each threshold; soft tends to hard."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kneejax import Params, gate, hinge_criteria, units
+
+G = units.G
+X = jnp.array([1.0, 0.0, 0.0])
+UP = jnp.array([0.0, 0.0, G])
+
+
+def _crit(acc_t, acc_s, gyr_t, gyr_s, params=None):
+    f = lambda v: jnp.atleast_2d(jnp.asarray(v, jnp.float32))  # noqa: E731
+    c = hinge_criteria(f(acc_t), f(acc_s), f(gyr_t), f(gyr_s), UP, UP, X, X, params or Params())
+    return float(c.case1a[0]), float(c.case1b[0])
+
+
+def _tilted(deg, g=G):
+    a = np.radians(deg)
+    return [g * np.sin(a), 0.0, g * np.cos(a)]
+
+
+def test_eq10_magnitude_of_specific_force():
+    assert _crit(UP * 1.019, UP, [0, 0, 0], [0, 0, 0]) == (1.0, 0.0)
+    assert _crit(UP * 1.021, UP, [0, 0, 0], [0, 0, 0]) == (0.0, 0.0)
+    assert _crit(UP, UP * 0.979, [0, 0, 0], [0, 0, 0]) == (0.0, 0.0)  # the max over both IMUs
+
+
+def test_eq11_mean_tilt():
+    assert _crit(_tilted(5.9), UP, [0, 0, 0], [0, 0, 0])[0] == 1.0  # mean 2.95 deg
+    assert _crit(_tilted(6.1), UP, [0, 0, 0], [0, 0, 0])[0] == 0.0  # mean 3.05 deg
+
+
+def test_eq12_and_eq13():
+    r = np.radians(31.0)
+    moving = _tilted(40)  # not stationary: Case 1a fails
+    assert _crit(moving, moving, [r, 0, 0], [-r, 0, 0]) == (0.0, 1.0)  # opposite senses are fine
+    r_low = np.radians(29.0)
+    assert _crit(moving, moving, [r_low, 0, 0], [r, 0, 0]) == (0.0, 0.0)  # min of both rates
+    off = np.radians(12.0)  # cos(12 deg) = 0.978: mean alignment (1 + 0.978) / 2 = 0.989 < 0.99
+    w = [r * np.cos(off), r * np.sin(off), 0]
+    assert _crit(moving, moving, [r, 0, 0], w)[1] == 0.0
+    off = np.radians(8.0)  # mean (1 + 0.990) / 2 = 0.995 > 0.99
+    w = [r * np.cos(off), r * np.sin(off), 0]
+    assert _crit(moving, moving, [r, 0, 0], w)[1] == 1.0
+
+
+def test_case1b_excludes_case1a_and_zero_rate_is_safe():
+    r = np.radians(40.0)
+    assert _crit(UP, UP, [r, 0, 0], [r, 0, 0]) == (1.0, 0.0)
+    assert _crit(UP, UP, [0, 0, 0], [0, 0, 0]) == (1.0, 0.0)
+
+
+def test_soft_gate_tends_to_hard_and_has_finite_gradients():
+    v = jnp.linspace(0.0, 2.0, 101)
+    hard = gate(v, 1.0, 0.0, upper=True)
+    for T in (1e-2, 1e-3, 1e-4):
+        soft = gate(v, 1.0, T, upper=True)
+        far = jnp.abs(v - 1.0) > 20 * T
+        assert float(jnp.max(jnp.abs(soft - hard) * far)) < 1e-6
+    grad = jax.grad(lambda th, T: jnp.sum(gate(v, th, T, upper=False)), argnums=(0, 1))(1.0, 0.05)
+    assert all(np.isfinite(g) for g in grad)
+    grad0 = jax.grad(lambda th: jnp.sum(gate(v, th, 0.0, upper=False)))(1.0)
+    assert np.isfinite(grad0)
+
+
+@pytest.mark.parametrize("T", [0.0, 0.1])
+def test_criteria_gradients_finite_at_zero_rate(T):
+    zero = jnp.zeros((4, 3))
+    acc = jnp.tile(UP, (4, 1))
+
+    def f(p):
+        c = hinge_criteria(acc, acc, zero, zero, UP, UP, X, X, p)
+        return jnp.sum(c.update)
+
+    g = jax.grad(f)(Params(temperature=T))
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(g))

@@ -1,0 +1,83 @@
+"""The session contract: every bad input stops with a message naming the file, field and problem."""
+
+import numpy as np
+import pytest
+
+import kneejax
+from kneejax import SessionError
+
+
+@pytest.fixture(scope="module")
+def good(fe_session):
+    d, _, _ = fe_session
+    return {k: v for k, v in d.items() if not k.startswith("sim_")}
+
+
+def _check(d, field, words):
+    with pytest.raises(SessionError) as e:
+        kneejax.validate_session(d, source="bad.npz")
+    msg = str(e.value)
+    assert msg.startswith("bad.npz: field '" + field + "'"), msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_good_session_validates(good):
+    s = kneejax.validate_session(good, source="good.npz")
+    assert s.n == len(good["thigh_gyr"]) and s.fs == 128.0
+
+
+def test_missing_and_misshaped(good):
+    d = dict(good)
+    del d["shank_acc"]
+    _check(d, "shank_acc", ["missing"])
+    d = dict(good, thigh_gyr=good["thigh_gyr"][:, :2])
+    _check(d, "thigh_gyr", ["shape", "(N,3)"])
+    d = dict(good, shank_quat=good["shank_quat"][:-5])
+    _check(d, "shank_quat", ["samples"])
+    d = dict(good)
+    del d["fs"]
+    _check(d, "fs", ["missing"])
+    _check(dict(good, fs=-1.0), "fs", ["positive"])
+
+
+def test_nan_and_inf(good):
+    g = good["shank_gyr"].copy()
+    g[100:110] = np.nan
+    _check(dict(good, shank_gyr=g), "shank_gyr", ["NaN", "sample 100"])
+    a = good["thigh_acc"].copy()
+    a[7, 1] = np.inf
+    _check(dict(good, thigh_acc=a), "thigh_acc", ["NaN or inf", "sample 7"])
+
+
+def test_units_that_look_wrong(good):
+    _check(dict(good, thigh_gyr=np.degrees(good["thigh_gyr"])), "thigh_gyr", ["deg/s"])
+    _check(dict(good, shank_acc=good["shank_acc"] / 9.81), "shank_acc", ["units of g"])
+
+
+def test_quaternions_far_from_unit_norm(good):
+    q = good["thigh_quat"].copy()
+    q[50] *= 2.0
+    _check(dict(good, thigh_quat=q), "thigh_quat", ["unit norm", "sample 50"])
+    # near-unit quaternions and sign flips are repaired silently
+    q = good["thigh_quat"].copy() * 1.01
+    q[::2] *= -1
+    s = kneejax.validate_session(dict(good, thigh_quat=q), source="ok.npz")
+    np.testing.assert_allclose(np.linalg.norm(s.thigh_quat, axis=1), 1.0, atol=1e-9)
+
+
+def test_windows(good):
+    n = len(good["thigh_gyr"])
+    _check(dict(good, still=np.array([0, n + 10])), "still", ["out of range"])
+    _check(dict(good, hinge_cal=np.array([100, 110])), "hinge_cal", ["at least"])
+    _check(dict(good, still=np.array([0.5, 100])), "still", ["integer"])
+    _check(dict(good, trials=np.array([[10, 5]])), "trials", ["out of range"])
+
+
+def test_unreadable_files(tmp_path):
+    p = tmp_path / "junk.npz"
+    p.write_bytes(b"not a zip")
+    with pytest.raises(SessionError, match="junk.npz: not a readable NPZ"):
+        kneejax.load_session(p)
+    with pytest.raises(SessionError, match="file not found"):
+        kneejax.load_session(tmp_path / "absent.npz")
