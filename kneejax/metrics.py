@@ -39,11 +39,16 @@ class AxisMetrics(eqx.Module):
         return out
 
 
+def angle_error(estimate, truth):
+    """``estimate - truth`` in degrees, wrapped to [-180, 180)."""
+    return (estimate - truth + 180.0) % 360.0 - 180.0
+
+
 def rms_error(estimate: Float[Array, "... 3"], truth: Float[Array, "... 3"], mask: Float[Array, "..."]) -> Float[Array, " 3"]:
-    """RMS of ``estimate - truth`` per axis over the masked samples (differentiable)."""
-    m = mask.astype(estimate.dtype)[..., None]
+    """RMS of the wrapped ``estimate - truth`` per axis over the masked samples (differentiable)."""
+    m = jnp.asarray(mask).astype(estimate.dtype)[..., None]
     n = jnp.maximum(jnp.sum(m), 1.0)
-    se = jnp.sum(m * (estimate - truth) ** 2, axis=tuple(range(estimate.ndim - 1)))
+    se = jnp.sum(m * angle_error(estimate, truth) ** 2, axis=tuple(range(estimate.ndim - 1)))
     return jnp.sqrt(se / n + 1e-12)
 
 

@@ -59,8 +59,9 @@ def trial_windows(session, margin_s: float = MARGIN_S) -> np.ndarray:
 def evaluate_session(session, params=None, calibration=None) -> dict:
     """Calibrate, estimate every trial in one vmapped call (corrected and Eq. 5), and score.
 
-    Returns ``{"corrected": AxisMetrics, "uncorrected": AxisMetrics, "n_trials", "n_samples",
-    "update_share", "seconds", "calibration"}``.
+    Returns ``{"corrected": AxisMetrics, "uncorrected": AxisMetrics, "traces", "n_trials",
+    "n_samples", "update_share", "seconds", "calibration"}``; ``traces`` holds the batch's angles
+    (corrected and Eq. 5), truth and scoring mask, (K, M, 3) / (K, M), for the figures.
     """
     import kneejax
 
@@ -87,9 +88,12 @@ def evaluate_session(session, params=None, calibration=None) -> dict:
     for a, b in session.trials:
         in_trial[a:b] = True
     mask = in_trial[idx] & np.asarray(batch.valid)
+    angles = np.asarray(corrected.angles)
+    angles_eq5 = np.asarray(uncorrected.angles)
     return {
-        "corrected": agreement(np.asarray(corrected.angles), truth, mask),
-        "uncorrected": agreement(np.asarray(uncorrected.angles), truth, mask),
+        "corrected": agreement(angles, truth, mask),
+        "uncorrected": agreement(angles_eq5, truth, mask),
+        "traces": {"angles": angles, "angles_eq5": angles_eq5, "truth": truth, "mask": mask, "t0": windows[:, 0]},
         "n_trials": len(windows),
         "n_samples": int(mask.sum()),
         "update_share": float(np.mean(np.asarray(corrected.update_share))),
