@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import os
 import sys
 import warnings
 
@@ -35,51 +36,19 @@ def _format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: n
     return buf.getvalue()
 
 
-def run_estimate(args) -> int:
-    import kneejax
+def _summary_lines(session, calibration, result, correction, args, angles) -> list[str]:
     from .metrics import agreement
-    from .session import atomic_write
-
-    session = kneejax.load_session(args.session)
-    cal_session = kneejax.load_session(args.calibration) if args.calibration else session
-    params = kneejax.load_params(args.params) if args.params else kneejax.Params()
-    correction = "none" if args.no_correction else (args.correction or params.correction)
-    params = dataclasses.replace(params, correction=correction)
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        calibration = kneejax.calibrate(cal_session)
-    cal_warnings = [str(w.message) for w in caught]
-    result = kneejax.estimate(session, calibration, params)
-    angles = np.asarray(result.angles, dtype=np.float64)
-    if not np.all(np.isfinite(angles)):
-        bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
-        raise CliError(f"{args.session}: non-finite angles from sample {bad} on; nothing written")
-
-    problems = list(cal_warnings)
-    if not (result.result == kneejax.RESULTS.successful):
-        problems.append(kneejax.RESULTS[result.result])
-    elif float(result.longest_gap_s) > args.max_gap:
-        problems.append(f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {args.max_gap:g} s): the correction is interpolated over long drift")
-    if args.strict and problems and correction != "none":
-        raise CliError(f"{args.session}: --strict: " + "; ".join(problems) + "; nothing written")
-
-    text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
-    atomic_write(args.out, lambda f: f.write(text))
 
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
-    print(f"kneejax estimate: {args.session} -> {args.out}")
-    print(f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}")
-    print(
+    lines = [
+        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}",
         f"  calibration  {'from ' + args.calibration if args.calibration else 'from the session'}: hinge fit residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
-        f"sign agreement {float(calibration.sign_agreement):.2f}"
-    )
-    print(
+        f"sign agreement {float(calibration.sign_agreement):.2f}",
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
-        f"longest gap {float(result.longest_gap_s):.1f} s"
-    )
+        f"longest gap {float(result.longest_gap_s):.1f} s",
+    ]
     if session.truth_deg is not None:
         mask = np.zeros(session.n, bool)
         if session.trials is not None:
@@ -89,10 +58,108 @@ def run_estimate(args) -> int:
             mask[:] = True
         m = agreement(angles, session.truth_deg, mask).as_dict()
         where = "trial windows" if session.trials is not None else "all samples"
-        print("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
-    for p in problems:
-        print(f"  warning: {p}")
-    return 0
+        lines.append("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
+    return lines
+
+
+def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str], list[str]]:
+    """Estimate one session file and write its CSV atomically; returns (summary lines, warnings).
+
+    Raises :class:`SessionError` / :class:`CliError` (nothing written) when the input is unusable
+    or, with ``--strict``, the result is unreliable.
+    """
+    import kneejax
+    from .session import atomic_write
+
+    session = kneejax.load_session(path)
+    params = kneejax.load_params(args.params) if args.params else kneejax.Params()
+    correction = "none" if args.no_correction else (args.correction or params.correction)
+    params = dataclasses.replace(params, correction=correction)
+    problems: list[str] = []
+    if calibration is None:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            calibration = kneejax.calibrate(session)
+        problems += [str(w.message) for w in caught]
+    else:
+        problems += calibration.warnings()
+    result = kneejax.estimate(session, calibration, params)
+    angles = np.asarray(result.angles, dtype=np.float64)
+    if not np.all(np.isfinite(angles)):
+        bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
+        raise CliError(f"{path}: non-finite angles from sample {bad} on; nothing written")
+    if not (result.result == kneejax.RESULTS.successful):
+        problems.append(kneejax.RESULTS[result.result])
+    elif float(result.longest_gap_s) > args.max_gap:
+        problems.append(
+            f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {args.max_gap:g} s): "
+            "the correction is interpolated over long drift"
+        )
+    if args.strict and problems and correction != "none":
+        raise CliError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
+    text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
+    atomic_write(out, lambda f: f.write(text))
+    return _summary_lines(session, calibration, result, correction, args, angles), problems
+
+
+def _inputs(paths: list[str]) -> list[str]:
+    files = []
+    for p in paths:
+        if os.path.isdir(p):
+            files += sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
+        else:
+            files.append(p)
+    return files
+
+
+def run_estimate(args) -> int:
+    import kneejax
+
+    files = _inputs(args.sessions)
+    if args.out and (len(files) != 1 or args.out_dir):
+        raise CliError("--out takes exactly one session; use --out-dir for several")
+    if not args.out and not args.out_dir:
+        raise CliError("give --out ANGLES.csv (one session) or --out-dir DIR (several)")
+    if not files:
+        raise CliError(f"no session files (*.npz) in {' '.join(args.sessions)}")
+    calibration = None
+    if args.calibration:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            calibration = kneejax.calibrate(kneejax.load_session(args.calibration))
+
+    if args.out:  # one file: errors propagate (exit status 2, nothing written)
+        lines, problems = estimate_file(files[0], args.out, args, calibration)
+        print(f"kneejax estimate: {files[0]} -> {args.out}")
+        print("\n".join(lines))
+        for p in problems:
+            print(f"  warning: {p}")
+        return 0
+
+    deps = [p for p in (args.calibration, args.params) if p]
+    rows = []
+    for k, path in enumerate(files):
+        out = os.path.join(args.out_dir, os.path.splitext(os.path.basename(path))[0] + ".csv")
+        newest_input = max([os.path.getmtime(p) for p in [path, *deps] if os.path.exists(p)], default=0.0)
+        if not args.force and os.path.exists(out) and os.path.getmtime(out) >= newest_input:
+            rows.append((path, "skipped", "output up to date (--force to redo)"))
+            continue
+        print(f"[{k + 1}/{len(files)}] {path}", flush=True)
+        try:
+            lines, problems = estimate_file(path, out, args, calibration)
+            print("\n".join(lines))
+            rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
+        except (SessionError, CliError, ValueError) as e:
+            rows.append((path, "FAILED", str(e)))
+            print(f"  error: {e}", flush=True)
+    width = max(len(r[0]) for r in rows)
+    print("\nsummary:")
+    for path, status, detail in rows:
+        print(f"  {path:{width}s}  {status:8s} {detail}")
+    count = {k: sum(r[1] == k for r in rows) for k in ("ok", "skipped", "FAILED")}
+    print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed")
+    failed = count["FAILED"]
+    return 1 if failed else 0
 
 
 # --------------------------------------------------------------------------- main
@@ -100,9 +167,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kneejax", description="3D knee rotations from two IMUs (Vitali et al. 2017).")
     sub = p.add_subparsers(dest="command", required=True)
 
-    e = sub.add_parser("estimate", help="knee angles of a session NPZ, written as CSV")
-    e.add_argument("session", help="session NPZ (see docs/CONVENTIONS.md)")
-    e.add_argument("--out", required=True, help="output CSV (t,fe,ie,aa,case1a,case1b,update; degrees)")
+    e = sub.add_parser("estimate", help="knee angles of session NPZ files, written as CSV")
+    e.add_argument("sessions", nargs="+", help="session NPZ files or folders of them (see docs/CONVENTIONS.md)")
+    e.add_argument("--out", help="output CSV for one session (t,fe,ie,aa,case1a,case1b,update; degrees)")
+    e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
+    e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
     e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
     e.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
     e.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.correction)")

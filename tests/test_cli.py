@@ -69,3 +69,47 @@ def test_params_file_and_strict(session_file, tmp_path, capsys):
     params.write_text(json.dumps({"acc_tol": 0.02}))
     assert main(["estimate", str(path), "--out", str(out), "--params", str(params)]) == 2
     assert "unknown parameter" in capsys.readouterr().err
+
+
+def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_path, capsys):
+    import shutil
+
+    path, d = session_file
+    src = tmp_path / "in"
+    src.mkdir()
+    shutil.copy(path, src / "a.npz")
+    shutil.copy(path, src / "b.npz")
+    (src / "broken.npz").write_bytes(b"truncated")
+    dd = dict(d)
+    dd["shank_acc"] = d["shank_acc"] / 9.81
+    save_session(src / "in_g.npz", dd)
+    out = tmp_path / "out"
+    assert main(["estimate", str(src), "--out-dir", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "b.csv"]
+    assert "broken.npz" in text and "not a readable NPZ" in text
+    assert "in_g.npz" in text and "units of g" in text
+    assert "2 ok, 0 up to date, 2 failed" in text
+    # second run: the good ones are up to date
+    assert main(["estimate", str(src / "a.npz"), str(src / "b.npz"), "--out-dir", str(out)]) == 0
+    assert "0 ok, 2 up to date, 0 failed" in capsys.readouterr().out
+    assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--force"]) == 0
+    assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
+
+
+def test_atomic_write_leaves_nothing_on_interruption(tmp_path):
+    from kneejax.session import atomic_write
+
+    target = tmp_path / "angles.csv"
+
+    def boom(f):
+        f.write("t,fe,ie,aa\n0,1,2,3\n")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, boom)
+    assert list(tmp_path.iterdir()) == []
+    target.write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, boom)
+    assert target.read_text() == "old"
