@@ -9,7 +9,8 @@ For every BROAD trial in ``../shared/data/broad`` (optical truth) it prints the 
 inclination and heading RMS errors during motion of ``kneejax.orientation.estimate_orientation``
 and of the ``vqf`` package (C++ implementation, ``vqf.VQF``) on the same data in the same run,
 their ratio, and the throughput (samples/s) of both; then the same on a simulated session with
-known truth, and the throughput of one vmapped call over all trials. ``vqf`` is an optional
+known truth (a generic synthetic one with a magnetic disturbance, and the thigh and shank IMUs of
+``kneejax.sim``'s knee simulator), and the throughput of one vmapped call over all trials. ``vqf`` is an optional
 benchmark dependency (``pip install vqf``); without it only kneejax's columns are filled.
 
 Error definition (BROAD, Laidig et al. 2021, as ``kneejax.orientation.orientation_errors``):
@@ -44,6 +45,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import scipy.io as sio  # noqa: E402
 
+from kneejax import sim as kj_sim  # noqa: E402
+from kneejax import units  # noqa: E402
 from kneejax.orientation import estimate_orientation, orientation_errors  # noqa: E402
 from kneejax.rotations import quat_mul  # noqa: E402
 
@@ -62,12 +65,12 @@ _NWU_TO_ENU = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
 
 def rms_deg(x, mask):
     x = x[mask]
-    return float(np.degrees(np.sqrt(np.nanmean(x**2))))
+    return float(units.rad2deg(np.sqrt(np.nanmean(x**2))))
 
 
 def errors(q, q_ref, mask, enu_q=None):
     head, incl, off = orientation_errors(q, q_ref, mask)
-    out = {"incl": rms_deg(incl, mask), "head": rms_deg(head, mask), "offset_deg": math.degrees(off)}
+    out = {"incl": rms_deg(incl, mask), "head": rms_deg(head, mask), "offset_deg": float(units.rad2deg(off))}
     if enu_q is not None:
         h_abs, _, _ = orientation_errors(enu_q, q_ref, mask, remove_heading_offset=False)
         out["head_abs"] = rms_deg(h_abs, mask)
@@ -134,9 +137,9 @@ def evaluate(name, gyr, acc, mag, fs, q_ref, mask, dtype, repeat, ref_frame="ENU
             "head9": row["kj9"]["head"] / row["vqf9"]["head"],
         }
         # agreement of the two implementations (max angle between the quaternions)
-        row["max_diff_deg_6d"] = float(np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q6 * v6, -1)), 0, 1))).max())
+        row["max_diff_deg_6d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q6 * v6, -1)), 0, 1))).max())
         q9e = np.asarray(quat_mul(_NWU_TO_ENU, q9))
-        row["max_diff_deg_9d"] = float(np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q9e * v9, -1)), 0, 1))).max())
+        row["max_diff_deg_9d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q9e * v9, -1)), 0, 1))).max())
     return row
 
 
@@ -175,10 +178,12 @@ def _rotmat(q):
 def simulate_session(seed=0, fs=100.0, duration=240.0):
     """A synthetic IMU session with exact truth (numpy, float64).
 
-    10 s rest, then smooth 3D rotation (up to ~3 rad/s) and translation (linear acceleration up
-    to ~5 m/s^2) with rest breaks every 40 s; a constant gyroscope bias (~0.5 deg/s per axis) and
+    10 s rest, then smooth 3D rotation (up to ~2 rad/s per axis) and translation (linear
+    acceleration up to ~5 m/s^2) with 5 s rest breaks every 40 s; a constant gyroscope bias
+    (uniform in +-0.5 deg/s per axis) and
     white noise on all sensors; Earth field 50 uT, dip 65 deg, world x = magnetic north; a magnetic
-    disturbance (an extra 25 uT field in the world frame) from t = 120 s to t = 150 s.
+    disturbance (an extra 25 uT field in the world frame) from t = 120 s to t = 135 s (shorter
+    than VQF's mag_new_time, so it is rejected rather than accepted as a new field).
     Returns gyr (rad/s), acc (m/s^2), mag (uT), q_true (sensor -> world), movement mask.
     """
     rng = np.random.default_rng(seed)
@@ -213,13 +218,13 @@ def simulate_session(seed=0, fs=100.0, duration=240.0):
     R = _rotmat(q)  # sensor -> world
     g_up = np.array([0.0, 0.0, 9.81])
     acc = np.einsum("nji,nj->ni", R, a_lin + g_up)
-    dip = math.radians(65.0)
+    dip = units.deg2rad(65.0)
     m_w = 50.0 * np.array([math.cos(dip), 0.0, -math.sin(dip)])
     m_world = np.broadcast_to(m_w, (n, 3)).copy()
-    dist = (t >= 120.0) & (t < 150.0)
+    dist = (t >= 120.0) & (t < 135.0)
     m_world[dist] += np.array([15.0, 15.0, 12.0])
     mag = np.einsum("nji,nj->ni", R, m_world)
-    bias = rng.uniform(-0.5, 0.5, 3) * math.pi / 180.0
+    bias = units.deg2rad(rng.uniform(-0.5, 0.5, 3))
     gyr = w + bias + rng.normal(0, 0.004, (n, 3))
     acc = acc + rng.normal(0, 0.03, (n, 3))
     mag = mag + rng.normal(0, 0.3, (n, 3))
@@ -286,12 +291,21 @@ def main(argv=None):
         trials.append((gyr, acc, mag, fs))
         print(f"done {f.stem}", flush=True)
 
-    sim = None
+    sims = []
     if not args.no_sim:
         gyr, acc, mag, q_true, mov = simulate_session()
-        sim = evaluate("simulated (seed 0, 100 Hz, 240 s)", gyr, acc, mag, 100.0, q_true, mov, dtype, args.repeat,
-                       ref_frame="NWU")
-        print("done simulated session", flush=True)
+        sims.append(evaluate("synthetic (seed 0, 100 Hz, 240 s)", gyr, acc, mag, 100.0, q_true, mov, dtype,
+                             args.repeat, ref_frame="NWU"))
+        # the project's knee simulator (kneejax.sim): realistic sensor errors and a dipole disturbance
+        d = kj_sim.simulate_session("combined", n_trials=8, seed=5)
+        motion = np.zeros(len(d["thigh_gyr"]), bool)
+        for a, b in np.vstack([d["hinge_cal"][None], d["trials"]]):
+            motion[a:b] = True
+        for seg in ("thigh", "shank"):
+            sims.append(evaluate(f"kneejax.sim combined seed 5, {seg}", d[f"{seg}_gyr"], d[f"{seg}_acc"],
+                                 d[f"{seg}_mag"], float(d["fs"]), d[f"sim_true_{seg}_quat"], motion, dtype,
+                                 args.repeat, ref_frame="NWU"))
+        print("done simulated sessions", flush=True)
 
     batch = None
     if trials:
@@ -305,13 +319,16 @@ def main(argv=None):
         batch = {"imus": len(trials), "n": n, "kj_sps9_total": len(trials) * n / dt}
         if _vqf is not None:
             gs = [np.ascontiguousarray(np.asarray(x, float)) for x in (g, a, m)]
-            dtv = best_time(lambda: [_vqf.VQF(1 / fs).updateBatch(gs[0][i], gs[1][i], gs[2][i]) for i in range(len(trials))],
-                            args.repeat)
+            def vqf_all():
+                for i in range(len(trials)):
+                    _vqf.VQF(1 / fs).updateBatch(gs[0][i], gs[1][i], gs[2][i])
+
+            dtv = best_time(vqf_all, args.repeat)
             batch["vqf_sps9_total"] = len(trials) * n / dtv
 
     print()
     print("RMS errors in degrees during motion (heading offset removed; see docs/orientation.md)")
-    print(fmt_table(rows + ([sim] if sim else [])))
+    print(fmt_table(rows + sims))
     if rows and "ratio" in rows[0]:
         worst = {k: max(r["ratio"][k] for r in rows) for k in rows[0]["ratio"]}
         print()
@@ -322,12 +339,13 @@ def main(argv=None):
               % (max(r["max_diff_deg_6d"] for r in rows), max(r["max_diff_deg_9d"] for r in rows)))
     if batch:
         print()
-        msg = f"one vmapped 9D call over {batch['imus']} IMUs x {batch['n']} samples: {batch['kj_sps9_total']:.3g} samples/s"
+        msg = (f"one vmapped 9D call over {batch['imus']} IMUs x {batch['n']} samples: "
+               f"{batch['kj_sps9_total']:.3g} samples/s")
         if "vqf_sps9_total" in batch:
             msg += f" (vqf C++, sequential: {batch['vqf_sps9_total']:.3g} samples/s)"
         print(msg)
     if args.json:
-        args.json.write_text(json.dumps({"trials": rows, "simulated": sim, "batch": batch,
+        args.json.write_text(json.dumps({"trials": rows, "simulated": sims, "batch": batch,
                                          "dtype": jnp.dtype(dtype).name, "jax": jax.__version__,
                                          "vqf": _VQF_VERSION}, indent=2))
         print(f"wrote {args.json}")

@@ -13,9 +13,13 @@ are in ``docs/CONVENTIONS.md``.
 
 from .calibration import Calibration, HingeFit, anatomical_frame, fit_hinge_axes, superior_axis
 from .criteria import HingeCriteria, gate, hinge_criteria
+from .orientation import OrientationParams, OrientationResult, estimate_orientation, orientation_errors, validate_imu
 from .params import Params, load_params
-from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_signals
+from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_signals, with_orientation
 from .session import Session, SessionError, load_session, validate_session
+from . import io, windows  # readers (kneejax.io), automatic calibration windows
+from .io import load_recording, read_recording
+from .windows import fill_windows
 
 __version__ = "0.1.0"
 
@@ -23,6 +27,8 @@ __all__ = [
     "Calibration",
     "HingeCriteria",
     "HingeFit",
+    "OrientationParams",
+    "OrientationResult",
     "Params",
     "RESULTS",
     "Result",
@@ -33,12 +39,19 @@ __all__ = [
     "batch_windows",
     "calibrate",
     "estimate",
+    "estimate_orientation",
     "estimate_signals",
+    "fill_windows",
     "fit_hinge_axes",
     "gate",
     "hinge_criteria",
     "load_params",
+    "load_recording",
     "load_session",
+    "read_recording",
+    "orientation_errors",
     "superior_axis",
+    "validate_imu",
     "validate_session",
+    "with_orientation",
 ]

@@ -19,13 +19,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .rotations import quat_conj, quat_mul
+from .rotations import atan2, c_quat_conj, c_quat_mul, quat_conj, quat_mul, split
 
 
 def safe_atan2(y: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:
     """``atan2(y, x)`` with a finite gradient at ``x = y = 0`` (value 0 there)."""
     zero = (x * x + y * y) < 1e-30
-    return jnp.where(zero, 0.0, jnp.arctan2(jnp.where(zero, 0.0, y), jnp.where(zero, 1.0, x)))
+    return jnp.where(zero, 0.0, atan2(jnp.where(zero, 0.0, y), jnp.where(zero, 1.0, x)))
 
 
 def safe_sqrt(x: Float[Array, "..."]) -> Float[Array, "..."]:
@@ -49,11 +49,18 @@ def knee_rotation(
             coordinates; the quaternions of Eqs. 3-4's DCMs).
         correction: ``C_WT/WS`` per sample, or ``None`` for Eq. 5 (no correction).
     """
-    shank_in_ws = quat_mul(shank_quat, quat_conj(q_as_s))  # AS -> WS
+    q = knee_rotation_c(split(thigh_quat), split(shank_quat), split(q_at_t), split(q_as_s),
+                        None if correction is None else split(correction))
+    return jnp.stack(q, axis=-1)
+
+
+def knee_rotation_c(thigh_quat, shank_quat, q_at_t, q_as_s, correction):
+    """:func:`knee_rotation` on component tuples (the estimator's hot path; nothing stacked)."""
+    shank_in_ws = c_quat_mul(shank_quat, c_quat_conj(q_as_s))  # AS -> WS
     if correction is not None:
-        shank_in_ws = quat_mul(correction, shank_in_ws)  # AS -> WT
-    thigh_anat = quat_mul(q_at_t, quat_conj(thigh_quat))  # WT -> AT
-    return quat_mul(thigh_anat, shank_in_ws)
+        shank_in_ws = c_quat_mul(correction, shank_in_ws)  # AS -> WT
+    thigh_anat = c_quat_mul(q_at_t, c_quat_conj(thigh_quat))  # WT -> AT
+    return c_quat_mul(thigh_anat, shank_in_ws)
 
 
 def decompose_xzy(q: Float[Array, "N 4"]) -> tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]:
@@ -62,7 +69,12 @@ def decompose_xzy(q: Float[Array, "N 4"]) -> tuple[Float[Array, " N"], Float[Arr
     Only the five needed DCM elements are formed. Returned as three separate arrays: stacking them
     inside a jitted function makes XLA recompute the whole per-sample chain for each column.
     """
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return decompose_xzy_c(split(q))
+
+
+def decompose_xzy_c(q):
+    """:func:`decompose_xzy` of a component tuple ``(w, x, y, z)``."""
+    w, x, y, z = q
     r00 = 1 - 2 * (y * y + z * z)
     r01 = 2 * (x * y - w * z)
     r02 = 2 * (x * z + w * y)

@@ -71,7 +71,10 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
     import kneejax
     from .session import atomic_write
 
-    session = kneejax.load_session(path)
+    from .io import session_from_args
+
+    session, windows = session_from_args(path, args)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
+    session = kneejax.with_orientation(session, recompute=args.orientation == "recompute")
     params = kneejax.load_params(args.params) if args.params else kneejax.Params()
     correction = "none" if args.no_correction else (args.correction or params.correction)
     params = dataclasses.replace(params, correction=correction)
@@ -97,9 +100,20 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
         )
     if args.strict and problems and correction != "none":
         raise CliError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
-    text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
-    atomic_write(out, lambda f: f.write(text))
-    return _summary_lines(session, calibration, result, correction, args, angles), problems
+    if out:
+        text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
+        atomic_write(out, lambda f: f.write(text))
+    if getattr(args, "plot", None):
+        from .plots import plot_result
+
+        try:
+            plot_result(session, result, calibration, args.plot)
+        except RuntimeError as e:  # matplotlib missing
+            raise CliError(f"{path}: {e}") from None
+    lines = _summary_lines(session, calibration, result, correction, args, angles)
+    if windows is not None:
+        lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
+    return lines, problems
 
 
 def _inputs(paths: list[str]) -> list[str]:
@@ -116,6 +130,8 @@ def run_estimate(args) -> int:
     import kneejax
 
     files = _inputs(args.sessions)
+    if args.plot and (len(files) != 1 or args.out_dir):
+        raise CliError("--plot takes exactly one session")
     if args.out and (len(files) != 1 or args.out_dir):
         raise CliError("--out takes exactly one session; use --out-dir for several")
     if not args.out and not args.out_dir:
@@ -126,7 +142,10 @@ def run_estimate(args) -> int:
     if args.calibration:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            calibration = kneejax.calibrate(kneejax.load_session(args.calibration))
+            from .io import session_from_args
+
+            cal_session = session_from_args(args.calibration, args)[0]
+            calibration = kneejax.calibrate(kneejax.with_orientation(cal_session, recompute=args.orientation == "recompute"))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
         lines, problems = estimate_file(files[0], args.out, args, calibration)
@@ -176,8 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
     e.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.correction)")
     e.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
+    e.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
+                   help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
+                   "recompute: kneejax's filter replaces them")
     e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
     e.add_argument("--max-gap", type=float, default=60.0, help="warn when the longest time without an update exceeds this (s)")
+    e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
+    from .io import add_reader_arguments
+    from .plots import add_plot_command
+
+    add_reader_arguments(e)
+    add_plot_command(sub)
     e.set_defaults(func=run_estimate)
 
     from . import reproduce

@@ -32,9 +32,10 @@ coefficient ``1 - w``:
 * ``tau_t = (1 - w_t)(tau_{t-1} + 1)``: samples since the last update.
 
 With 0/1 weights these are exactly "previous update", "next update" and the sample distances to
-them, and ``C_t = slerp(P_t, N_t, tau_p / (tau_p + tau_n))`` is the paper's interpolation. Each
-recurrence is evaluated by ``jax.lax.associative_scan`` (no Python loop, O(log N) depth), and the
-whole stage is differentiable in the weights.
+them, and ``C_t = slerp(P_t, N_t, tau_p / (tau_p + tau_n))`` is the paper's interpolation. All
+recurrences run in one two-level scan (:func:`_linear_recurrences`: a sequential ``lax.scan`` over
+the position within chunks of 64 samples, vectorised over the chunks, then an associative scan over
+the chunks), and the whole stage is differentiable in the weights.
 """
 
 from __future__ import annotations
@@ -44,7 +45,20 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .rotations import normalize, quat_from_two_vectors, quat_mul, quat_normalize, quat_rotate, quat_slerp, safe_norm
+from .rotations import (
+    c_cross,
+    c_dot,
+    c_quat_from_two_vectors,
+    c_quat_normalize,
+    c_quat_rotate,
+    c_quat_slerp,
+    c_safe_norm,
+    quat_from_two_vectors,
+    quat_mul,
+    quat_rotate,
+    safe_norm,
+    split,
+)
 
 
 class Interpolation(eqx.Module):
@@ -63,6 +77,11 @@ def hinge_axes_in_world(
 ) -> tuple[Float[Array, "N 3"], Float[Array, "N 3"]]:
     """``(R_WS/S n_S, R_WT/T n_T)``: the shank hinge axis in ``F_WS`` and the thigh's in ``F_WT``."""
     return quat_rotate(shank_quat, n_shank), quat_rotate(thigh_quat, n_thigh)
+
+
+def hinge_axes_in_world_c(thigh_quat, shank_quat, n_thigh, n_shank):
+    """:func:`hinge_axes_in_world` on component tuples (the estimator's hot path)."""
+    return c_quat_rotate(shank_quat, n_shank), c_quat_rotate(thigh_quat, n_thigh)
 
 
 def hinge_correction(
@@ -118,19 +137,109 @@ def aligned_correction(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Fl
         Unit quaternions (shank world -> thigh world) that carry ``a`` onto ``b``; exact when the
         frames differ by a heading only, whatever the heading and the hinge elevation.
     """
-    return realign(heading_alignment(a, b), a, b)
+    return jnp.stack(aligned_correction_c(split(a), split(b)), axis=-1)
 
 
-def _linear_recurrence(a: Float[Array, " N"], b: Float[Array, "N k"], reverse: bool) -> Float[Array, "N k"]:
-    """``x_t = a_t x_{t-1} + b_t`` with ``x_{-1} = 0`` (or run from the end when ``reverse``)."""
+def aligned_correction_c(a, b):
+    """:func:`aligned_correction` on component tuples, with the heading rotation kept planar.
 
-    def combine(left, right):
-        a_l, b_l = left
-        a_r, b_r = right
-        return a_l * a_r, a_r[..., None] * b_l + b_r
+    The heading alignment ``H = (c, 0, 0, s)`` (a turn about z) is formed from the horizontal
+    components only, ``a`` is turned by it in the plane, and ``R(H a -> b) H`` is multiplied out
+    with the zero components dropped: the same formulas and guards as :func:`heading_alignment`,
+    :func:`realign` and :func:`~kneejax.rotations.quat_from_two_vectors`, without the multiplications by
+    zero that XLA keeps.
+    """
+    ax, ay, az = a
+    bx, by, bz = b
+    # heading_alignment: quat_from_two_vectors((ax, ay, 0), (bx, by, 0)), identity without heading
+    na = c_safe_norm((ax, ay))
+    nb = c_safe_norm((bx, by))
+    ok = (na > 1e-3) & (nb > 1e-3)
+    sx, sy, ns = jnp.where(ok, ax, bx), jnp.where(ok, ay, by), jnp.where(ok, na, nb)
+    nab = ns * nb
+    hw = nab + (sx * bx + sy * by)
+    hz = sx * by - sy * bx
+    hn = c_safe_norm((hw, hz))
+    degenerate = hn < 1e-6 * jnp.maximum(nab, 1e-12)  # opposite: the half-turn about z, (0, 0, 0, 1)
+    inv = 1.0 / jnp.where(degenerate | ~(hn > 0), 1.0, hn)
+    cw = jnp.where(ok, jnp.where(degenerate, 0.0, hw * inv), 1.0)
+    cz = jnp.where(ok, jnp.where(degenerate, 1.0, hz * inv), 0.0)
+    # realign: turn a by H about z, then the minimal rotation onto b, composed with H
+    c2, s2, cs = cw * cw, cz * cz, cw * cz
+    ha = ((c2 - s2) * ax - 2.0 * cs * ay, 2.0 * cs * ax + (c2 - s2) * ay, az)
+    rw, rx, ry, rz = c_quat_from_two_vectors(ha, b)
+    return (rw * cw - rz * cz, rx * cw + ry * cz, ry * cw - rx * cz, rw * cz + rz * cw)
 
-    _, x = jax.lax.associative_scan(combine, (a, b), reverse=reverse)
-    return x
+
+#: chunk length of the two-level scan in :func:`_linear_recurrences`
+_CHUNK = 16
+
+
+def _combine(left, right):
+    a_l, b_l = left
+    a_r, b_r = right
+    return a_l * a_r, tuple(a_r * x + y for x, y in zip(b_l, b_r))
+
+
+def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...], reverse: bool = False):
+    """``x_t = a_t x_{t-1} + b_t`` with ``x_{-1} = 0`` (or run from the end when ``reverse``), per channel.
+
+    Returns ``(x, P)`` with ``P_t = a_0 ... a_t`` (or ``a_t ... a_{N-1}``) the running product. Two
+    levels, O(N) work: the series is cut into chunks of ``_CHUNK`` samples; one sequential
+    ``lax.scan`` over the position in the chunk runs every chunk and channel at once as a vector
+    operation, an associative scan over the chunks' end values gives each chunk its incoming
+    value, and a last element-wise pass adds it, scaled by the running product. The same
+    recurrence as a single associative scan in a different order of association (exact for 0/1
+    coefficients). Nothing is reversed in memory: both directions read the samples in place.
+    """
+    n = a.shape[-1]
+    k = min(_CHUNK, n)
+    c = -(-n // k)
+    pad = c * k - n
+
+    def chunks(x, fill):
+        x = jnp.pad(x, (0, pad), constant_values=fill) if pad else x
+        return x.reshape(c, k).T  # (k, c): position in chunk, chunk
+
+    A = chunks(a, 1.0)
+    B = tuple(chunks(x, 0.0) for x in b)
+
+    def step(carry, xs):
+        p, xv = carry
+        ak, bk = xs
+        p = ak * p
+        xv = tuple(ak * x + y for x, y in zip(xv, bk))
+        return (p, xv), (p, xv)
+
+    init = (jnp.ones_like(A[0]), tuple(jnp.zeros_like(x[0]) for x in B))
+    _, (P, X) = jax.lax.scan(step, init, (A, B), reverse=reverse)
+    # value carried into each chunk: the recurrence over the chunks' end values, shifted by one
+    last = 0 if reverse else -1
+    ends_p, ends_x = jax.lax.associative_scan(_combine, (P[last], tuple(x[last] for x in X)), reverse=reverse)
+    shift = (lambda e, v: jnp.pad(e[1:], (0, 1), constant_values=v)) if reverse else (lambda e, v: jnp.pad(e[:-1], (1, 0), constant_values=v))
+    into_p = shift(ends_p, 1.0)
+    into_x = tuple(shift(e, 0.0) for e in ends_x)
+    back = lambda x: x.T.reshape(c * k)[:n]  # noqa: E731
+    return tuple(back(x + P * i) for x, i in zip(X, into_x)), back(P * into_p)
+
+
+def interpolate_corrections_c(measured, weight):
+    """:func:`interpolate_corrections` on a component tuple; returns ``(correction, tau_p, tau_n)``."""
+    w = weight.astype(measured[0].dtype)
+    keep = 1.0 - w
+    # channels: the quaternion (4) and the distance tau (1), forward and backward; the existence
+    # weight h is 1 - (running product of keep)
+    b = tuple(w * m for m in measured) + (keep,)
+    fwd, prod_f = _linear_recurrences(keep, b, reverse=False)
+    bwd, prod_b = _linear_recurrences(keep, b, reverse=True)
+    p, tau_p, h_p = fwd[:4], fwd[4], 1.0 - prod_f
+    n, tau_n, h_n = bwd[:4], bwd[4], 1.0 - prod_b
+    # fraction towards the next update; 1 when there is none before, 0 when there is none after
+    num = h_n * tau_p
+    den = num + h_p * tau_n
+    frac = jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)
+    c = c_quat_slerp(c_quat_normalize(p), c_quat_normalize(n), frac)
+    return c, tau_p, tau_n
 
 
 def interpolate_corrections(
@@ -148,17 +257,5 @@ def interpolate_corrections(
         the neighbouring updates in between, held before the first and after the last update,
         and the identity if there is no update at all.
     """
-    w = weight.astype(measured.dtype)
-    keep = 1.0 - w
-    # channels: quaternion (4), existence weight h (1), distance tau (1)
-    b = jnp.concatenate([w[:, None] * measured, w[:, None], keep[:, None]], axis=-1)
-    fwd = _linear_recurrence(keep, b, reverse=False)
-    bwd = _linear_recurrence(keep, b, reverse=True)
-    p, h_p, tau_p = fwd[:, :4], fwd[:, 4], fwd[:, 5]
-    n, h_n, tau_n = bwd[:, :4], bwd[:, 4], bwd[:, 5]
-    # fraction towards the next update; 1 when there is none before, 0 when there is none after
-    num = h_n * tau_p
-    den = num + h_p * tau_n
-    frac = jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)
-    c = quat_slerp(quat_normalize(p), quat_normalize(n), frac)
-    return Interpolation(correction=c, since_update=tau_p, until_update=tau_n)
+    c, tau_p, tau_n = interpolate_corrections_c(split(measured), weight)
+    return Interpolation(correction=jnp.stack(c, axis=-1), since_update=tau_p, until_update=tau_n)

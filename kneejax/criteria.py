@@ -31,7 +31,7 @@ from jaxtyping import Array, Float
 
 from . import units
 from .params import Params
-from .rotations import angle_between, dot, safe_norm
+from .rotations import atan2, c_cross, c_dot, c_safe_norm, split
 
 
 class HingeCriteria(eqx.Module):
@@ -83,21 +83,24 @@ def hinge_criteria(
     """
     T = params.temperature
     g = units.G
+    # component tuples: nothing is stacked in the hot path (see docs/performance.md)
+    ta, sa, tw, sw = split(thigh_acc), split(shank_acc), split(thigh_gyr), split(shank_gyr)
+    a0t, a0s, nt, ns = split(a0_thigh), split(a0_shank), split(n_thigh), split(n_shank)
     # Eq. 10: deviation of the specific-force magnitude from gravity, worst of the two IMUs
-    dev = jnp.maximum(jnp.abs(safe_norm(thigh_acc) - g), jnp.abs(safe_norm(shank_acc) - g))
+    dev = jnp.maximum(jnp.abs(c_safe_norm(ta) - g), jnp.abs(c_safe_norm(sa) - g))
     eq10 = gate(dev, params.acc_tol * g, T, upper=True)
-    # Eq. 11: mean tilt from the still-period direction
-    tilt = 0.5 * (angle_between(thigh_acc, a0_thigh) + angle_between(shank_acc, a0_shank))
+    # Eq. 11: mean tilt from the still-period direction (angle_between, component-wise)
+    tilt = 0.5 * (atan2(c_safe_norm(c_cross(ta, a0t)), c_dot(ta, a0t)) + atan2(c_safe_norm(c_cross(sa, a0s)), c_dot(sa, a0s)))
     eq11 = gate(tilt, params.tilt_max, T, upper=True)
     case1a = eq10 * eq11
     # Eq. 12: both segments turn fast enough
-    rate_t = safe_norm(thigh_gyr)
-    rate_s = safe_norm(shank_gyr)
+    rate_t = c_safe_norm(tw)
+    rate_s = c_safe_norm(sw)
     eq12 = gate(jnp.minimum(rate_t, rate_s), params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
-        jnp.abs(dot(thigh_gyr, n_thigh)) / jnp.maximum(rate_t, 1e-9)
-        + jnp.abs(dot(shank_gyr, n_shank)) / jnp.maximum(rate_s, 1e-9)
+        jnp.abs(c_dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
+        + jnp.abs(c_dot(sw, ns)) / jnp.maximum(rate_s, 1e-9)
     )
     # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
     eq13 = gate(align, params.align_min, T, upper=False)

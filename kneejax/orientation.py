@@ -34,7 +34,8 @@ fixed (the sensor's initial heading). Units: rad, rad/s, m/s^2, s, Hz; magnetome
 
 Numerics: the filter runs in the dtype of its inputs (float32 by default, float64 under
 ``jax_enable_x64``). The Butterworth filters are evaluated in an increment form whose DC gain is
-exact in float32 (the direct form loses ~4 % of its DC gain at ``tau_acc = 3 s``, 286 Hz).
+exact in float32 (the direct form's DC gain is 1.014 with float32 coefficients at ``tau_acc = 3 s``,
+286 Hz).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike, Float
 
 from kneejax.rotations import quat_mul, quat_rotate, quat_to_matrix
+from kneejax.units import DEG as _DEG
 
 __all__ = [
     "OrientationParams",
@@ -59,9 +61,6 @@ __all__ = [
     "validate_imu",
     "orientation_errors",
 ]
-
-_DEG = math.pi / 180.0
-
 
 # =========================================================================== parameters
 class OrientationParams(eqx.Module):
@@ -323,12 +322,8 @@ def _norm(v):
     return jnp.sqrt(jnp.sum(v * v, axis=-1))
 
 
-def _qnormalize(q):
-    """Unit quaternion (the filter's quaternions never vanish; zero stays zero-safe)."""
-    return _normalize(q)
-
-
 def _normalize(v):
+    """Unit vector (or quaternion) along ``v``; zero stays zero."""
     n = _norm(v)
     return v / jnp.where(n > 0, n, 1.0)
 
@@ -374,8 +369,7 @@ def _inv3_sym(S):
 
 
 def _mm(A, B):
-    """3x3 (or kx3 @ 3xm) matrix product as a fusible elementwise sum (XLA CPU runs each tiny
-    ``dot`` as a separate library call, which dominates a scan step)."""
+    """Small matrix product ``A @ B`` as an elementwise product and sum (no tiny ``dot`` calls)."""
     return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
 
 
@@ -407,7 +401,7 @@ def _step(p: OrientationParams, c: _Coeffs, use_mag: bool, s: _State, inp):
         rest_detected = rest_detected & ~moving
         rest_last_gyr_lp = gyr_lp
 
-    gyr_quat = _qnormalize(quat_mul(s.gyr_quat, _gyro_step_quat(gyr - s.bias, ts)))
+    gyr_quat = _normalize(quat_mul(s.gyr_quat, _gyro_step_quat(gyr - s.bias, ts)))
     s = s._replace(
         gyr_quat=gyr_quat,
         rest_t=rest_t,
@@ -468,7 +462,7 @@ def _acc_update(p: OrientationParams, c: _Coeffs, s: _State, acc) -> _State:
         jnp.stack([qw, 0.5 * acc_e[1] / qw_s, -0.5 * acc_e[0] / qw_s, jnp.zeros_like(qw)]),
         jnp.array([0.0, 1.0, 0.0, 0.0], dtype),
     )
-    acc_quat = _qnormalize(quat_mul(corr, s.acc_quat))
+    acc_quat = _normalize(quat_mul(corr, s.acc_quat))
 
     bias, bias_p = s.bias, s.bias_p
     motion_r_lp, motion_bias_lp = s.motion_r_lp, s.motion_bias_lp
@@ -637,6 +631,8 @@ def _estimate(gyr, acc, mag, fs, params, full_output=False, unroll=1):
     m = None if mag is None else mag.reshape((-1, n, 3))
     f = jnp.broadcast_to(jnp.asarray(fs, gyr.dtype), batch).reshape(-1)
     run = partial(_run_one, p=params, full_output=full_output, unroll=unroll)
+    if not batch:  # one IMU: no batch axis inside the loop
+        return run(gyr, acc, mag, jnp.asarray(fs, gyr.dtype))
     if m is None:
         out = jax.vmap(lambda gg, aa, ff: run(gg, aa, None, ff))(g, a, f)
     else:
@@ -701,7 +697,8 @@ def validate_imu(gyr, acc, mag=None, fs=None, name: str = "imu") -> None:
         if bad.any():
             i = int(np.argwhere(bad.any(axis=-1))[0][-1])
             kind = "NaN" if np.isnan(xc).any() else "inf"
-            raise ValueError(f"{name}: {field} contains {kind} values ({int(bad.any(-1).sum())} samples, first at sample {i})")
+            count = int(bad.any(-1).sum())
+            raise ValueError(f"{name}: {field} contains {kind} values ({count} samples, first at sample {i})")
 
     gc = _concrete(gyr)
     if gc is not None:

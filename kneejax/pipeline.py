@@ -16,6 +16,8 @@ Read in the order of the method::
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -23,10 +25,10 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from . import units
-from .angles import decompose_xzy, knee_rotation
+from .angles import decompose_xzy_c, knee_rotation_c
 from .calibration import Calibration, calibrate_windows
-from .correction import aligned_correction, hinge_axes_in_world, interpolate_corrections
-from .rotations import quat_from_two_vectors
+from .correction import aligned_correction_c, hinge_axes_in_world_c, interpolate_corrections_c
+from .rotations import c_quat_from_two_vectors, split
 from .criteria import hinge_criteria
 from .params import Params
 from .session import Session
@@ -131,26 +133,29 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
     case1a = crit.case1a * valid
     case1b = crit.case1b * valid
     weight = case1a + case1b
-    a, b = hinge_axes_in_world(signals.thigh_quat, signals.shank_quat, calibration.n_thigh, calibration.n_shank)
+    # the per-sample chain on component tuples (w, x, y, z): nothing is stacked until the outputs
+    # (stacking inside the chain makes XLA recompute it per column; see docs/performance.md)
+    thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
+    a, b = hinge_axes_in_world_c(thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank))
     if params.correction == "absolute":
-        measured = quat_from_two_vectors(a, b)  # Eqs. 6-8 literally
+        measured = c_quat_from_two_vectors(a, b)  # Eqs. 6-8 literally
     else:
-        measured = aligned_correction(a, b)  # heading first, then Eqs. 6-8 on the rest
-    interp = interpolate_corrections(measured, weight)
-    correction = None if params.correction == "none" else interp.correction
-    q = knee_rotation(signals.thigh_quat, signals.shank_quat, calibration.q_at_t, calibration.q_as_s, correction)
-    fe, ie, aa = decompose_xzy(q)
+        measured = aligned_correction_c(a, b)  # heading first, then Eqs. 6-8 on the rest
+    corr, tau_p, _ = interpolate_corrections_c(measured, weight)
+    q = knee_rotation_c(thigh_quat, shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
+                        None if params.correction == "none" else corr)
+    fe, ie, aa = decompose_xzy_c(q)
     n_valid = jnp.maximum(jnp.sum(valid), 1.0)
     share = jnp.sum(weight) / n_valid
-    longest = jnp.max(interp.since_update * valid) / signals.fs
+    longest = jnp.max(tau_p * valid) / signals.fs
     return Result(
         fe=units.rad2deg(fe),
         ie=units.rad2deg(ie),
         aa=units.rad2deg(aa),
         case1a=case1a,
         case1b=case1b,
-        correction=interp.correction,
-        since_update=interp.since_update,
+        correction=jnp.stack(corr, axis=-1),
+        since_update=tau_p,
         update_share=share,
         longest_gap_s=longest,
         calibration_residual=calibration.residual_rms,
@@ -163,12 +168,30 @@ _estimate_batch = eqx.filter_jit(eqx.filter_vmap(estimate_signals, in_axes=(0, N
 
 
 def _orientations(session: Session):
+    """The session's orientation quaternions, or kneejax's own filter's where it has none."""
     if session.thigh_quat is not None and session.shank_quat is not None:
         return session.thigh_quat, session.shank_quat
-    raise ValueError(
-        f"{session.source}: fields 'thigh_quat'/'shank_quat': missing; this version of kneejax needs "
-        "the IMUs' orientation quaternions"
-    )
+    s = with_orientation(session, recompute=True)
+    return s.thigh_quat, s.shank_quat
+
+
+def with_orientation(session: Session, recompute: bool = False) -> Session:
+    """The session with orientation quaternions from :func:`kneejax.orientation.estimate_orientation`.
+
+    Only where the session has none, or for both IMUs when ``recompute`` (``estimate
+    --orientation recompute``): 9D (heading from the magnetometer) when both IMUs have one, 6D
+    otherwise. Each IMU's world frame is its own; the correction aligns them.
+    """
+    if not recompute and session.thigh_quat is not None and session.shank_quat is not None:
+        return session
+    from .orientation import estimate_orientation
+
+    use_mag = session.thigh_mag is not None and session.shank_mag is not None
+    gyr = np.stack([session.thigh_gyr, session.shank_gyr]).astype(np.float32)
+    acc = np.stack([session.thigh_acc, session.shank_acc]).astype(np.float32)
+    mag = np.stack([session.thigh_mag, session.shank_mag]).astype(np.float32) if use_mag else None
+    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=session.fs), dtype=np.float64)  # both IMUs in one call
+    return dataclasses.replace(session, thigh_quat=q[0], shank_quat=q[1])
 
 
 def calibrate(session: Session) -> Calibration:

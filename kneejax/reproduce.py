@@ -172,6 +172,10 @@ def load_sessions(args) -> dict:
             if not os.path.exists(path):
                 raise ValueError(f"{path}: file not found (regenerate with: python data/make_data.py, or use --simulate)")
             sessions[mv] = kneejax.load_session(path)
+    if args.orientation == "filter":
+        t0 = time.perf_counter()
+        sessions = {mv: kneejax.with_orientation(s, recompute=True) for mv, s in sessions.items()}
+        print(f"  orientation recomputed by kneejax's filter (9D) from the raw data ({time.perf_counter() - t0:.1f} s)", flush=True)
     return sessions
 
 
@@ -218,6 +222,8 @@ def add_commands(sub) -> None:
     r.add_argument("--simulate", action="store_true", help="simulate the sessions afresh instead of reading --data")
     r.add_argument("--trials", type=int, default=50, help="trials per session with --simulate (default 50, as the paper)")
     r.add_argument("--seed", type=int, default=100, help="seed of the first simulated session (default 100)")
+    r.add_argument("--orientation", choices=("vendor", "filter"), default="vendor",
+                   help="vendor: the sessions' modelled vendor quaternions; filter: kneejax's own filter on the raw data")
     r.add_argument("--json", help="write the numbers as JSON here")
     r.add_argument("--figures", help="write the paper's figures (PNG) into this folder")
     r.set_defaults(func=run_reproduce)

@@ -120,7 +120,7 @@ def _window(d: Mapping[str, Any], key: str, source: str, n: int, fs: float, min_
     return w
 
 
-def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = True) -> Session:
+def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False) -> Session:
     """Check a session dictionary against the contract and return a :class:`Session`.
 
     Raises :class:`SessionError` naming ``source``, the field and the problem for: missing or
@@ -205,8 +205,12 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     )
 
 
-def load_session(path: str | os.PathLike, require_quat: bool = True) -> Session:
-    """Read and validate a session NPZ file (see the module docstring for the contract)."""
+def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session:
+    """Read and validate a session NPZ file (see the module docstring for the contract).
+
+    Sessions without ``thigh_quat`` / ``shank_quat`` are accepted (``require_quat=False``): the
+    estimator then computes orientations with :func:`kneejax.orientation.estimate_orientation`.
+    """
     path = os.fspath(path)
     try:
         with np.load(path, allow_pickle=False) as z:

@@ -85,6 +85,10 @@ from . import units
 
 #: movements of Section 2.1's four testing sessions
 MOVEMENTS = ("pure_fe", "pure_ie", "pure_aa", "combined")
+#: movements beyond the paper's protocol (see :func:`_extra_trial`): ``gait``, slow gait-like knee
+#: cycles of a person (segment rates mostly under 30 deg/s), and ``vertical_ie``, the knee analog
+#: turned in IE with the knee straight and both segments vertical (accelerometers cannot see IE)
+EXTRA_MOVEMENTS = ("gait", "vertical_ie")
 #: encoder resolution of the CMM (Section 2), deg; ``truth_deg`` is quantised to it
 ENCODER_RESOLUTION_DEG = 0.0003
 #: knee centre in assembly coordinates, m, from the pivot on the vertical base axis
@@ -153,6 +157,48 @@ class SensorProfile(NamedTuple):
         """Error-free sensors in the undisturbed earth field; ``thigh_quat`` is then the truth."""
         zero = {f: 0.0 for f in cls._fields if f not in ("earth_field", "earth_dip", "dipole_depth")}
         return cls(**{**zero, "vendor_heading_drift": (0.0, 0.0)})
+
+    @classmethod
+    def consumer(cls) -> SensorProfile:
+        """Consumer-grade MEMS IMUs (phone / wearable class) with an on-board fusion filter.
+
+        Noisier, worse-calibrated sensors than the default Opal-like profile: gyro noise
+        0.1 deg/s/sqrt(Hz), bias 1 deg/s, 1% scale errors; accelerometer noise 0.004 m/s^2/sqrt(Hz),
+        bias 0.15 m/s^2 (about 0.015 g) and 1% scale errors, so ``| |a| - g |`` at rest is often
+        comparable to Eq. 10's 0.02 g; heading drift 0.3-0.8 deg/s and world tilt up to 2 deg.
+        """
+        d = units.deg2rad
+        return cls(
+            gyr_noise=d(0.1), gyr_bias=d(1.0), gyr_bias_rw=d(0.01), gyr_scale=0.01, gyr_misalign=0.01,
+            acc_noise=0.004, acc_bias=0.15, acc_scale=0.01, acc_misalign=0.005,
+            mag_noise=0.1, mag_hard_iron=10.0,
+            vendor_heading_drift=(d(0.3), d(0.8)), vendor_heading_rw=d(0.2), vendor_tilt=d(2.0),
+        )
+
+
+class BodyProfile(NamedTuple):
+    """A human knee and skin-mounted IMUs (``simulate_session(..., body=BodyProfile())``).
+
+    Each session draws its own coefficients from the ranges (a person and a mounting):
+
+    Attributes:
+        screw_home: IE per unit of FE (rad/rad), internal with flexion: 0.03-0.08 gives 3-7 deg of
+            IE at 90 deg of flexion (screw-home coupling; also during the calibration movement, so
+            the "flexion-only" movement is not a pure hinge).
+        varus_valgus: AA per unit of FE (rad/rad), random sign per session.
+        laxity: largest random IE / AA excursion (rad) laid over each trial (joint laxity).
+        tissue_rotation: rotation of the thigh IMU relative to the bone per unit of FE (rad/rad),
+            about a random axis (soft tissue sliding with the quadriceps); the shank IMU moves
+            by half as much.
+        tissue_lag: rotation of each IMU relative to the bone per unit of knee angular rate (s),
+            about another random axis (the mass of the IMU on soft tissue lags the bone).
+    """
+
+    screw_home: tuple[float, float] = (0.03, 0.08)
+    varus_valgus: tuple[float, float] = (0.0, 0.04)
+    laxity: float = units.deg2rad(2.0)
+    tissue_rotation: tuple[float, float] = (0.02, 0.06)
+    tissue_lag: tuple[float, float] = (0.005, 0.015)
 
 
 # --------------------------------------------------------------------------- motion primitives
@@ -246,6 +292,8 @@ def _calibration(m, rng, t0, t1):
 
 def _trial(m, rng, movement, t0, t1):
     """One trial's movement over ``[t0, t1]``, from and back to the zero pose."""
+    if movement in EXTRA_MOVEMENTS:
+        return _extra_trial(m, rng, movement, t0, t1)
     d = units.deg2rad
     m.step(_PSI, t0, t1 - t0, rng.choice([-1.0, 1.0]) * d(rng.uniform(5, 20)))
     m.bump(_TILT_Y, t0, t1 - t0, d(rng.uniform(-2, 2)))
@@ -271,6 +319,75 @@ def _trial(m, rng, movement, t0, t1):
     dof, half_rom = (_IE, 36.5) if movement == "pure_ie" else (_AA, 8.5)
     n = rng.integers(3, 6)
     m.tile(rng, dof, t0 + up, t1 - down, _signs(rng, n) * d(rng.uniform(0.6, 1.0, n) * half_rom))
+
+
+def _extra_trial(m, rng, movement, t0, t1):
+    """Trials of :data:`EXTRA_MOVEMENTS` over ``[t0, t1]``, from and back to the zero pose.
+
+    * ``gait``: slow gait-like knee cycles (2.5-6 s each, flexion 20-65 deg, the thigh swinging
+      forward by 30-60% of it), a walking turn of 10-90 deg over the trial and a frontal-plane
+      sway of +-2-5 deg. Peak knee rates 15-100 deg/s; the thigh's rate mostly stays under
+      30 deg/s, so Eq. 12 at the paper's threshold rarely holds.
+    * ``vertical_ie``: the knee analog near the vertical pose. A quick flexion (with thigh swing)
+      opens and closes the trial; in between the knee stays straight, both segments vertical, and
+      turns in IE by +-15-35 deg (3-5 excursions). The accelerometers see no change (gravity is
+      along the IE axis), so Eqs. 10-11 hold and Case 1a "updates" while the knee rotates.
+    """
+    d = units.deg2rad
+    dur = t1 - t0
+    if movement == "gait":
+        m.step(_PSI, t0, dur, rng.choice([-1.0, 1.0]) * d(rng.uniform(10, 90)))
+        m.bump(_TILT_Y, t0, dur, rng.choice([-1.0, 1.0]) * d(rng.uniform(2, 5)))
+        n = max(int(round(dur / rng.uniform(2.5, 6.0))), 1)
+        edges = _edges(rng, t0, t1, n)
+        fe = d(rng.uniform(20, 65, n))
+        swing = rng.uniform(0.3, 0.6, n) * fe
+        for a, b, f, s in zip(edges[:-1], edges[1:], fe, swing):
+            m.bump(_FE, a, b - a, f)
+            m.bump(_TILT_X, a, b - a, s)
+        return
+    # vertical_ie
+    t_in, t_out = t0 + rng.uniform(1.5, 2.5), t1 - rng.uniform(1.5, 2.5)
+    _flexions(m, rng, t0, t_in, d(rng.uniform(50, 90, 1)))
+    _flexions(m, rng, t_out, t1, d(rng.uniform(50, 90, 1)))
+    k = rng.integers(3, 6)
+    m.tile(rng, _IE, t_in, t_out, _signs(rng, k) * d(rng.uniform(15, 35, k)))
+
+
+def _couple_body(m, rng, body):
+    """Add a :class:`BodyProfile`'s knee coupling and laxity to a protocol's motion (in place).
+
+    Screw-home and varus/valgus coupling: each FE primitive gets IE and AA twins with amplitudes
+    proportional to its own (same primitive and timing, so derivatives stay analytic). Laxity:
+    one random IE and one AA bump per FE primitive of the trials. Returns the drawn coefficients.
+    """
+    c_ie = rng.uniform(*body.screw_home)
+    c_aa = rng.choice([-1.0, 1.0]) * rng.uniform(*body.varus_valgus)
+    for dof, prim, t0, dur, amp in [t for t in m.terms if t[0] == _FE]:
+        m.terms.append((_IE, prim, t0, dur, c_ie * amp))
+        m.terms.append((_AA, prim, t0, dur, c_aa * amp))
+        if prim is _bump and body.laxity > 0:
+            m.bump(_IE, t0, dur, rng.uniform(-1, 1) * body.laxity)
+            m.bump(_AA, t0, dur, rng.uniform(-1, 1) * 0.5 * body.laxity)
+    return c_ie, c_aa
+
+
+def _tissue_motion(rng, body, theta, dtheta):
+    """Per-sample rotations (link frame, sensor -> link before the mounting) of both IMUs on soft tissue.
+
+    ``q_sta(t) = exp(u k FE(t) + v c FE'(t))`` with random unit axes ``u``, ``v`` per IMU; the
+    shank's coefficients are half the thigh's. Returns (2, M, 4) quaternions.
+    """
+    out = []
+    for scale in (1.0, 0.5):
+        u = rng.standard_normal(3)
+        v = rng.standard_normal(3)
+        k = scale * rng.uniform(*body.tissue_rotation)
+        c = scale * rng.uniform(*body.tissue_lag)
+        rv = (k * theta[_FE])[:, None] * (u / np.linalg.norm(u)) + (c * dtheta[_FE])[:, None] * (v / np.linalg.norm(v))
+        with jax.enable_x64(True):
+            out.append(np.asarray(rot.quat_from_rotvec(rv)))
+    return np.stack(out)
 
 
 def _protocol(movement, n_trials, rng, fs, still_s, cal_s, trial_s, rest_s):
@@ -480,6 +597,7 @@ def simulate_session(
     cal_s=25.0,
     trial_s=(10.5, 13.5),
     rest_s=(3.0, 5.0),
+    body=None,
 ):
     """Simulate one testing session of the knee analog (Section 2.1), deterministic from ``seed``.
 
@@ -495,6 +613,10 @@ def simulate_session(
         cal_s: flexion-only calibration movement, s.
         trial_s: range of trial durations, s.
         rest_s: range of the rests before and after each trial, s.
+        body: :class:`BodyProfile` for a human knee with skin-mounted IMUs (screw-home coupling,
+            laxity, soft-tissue motion), drawn from its own random stream; ``None`` (default) is
+            the rigid knee analog. Then ``truth_deg`` is the bone's motion and the extra keys
+            ``sim_screw_home``, ``sim_varus_valgus`` hold the coupling drawn.
 
     Returns:
         The session as a dict of NumPy arrays in the NPZ contract of ``docs/CONVENTIONS.md``
@@ -509,19 +631,27 @@ def simulate_session(
         * ``sim_dipole_position`` (3,) m, ``sim_dipole_moment`` (3,) A m^2;
         * ``sim_movement``, ``sim_seed``.
     """
-    if movement not in MOVEMENTS:
-        raise ValueError(f"movement must be one of {MOVEMENTS}, got {movement!r}")
+    if movement not in MOVEMENTS + EXTRA_MOVEMENTS:
+        raise ValueError(f"movement must be one of {MOVEMENTS + EXTRA_MOVEMENTS}, got {movement!r}")
     profile = SensorProfile() if profile is None else profile
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
     r_motion, r_mount, r_env, r_imu, r_ven = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7]
     motion, n, still, hinge_cal, trials = _protocol(
         movement, n_trials, r_motion, fs, still_s, cal_s, trial_s, rest_s
     )
+    r_body = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB0D7]))
+    coupling = _couple_body(motion, r_body, body) if body is not None else None
     # one more sample for the gyro; padded (at rest) to a bucket so that jit compilations are reused
     theta, dtheta, ddtheta = _pad(motion.evaluate(n + 1, fs), _bucket(n + 1))
 
     mount = np.stack([_random_quat(r_mount), _random_quat(r_mount)])
     lever = np.stack([_lever(r_mount, up=True), _lever(r_mount, up=False)])
+    # skin-mounted IMUs: a per-sample rotation relative to the bone before the mounting
+    mount_t = mount
+    if body is not None:
+        sta = _tissue_motion(r_body, body, theta, dtheta)
+        with jax.enable_x64(True):
+            mount_t = np.asarray(rot.quat_mul(sta, mount[:, None]))
     azimuth, rho = r_env.uniform(0, 2 * np.pi), 0.3 * np.sqrt(r_env.uniform())  # in a 0.3 m disc
     depth = r_env.uniform(*profile.dipole_depth)
     dipole_pos = np.array([rho * np.cos(azimuth), rho * np.sin(azimuth), -depth])
@@ -530,7 +660,7 @@ def simulate_session(
     dip = profile.earth_dip
     b_earth = profile.earth_field * np.array([np.cos(dip), 0.0, -np.sin(dip)])
     with jax.enable_x64(True):  # float64 throughout: the gyro must integrate back exactly
-        imus = _true_imus(theta, dtheta, ddtheta, mount, lever, b_earth, dipole_pos, dipole_m, fs)
+        imus = _true_imus(theta, dtheta, ddtheta, np.asarray(mount_t), lever, b_earth, dipole_pos, dipole_m, fs)
         imus = jax.tree.map(lambda x: np.asarray(x)[:n], imus)
         axes = np.asarray(rot.quat_rotate(rot.quat_conj(mount[:, None]), np.stack([_EX, _EZ])))
     p = profile
@@ -554,6 +684,8 @@ def simulate_session(
     out["truth_deg"] = np.round(units.rad2deg(theta[_FE:, :n].T) / res) * res
     out["sim_dipole_position"], out["sim_dipole_moment"] = dipole_pos, dipole_m
     out["sim_movement"], out["sim_seed"] = np.array(movement), np.array(int(seed))
+    if coupling is not None:
+        out["sim_screw_home"], out["sim_varus_valgus"] = np.float64(coupling[0]), np.float64(coupling[1])
     return out
 
 

@@ -6,9 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import kneejax
 from kneejax import rotations as R
-from kneejax.calibration import anatomical_frame, calibrate_windows, fit_hinge_axes, relative_sign
+from kneejax.calibration import anatomical_frame, calibrate_windows, relative_sign
 
 
 def _angle(u, v):
@@ -60,8 +59,7 @@ def test_degenerate_movement_warns(fe_session):
     sl = s.window("hinge_cal")
     rng = np.random.default_rng(0)
     still_thigh = rng.normal(scale=1e-3, size=s.thigh_gyr[sl].shape)
-    fit = fit_hinge_axes(still_thigh, s.shank_gyr[sl])
-    assert float(fit.identifiability) < 0.02
-    c = kneejax.Calibration(a0_thigh=cal.a0_thigh, a0_shank=cal.a0_shank, n_thigh=fit.n_thigh, n_shank=fit.n_shank,
-                            identifiability=fit.identifiability)
-    assert any("identif" in w for w in c.warnings())
+    with pytest.warns(UserWarning, match="identif"):
+        c = calibrate_windows(s.thigh_acc[s.window("still")], s.shank_acc[s.window("still")],
+                              still_thigh, s.shank_gyr[sl], s.thigh_quat[sl], s.shank_quat[sl])
+    assert float(c.identifiability) < 0.02

@@ -142,3 +142,14 @@ def test_gradients_finite_at_singular_points(case):
     for p in (kneejax.Params(), kneejax.Params(temperature=0.1)):
         g = jax.grad(loss, argnums=(0, 1, 2))(ident, shank, p)
         assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree.leaves(g)), case
+
+
+def test_sessions_without_quaternions_use_kneejax_filter(fe_session):
+    d, _, _ = fe_session
+    raw = {k: v for k, v in d.items() if k not in ("thigh_quat", "shank_quat") and not k.startswith("sim_")}
+    s = kneejax.with_orientation(kneejax.validate_session(raw, source="raw"))
+    assert s.thigh_quat.shape == (len(d["thigh_gyr"]), 4)
+    out = kneejax.estimate(s, kneejax.calibrate(s))
+    m = trial_mask(d)
+    rms = np.sqrt(np.mean((np.asarray(out.angles) - d["truth_deg"])[m] ** 2, axis=0))
+    assert np.all(rms < 2.0), rms

@@ -1,0 +1,149 @@
+"""Tests of the tuning package (issue 5): soft -> hard convergence, gradients against finite
+differences, a few optimiser steps, the search baseline, PARAMS.json round trips, the human-like
+simulator profile. Tiny sessions, module-scoped, so that each function compiles once."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import kneejax
+import tuning
+from kneejax import sim
+from tuning.loss import value_and_grad
+
+
+@pytest.fixture(scope="module")
+def human():
+    """One short human-like session (consumer sensors, screw-home, soft tissue, slow gait)."""
+    d = sim.simulate_session("gait", n_trials=2, seed=3, profile=sim.SensorProfile.consumer(), body=sim.BodyProfile(),
+                             trial_s=(8.0, 9.0), rest_s=(2.0, 2.5), cal_s=20.0, still_s=5.0)
+    s = kneejax.validate_session(d, source="sim:gait:3")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = kneejax.calibrate(s)
+    return d, s, cal
+
+
+@pytest.fixture(scope="module")
+def data(human):
+    _, s, cal = human
+    return tuning.prepare([s, s], [cal, cal])
+
+
+def test_human_profile_is_a_valid_labelled_session(human):
+    d, s, _ = human
+    assert s.truth_deg is not None and len(s.trials) == 2
+    fe, ie, aa = np.asarray(d["truth_deg"]).T
+    flexed = fe > 20
+    assert flexed.any()
+    # screw-home coupling: IE follows FE (a few degrees), as drawn
+    assert 1.0 < np.max(np.abs(ie[flexed])) < 10.0
+    assert float(d["sim_screw_home"]) > 0
+    # gait-like: the thigh mostly turns slower than the paper's 30 deg/s
+    rate = np.degrees(np.linalg.norm(d["thigh_gyr"][s.trials[0, 0]:s.trials[0, 1]], axis=1))
+    assert np.mean(rate < 30) > 0.6
+
+
+def test_defaults_of_the_simulator_unchanged():
+    a = sim.simulate_session("pure_aa", n_trials=1, seed=5, profile=sim.SensorProfile.ideal())
+    b = sim.simulate_session("pure_aa", n_trials=1, seed=5, profile=sim.SensorProfile.ideal(), body=None)
+    assert "sim_screw_home" not in a
+    for k in ("thigh_gyr", "shank_acc", "truth_deg", "thigh_quat"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_soft_path_tends_to_hard_path(human):
+    """On a short realistic session the soft path at a small temperature is within 0.1 deg."""
+    _, s, cal = human
+    hard = kneejax.estimate(s, cal, kneejax.Params())
+    soft = kneejax.estimate(s, cal, kneejax.Params(temperature=1e-5))
+    diff = np.max(np.abs(np.asarray(soft.angles) - np.asarray(hard.angles)))
+    assert diff < 0.1, diff
+
+
+def test_adjust_calibration_keeps_unit_axes(human):
+    _, _, cal = human
+    same = tuning.adjust_calibration(cal, jnp.zeros((2, 2)), jnp.zeros(2))
+    np.testing.assert_allclose(same.n_thigh, cal.n_thigh, atol=1e-7)
+    moved = tuning.adjust_calibration(cal, jnp.array([[3.0, -2.0], [1.0, 4.0]]) * np.pi / 180, jnp.array([2.0, -1.0]) * np.pi / 180)
+    for n0, n1 in ((cal.n_thigh, moved.n_thigh), (cal.n_shank, moved.n_shank)):
+        assert abs(float(jnp.linalg.norm(n1)) - 1) < 1e-6
+        ang = np.degrees(np.arccos(np.clip(float(jnp.dot(n0, n1)), -1, 1)))
+        assert 1.0 < ang < 5.0
+    np.testing.assert_allclose(jnp.linalg.norm(moved.a0_thigh), jnp.linalg.norm(cal.a0_thigh), rtol=1e-6)
+
+
+def test_hard_loss_matches_estimate(human, data):
+    """The batched loss of tuning is the RMS kneejax.estimate gives on the same trial windows."""
+    from kneejax.reproduce import trial_windows
+
+    _, s, cal = human
+    val, per = tuning.hard_rms(tuning.Tunable.paper(), data)
+    w = trial_windows(s)
+    batch, lengths = kneejax.batch_windows(s, w, length=data.truth.shape[1])
+    res = kneejax.estimate(batch, cal)
+    idx = w[:, :1] + np.minimum(np.arange(batch.valid.shape[1])[None, :], lengths[:, None] - 1)
+    in_trial = np.zeros(s.n, bool)
+    for a, b in s.trials:
+        in_trial[a:b] = True
+    mask = in_trial[idx] & np.asarray(batch.valid)
+    ref = np.asarray(kneejax.metrics.rms_error(res.angles, s.truth_deg[idx], mask))
+    np.testing.assert_allclose(per[0], ref, rtol=2e-3, atol=2e-3)
+    assert abs(val - ref.mean()) < 5e-3
+
+
+def test_gradients_finite_and_match_finite_differences(data):
+    t = tuning.Tunable.paper(temperature=0.2)
+    t = jax.tree.map(lambda x: x, t)
+    T = jnp.float32(0.2)
+    # a point off the default, with non-zero axis offsets
+    t = tuning.Tunable.from_values(0.03, np.radians(4.0), np.radians(15.0), 0.97, temperature=0.2, hinge_offsets=[[1.0, -1.0], [0.5, 2.0]])
+    val, g = value_and_grad(t, data, T)
+    leaves = jax.tree.leaves(g)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+    # directional derivative along a random direction in (thresholds, hinge offsets), central differences
+    rng = np.random.default_rng(0)
+    d_u = rng.standard_normal(4).astype(np.float32)
+    d_h = rng.standard_normal((2, 2)).astype(np.float32)
+    analytic = float(np.dot(np.asarray(g.thresholds), d_u) + np.sum(np.asarray(g.hinge_offsets) * d_h))
+    h = 0.02
+
+    def at(s):
+        moved = tuning.Tunable(thresholds=t.thresholds + s * d_u, log_temperature=t.log_temperature,
+                               hinge_offsets=t.hinge_offsets + s * d_h, superior_offsets=t.superior_offsets)
+        return float(tuning.loss.evaluate(moved, data, T)[0])
+
+    fd = (at(h) - at(-h)) / (2 * h)
+    assert abs(analytic - fd) <= 0.05 * abs(fd) + 2e-3, (analytic, fd)
+
+
+def test_fit_steps_and_search(data):
+    res = tuning.fit(data, temperatures=(0.2,), steps=3, patience=3, verbose=False)
+    assert res.hard_loss <= res.initial_hard_loss + 1e-6
+    assert 1 <= res.n_gradient_evaluations <= 3 and res.n_hard_evaluations == res.n_gradient_evaluations + 1
+    assert all(np.isfinite(h["soft"]) for h in res.history)
+    s = tuning.random_search(data, n=3, verbose=False)
+    assert s.n_evaluations == 3 and s.hard_loss <= s.history[0] + 1e-9
+
+
+def test_params_json_round_trip(tmp_path):
+    t = tuning.Tunable.from_values(0.035, np.radians(5.0), np.radians(12.0), 0.95, hinge_offsets=[[1.5, -0.5], [0.0, 2.5]], superior_offsets=[0.3, -0.2])
+    path = tmp_path / "PARAMS.json"
+    tuning.save_tuned(path, t, meta={"note": "test"})
+    d = json.loads(path.read_text())
+    assert d["params"]["temperature"] == 0.0
+    p = kneejax.load_params(path)  # the estimator's reader accepts the file
+    assert abs(float(p.acc_tol) - 0.035) < 1e-6 and abs(float(p.align_min) - 0.95) < 1e-6
+    assert abs(float(np.degrees(p.rate_min)) - 12.0) < 1e-4 and float(p.temperature) == 0.0
+    back = tuning.tunable_from_json(d)
+    np.testing.assert_allclose(back.threshold_values(), t.threshold_values(), rtol=1e-5)
+    np.testing.assert_allclose(back.hinge_offsets, t.hinge_offsets, atol=1e-6)
+    np.testing.assert_allclose(back.superior_offsets, t.superior_offsets, atol=1e-6)
+    params, adjust = tuning.load_tuned(path)
+    assert float(params.temperature) == 0.0 and callable(adjust)
