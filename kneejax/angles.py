@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .rotations import atan2, c_quat_conj, c_quat_mul, quat_conj, quat_mul, split
+from .rotations import atan2, c_quat_conj, c_quat_mul, split
 
 
 def safe_atan2(y: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:

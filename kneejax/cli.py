@@ -4,6 +4,7 @@ Commands:
   estimate   knee angles of a session NPZ, written as CSV
   reproduce  the paper's Tables 1-2 on the simulated knee analog (the main job)
   simulate   write simulated knee-analog sessions as NPZ
+  tune       fit thresholds and hinge-axis offsets to labelled sessions (PARAMS.json)
 """
 
 from __future__ import annotations
@@ -86,6 +87,10 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
         problems += [str(w.message) for w in caught]
     else:
         problems += calibration.warnings()
+    if args.params:  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
+        from tuning import adjust_from_json
+
+        calibration = adjust_from_json(args.params, calibration)
     result = kneejax.estimate(session, calibration, params)
     angles = np.asarray(result.angles, dtype=np.float64)
     if not np.all(np.isfinite(angles)):
@@ -211,6 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
     from . import reproduce
 
     reproduce.add_commands(sub)
+
+    import tuning
+
+    t = sub.add_parser("tune", help="fit thresholds and hinge-axis offsets to labelled sessions (docs/tuning.md)")
+    tuning.add_arguments(t)
+    t.set_defaults(func=tuning.cli_tune)
     return p
 
 

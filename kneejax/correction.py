@@ -46,17 +46,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .rotations import (
-    c_cross,
-    c_dot,
     c_quat_from_two_vectors,
     c_quat_normalize,
     c_quat_rotate,
     c_quat_slerp,
     c_safe_norm,
-    quat_from_two_vectors,
-    quat_mul,
-    quat_rotate,
-    safe_norm,
     split,
 )
 
@@ -76,7 +70,8 @@ def hinge_axes_in_world(
     n_shank: Float[Array, "3"],
 ) -> tuple[Float[Array, "N 3"], Float[Array, "N 3"]]:
     """``(R_WS/S n_S, R_WT/T n_T)``: the shank hinge axis in ``F_WS`` and the thigh's in ``F_WT``."""
-    return quat_rotate(shank_quat, n_shank), quat_rotate(thigh_quat, n_thigh)
+    a, b = hinge_axes_in_world_c(split(thigh_quat), split(shank_quat), split(n_thigh), split(n_shank))
+    return jnp.stack(a, axis=-1), jnp.stack(b, axis=-1)
 
 
 def hinge_axes_in_world_c(thigh_quat, shank_quat, n_thigh, n_shank):
@@ -84,46 +79,34 @@ def hinge_axes_in_world_c(thigh_quat, shank_quat, n_thigh, n_shank):
     return c_quat_rotate(shank_quat, n_shank), c_quat_rotate(thigh_quat, n_thigh)
 
 
-def hinge_correction(
-    thigh_quat: Float[Array, "N 4"],
-    shank_quat: Float[Array, "N 4"],
-    n_thigh: Float[Array, "3"],
-    n_shank: Float[Array, "3"],
-) -> Float[Array, "N 4"]:
-    """Eqs. 6-8 at every sample: the minimal rotation from ``R_WS/S n_S`` onto ``R_WT/T n_T``.
-
-    Eq. 6's axis ``k`` and Eq. 7's angle ``theta`` define Rodrigues' DCM (Eq. 8); its quaternion
-    ``normalise(1 + a . b, a x b)`` needs no trigonometry (:func:`quat_from_two_vectors`), is exact
-    when the axes already agree, and takes the half-turn about the shared vertical when they are
-    opposite.
-
-    Args:
-        thigh_quat: ``q_WT/T``, thigh sensor -> thigh world.
-        shank_quat: ``q_WS/S``, shank sensor -> shank world.
-        n_thigh, n_shank: unit hinge axes in the thigh / shank sensor frames.
-
-    Returns:
-        ``C_WT/WS`` per sample as unit quaternions (shank world -> thigh world).
-    """
-    return quat_from_two_vectors(*hinge_axes_in_world(thigh_quat, shank_quat, n_thigh, n_shank))
-
-
 def heading_alignment(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "... 4"]:
     """The rotation about the vertical that turns the horizontal projection of ``a`` onto ``b``'s.
 
-    Well-conditioned at any heading difference; the identity where either axis is vertical
-    (no heading information).
+    Well-conditioned at any heading difference (the half-turn at exactly 180 deg); the identity
+    where either axis is vertical (no heading information).
     """
-    pa = a * jnp.array([1.0, 1.0, 0.0], dtype=a.dtype)
-    pb = b * jnp.array([1.0, 1.0, 0.0], dtype=b.dtype)
-    ok = (safe_norm(pa) > 1e-3) & (safe_norm(pb) > 1e-3)
-    q = quat_from_two_vectors(jnp.where(ok[..., None], pa, pb), pb)
-    return jnp.where(ok[..., None], q, jnp.zeros_like(q).at[..., 0].set(1.0))
+    cw, cz = _heading_c(split(a), split(b))
+    zero = jnp.zeros_like(cw)
+    return jnp.stack([cw, zero, zero, cz], axis=-1)
 
 
-def realign(base: Float[Array, "... 4"], a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "... 4"]:
-    """Eqs. 6-8 on what ``base`` leaves: ``R(base a -> b) base`` (``R`` the minimal rotation)."""
-    return quat_mul(quat_from_two_vectors(quat_rotate(base, a), b), base)
+def _heading_c(a, b):
+    """:func:`heading_alignment` as ``(w, z)`` of the quaternion ``(w, 0, 0, z)``, component tuples."""
+    ax, ay, _ = a
+    bx, by, _ = b
+    na = c_safe_norm((ax, ay))
+    nb = c_safe_norm((bx, by))
+    ok = (na > 1e-3) & (nb > 1e-3)
+    sx, sy, ns = jnp.where(ok, ax, bx), jnp.where(ok, ay, by), jnp.where(ok, na, nb)
+    nab = ns * nb
+    hw = nab + (sx * bx + sy * by)
+    hz = sx * by - sy * bx
+    hn = c_safe_norm((hw, hz))
+    degenerate = hn < 1e-6 * jnp.maximum(nab, 1e-12)  # opposite: the half-turn about z, (0, 0, 0, 1)
+    inv = 1.0 / jnp.where(degenerate | ~(hn > 0), 1.0, hn)
+    cw = jnp.where(ok, jnp.where(degenerate, 0.0, hw * inv), 1.0)
+    cz = jnp.where(ok, jnp.where(degenerate, 1.0, hz * inv), 0.0)
+    return cw, cz
 
 
 def aligned_correction(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Float[Array, "... 4"]:
@@ -143,28 +126,13 @@ def aligned_correction(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Fl
 def aligned_correction_c(a, b):
     """:func:`aligned_correction` on component tuples, with the heading rotation kept planar.
 
-    The heading alignment ``H = (c, 0, 0, s)`` (a turn about z) is formed from the horizontal
-    components only, ``a`` is turned by it in the plane, and ``R(H a -> b) H`` is multiplied out
-    with the zero components dropped: the same formulas and guards as :func:`heading_alignment`,
-    :func:`realign` and :func:`~kneejax.rotations.quat_from_two_vectors`, without the multiplications by
-    zero that XLA keeps.
+    The heading alignment ``H = (c, 0, 0, s)`` (a turn about z, :func:`_heading_c`) turns ``a`` in
+    the plane, and ``R(H a -> b) H`` is multiplied out with the zero components of ``H`` dropped
+    (XLA keeps multiplications by zero).
     """
     ax, ay, az = a
-    bx, by, bz = b
-    # heading_alignment: quat_from_two_vectors((ax, ay, 0), (bx, by, 0)), identity without heading
-    na = c_safe_norm((ax, ay))
-    nb = c_safe_norm((bx, by))
-    ok = (na > 1e-3) & (nb > 1e-3)
-    sx, sy, ns = jnp.where(ok, ax, bx), jnp.where(ok, ay, by), jnp.where(ok, na, nb)
-    nab = ns * nb
-    hw = nab + (sx * bx + sy * by)
-    hz = sx * by - sy * bx
-    hn = c_safe_norm((hw, hz))
-    degenerate = hn < 1e-6 * jnp.maximum(nab, 1e-12)  # opposite: the half-turn about z, (0, 0, 0, 1)
-    inv = 1.0 / jnp.where(degenerate | ~(hn > 0), 1.0, hn)
-    cw = jnp.where(ok, jnp.where(degenerate, 0.0, hw * inv), 1.0)
-    cz = jnp.where(ok, jnp.where(degenerate, 1.0, hz * inv), 0.0)
-    # realign: turn a by H about z, then the minimal rotation onto b, composed with H
+    cw, cz = _heading_c(a, b)
+    # turn a by H about z, then the minimal rotation onto b (Eqs. 6-8), composed with H
     c2, s2, cs = cw * cw, cz * cz, cw * cz
     ha = ((c2 - s2) * ax - 2.0 * cs * ay, 2.0 * cs * ax + (c2 - s2) * ay, az)
     rw, rx, ry, rz = c_quat_from_two_vectors(ha, b)

@@ -34,21 +34,12 @@ def normalize(v: Float[ArrayLike, "... n"], axis: int = -1) -> Float[Array, "...
 
 def cross(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Cross product written per element (cheaper for XLA than ``jnp.cross`` in fused loops)."""
-    a = jnp.asarray(a)
-    b = jnp.asarray(b)
-    return jnp.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+    return jnp.stack(c_cross(split(a), split(b)), axis=-1)
 
 
 def dot(a: Float[ArrayLike, "... n"], b: Float[ArrayLike, "... n"]) -> Float[Array, "..."]:
     """Inner product over the last axis."""
-    return jnp.sum(jnp.asarray(a) * jnp.asarray(b), axis=-1)
+    return c_dot(split(a), split(b))
 
 
 def angle_between(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
@@ -64,19 +55,7 @@ def angle_between(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) ->
 # --------------------------------------------------------------------------- quaternions
 def quat_mul(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Hamilton product ``p ⊗ q`` (apply ``q`` first, then ``p``)."""
-    p = jnp.asarray(p)
-    q = jnp.asarray(q)
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        axis=-1,
-    )
+    return jnp.stack(c_quat_mul(split(p), split(q)), axis=-1)
 
 
 def quat_conj(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
@@ -87,10 +66,7 @@ def quat_conj(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
 
 def quat_normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Unit quaternion along ``q``; the zero quaternion becomes the identity."""
-    q = jnp.asarray(q)
-    n = safe_norm(q, keepdims=True)
-    ident = jnp.zeros_like(q).at[..., 0].set(1.0)
-    return jnp.where(n > 0, q / jnp.where(n > 0, n, 1.0), ident)
+    return jnp.stack(c_quat_normalize(split(q)), axis=-1)
 
 
 def quat_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Float[Array, "... 4"]:
@@ -103,12 +79,8 @@ def quat_rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> F
 
     Uses ``v + 2 w (u x v) + 2 u x (u x v)`` with ``q = (w, u)``.
     """
-    q = jnp.asarray(q)
-    v = jnp.asarray(v)
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * cross(u, v)
-    return v + w * t + cross(u, t)
+    out = c_quat_rotate(split(q), split(v))
+    return jnp.stack(jnp.broadcast_arrays(*out), axis=-1)
 
 
 def quat_to_matrix(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3 3"]:
@@ -168,13 +140,7 @@ def quat_from_rotvec(rv: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     ``sin(|r|/2)/|r|`` is evaluated by its Taylor series near zero, so the gradient at ``r = 0``
     is finite and exact.
     """
-    rv = jnp.asarray(rv)
-    th2 = jnp.sum(rv * rv, axis=-1, keepdims=True)
-    small = th2 < 1e-8
-    th = jnp.sqrt(jnp.where(small, 1.0, th2))
-    sinc_half = jnp.where(small, 0.5 - th2 / 48.0, jnp.sin(0.5 * th) / th)
-    cos_half = jnp.where(small, 1.0 - th2 / 8.0, jnp.cos(0.5 * th))
-    return jnp.concatenate([cos_half, sinc_half * rv], axis=-1)
+    return jnp.stack(c_quat_from_rotvec(split(rv)), axis=-1)
 
 
 def quat_to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
@@ -182,15 +148,7 @@ def quat_to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
 
     Sign-invariant (``q`` and ``-q`` give the same vector); finite gradient at the identity.
     """
-    q = jnp.asarray(q)
-    q = q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
-    w = q[..., :1]
-    u = q[..., 1:]
-    s2 = jnp.sum(u * u, axis=-1, keepdims=True)
-    small = s2 < 1e-12
-    s = jnp.sqrt(jnp.where(small, 1.0, s2))
-    scale = jnp.where(small, 2.0 / jnp.where(small, w, 1.0) * (1.0 - s2 / (3.0 * w * w)), 2.0 * atan2(s, w) / s)
-    return scale * u
+    return jnp.stack(c_quat_to_rotvec(split(q)), axis=-1)
 
 
 def quat_angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
@@ -199,54 +157,29 @@ def quat_angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
     return 2.0 * atan2(safe_norm(q[..., 1:]), jnp.abs(q[..., 0]))
 
 
-def quat_from_two_vectors(
-    a: Float[ArrayLike, "... 3"],
-    b: Float[ArrayLike, "... 3"],
-    fallback_axis: Float[ArrayLike, "... 3"] | None = None,
-) -> Float[Array, "... 4"]:
+def quat_from_two_vectors(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     """The minimal rotation that carries direction ``a`` onto direction ``b`` (Eqs. 6-8).
 
     Eq. 6 gives the axis ``k = a x b``, Eq. 7 the angle ``theta = arccos(a . b)`` and Eq. 8
     Rodrigues' DCM; the same rotation as a quaternion needs no trigonometry:
     ``normalise(|a||b| + a . b, a x b)``. Where ``a`` and ``b`` are (nearly) opposite the minimal
-    rotation is not unique: the half-turn is taken about ``fallback_axis`` made perpendicular to
-    ``a`` (default: the world vertical ``z``, which is what two world frames that share the
-    vertical need; ``x`` if ``a`` itself is vertical). Finite in value and gradient everywhere.
+    rotation is not unique: the half-turn is taken about the world vertical ``z`` made
+    perpendicular to ``a`` (what two world frames that share the vertical need; ``x`` if ``a``
+    itself is vertical). Finite in value and gradient everywhere.
     """
-    a = jnp.asarray(a)
-    b = jnp.asarray(b)
-    na = safe_norm(a, keepdims=True)
-    nb = safe_norm(b, keepdims=True)
-    w = na * nb + dot(a, b)[..., None]
-    u = cross(a, b)
-    q = jnp.concatenate([w, u], axis=-1)
-    scale = jnp.maximum(na * nb, _EPS)
-    degenerate = safe_norm(q, keepdims=True) < 1e-6 * scale
-    # half-turn about an axis perpendicular to a, preferring the vertical
-    ahat = normalize(a)
-    if fallback_axis is None:
-        fallback_axis = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], dtype=a.dtype), a.shape)
-    f = jnp.asarray(fallback_axis)
-    perp = f - dot(f, ahat)[..., None] * ahat
-    x_axis = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0], dtype=a.dtype), a.shape)
-    perp_x = x_axis - dot(x_axis, ahat)[..., None] * ahat
-    perp = jnp.where(safe_norm(perp, keepdims=True) < 1e-3, perp_x, perp)
-    half_turn = jnp.concatenate([jnp.zeros_like(w), normalize(perp)], axis=-1)
-    q_safe = jnp.where(degenerate, jnp.ones_like(q), q)
-    return jnp.where(degenerate, half_turn, quat_normalize(q_safe))
+    a, b = jnp.broadcast_arrays(jnp.asarray(a), jnp.asarray(b))
+    return jnp.stack(c_quat_from_two_vectors(split(a), split(b)), axis=-1)
 
 
 def quat_slerp(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, "..."]) -> Float[Array, "... 4"]:
-    """Spherical linear interpolation from ``p`` (t = 0) to ``q`` (t = 1) along the shorter arc.
+    """Spherical linear interpolation of unit quaternions from ``p`` (t = 0) to ``q`` (t = 1).
 
-    ``p ⊗ exp(t log(p* ⊗ q))``: interpolation on the rotation group (Case 2 of the paper), not
-    element-wise on matrices. Finite gradients when ``p == q``.
+    Along the shorter arc, the same rotation as ``p ⊗ exp(t log(p* ⊗ q))``: interpolation on the
+    rotation group (Case 2 of the paper), not element-wise on matrices. Finite gradients when
+    ``p == q``.
     """
-    p = jnp.asarray(p)
-    q = jnp.asarray(q)
-    t = jnp.asarray(t)
-    d = quat_mul(quat_conj(p), q)
-    return quat_mul(p, quat_from_rotvec(t[..., None] * quat_to_rotvec(d)))
+    p, q = jnp.broadcast_arrays(jnp.asarray(p), jnp.asarray(q))
+    return jnp.stack(c_quat_slerp(split(p), split(q), jnp.asarray(t)), axis=-1)
 
 
 # --------------------------------------------------------------------------- matrices

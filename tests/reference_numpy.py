@@ -359,32 +359,14 @@ def correction_at(q_T, q_S, n_T, n_S) -> np.ndarray:
     ``normalize(z - (z . a) a)`` (for a horizontal hinge that is the vertical, i.e. a pure heading
     flip), or about world x if ``a`` is vertical.
     """
-    a = quat_to_dcm(q_S) @ _unit(n_S)
-    b = quat_to_dcm(q_T) @ _unit(n_T)
-    a = _unit(a)
-    b = _unit(b)
-    k = np.cross(a, b)  # Eq. 6
-    s = np.linalg.norm(k)
-    d = float(np.clip(np.dot(a, b), -1.0, 1.0))
-    if s < PARALLEL_EPS:
-        if d > 0:
-            return np.eye(3)
-        z = np.array([0.0, 0.0, 1.0])
-        axis = z - np.dot(z, a) * a
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.array([1.0, 0.0, 0.0]) - a[0] * a
-        k_hat = _unit(axis)
-        theta = np.pi
-    else:
-        k_hat = k / s
-        theta = np.arccos(d)  # Eq. 7
-    K = skew(k_hat)
-    return np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)  # Eq. 8
+    a = _unit(quat_to_dcm(q_S) @ _unit(n_S))
+    b = _unit(quat_to_dcm(q_T) @ _unit(n_T))
+    return _rotation_a_to_b(a, b)
 
 
 def _rotation_a_to_b(a, b) -> np.ndarray:
-    """The minimal rotation (Eqs. 6-8) carrying unit ``a`` onto unit ``b`` (as :func:`correction_at`)."""
-    k = np.cross(a, b)
+    """The minimal rotation carrying unit ``a`` onto unit ``b``: Eq. 6 axis, Eq. 7 angle, Eq. 8 DCM."""
+    k = np.cross(a, b)  # Eq. 6
     s = np.linalg.norm(k)
     d = float(np.clip(np.dot(a, b), -1.0, 1.0))
     if s < PARALLEL_EPS:
@@ -397,8 +379,8 @@ def _rotation_a_to_b(a, b) -> np.ndarray:
         K = skew(_unit(axis))
         return np.eye(3) + 2.0 * (K @ K)
     K = skew(k / s)
-    th = np.arccos(d)
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
+    th = np.arccos(d)  # Eq. 7
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)  # Eq. 8
 
 
 def heading_rotation(a, b) -> np.ndarray:

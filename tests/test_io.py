@@ -1,6 +1,5 @@
 """Readers (kneejax.io): unit conversions, column mappings, quaternion order, clear errors."""
 
-import os
 
 import numpy as np
 import pytest

@@ -15,7 +15,7 @@ import pytest
 import kneejax
 import tuning
 from kneejax import sim
-from tuning.loss import value_and_grad
+from tuning.loss import evaluate, value_and_grad
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_gradients_finite_and_match_finite_differences(data):
     def at(s):
         moved = tuning.Tunable(thresholds=t.thresholds + s * d_u, log_temperature=t.log_temperature,
                                hinge_offsets=t.hinge_offsets + s * d_h, superior_offsets=t.superior_offsets)
-        return float(tuning.loss.evaluate(moved, data, T)[0])
+        return float(evaluate(moved, data, T)[0])
 
     fd = (at(h) - at(-h)) / (2 * h)
     assert abs(analytic - fd) <= 0.05 * abs(fd) + 2e-3, (analytic, fd)

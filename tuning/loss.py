@@ -1,0 +1,327 @@
+"""The tuning loss: RMS error of FE, IE, AA against ``truth_deg`` over the trial windows.
+
+Every trial window of every training session is cut into one padded batch
+(:func:`prepare`), each window carrying its own session's calibration, so the whole training set
+is estimated by one ``vmap`` of :func:`kneejax.estimate_signals` over (signals, calibration)
+pairs in one compiled call. The loss is the RMS error per axis pooled over the trial proper of a
+session's windows (as :func:`kneejax.reproduce.evaluate_session` scores), averaged over the three
+axes and over the sessions.
+
+What is fitted is a :class:`Tunable`, one pytree with the parametrisation that keeps everything
+in range:
+
+* the four thresholds of Eqs. 10-13 as unconstrained reals ``u``, mapped by ``tanh`` into a
+  log-scale range around the paper's values, ``value = paper * SPAN ** tanh(u)`` (``u = 0`` *is*
+  the paper's value): ``acc_tol``, ``tilt_max`` and ``rate_min`` within a factor :data:`SPAN`
+  either side, ``1 - align_min`` too (so ``align_min`` stays in (0.9, 0.999) for ``SPAN = 10``);
+* the gate temperature as ``log T`` (not fitted by default; annealed by :mod:`tuning.fit`);
+* calibration offsets shared by the population, in each session's anatomical frame (so they
+  transfer between sessions whose IMUs are mounted differently): the hinge axis of each segment
+  turned about the anatomical ``Y`` and ``Z`` axes (two angles per segment), and the superior axis
+  turned about the hinge (one angle per segment). The axes stay unit vectors by construction
+  (Rodrigues rotations).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+import kneejax
+from kneejax import units
+from kneejax.calibration import Calibration, anatomical_frame
+from kneejax.pipeline import Signals, estimate_signals
+from kneejax.reproduce import trial_windows
+
+#: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
+SPAN = 10.0
+#: names of the four thresholds, in the order of ``Tunable.thresholds``
+THRESHOLDS = ("acc_tol", "tilt_max", "rate_min", "align_min")
+_PAPER = kneejax.Params()
+#: the paper's values in the fitted coordinates (``1 - align_min`` for Eq. 13)
+_CENTRE = np.array([float(_PAPER.acc_tol), float(_PAPER.tilt_max), float(_PAPER.rate_min), 1.0 - float(_PAPER.align_min)])
+#: window lengths are rounded up to a multiple of this many samples (fewer compilations)
+BUCKET = 1024
+
+
+class Tunable(eqx.Module):
+    """The differentiable parameters, unconstrained (see the module docstring).
+
+    Attributes:
+        thresholds: (4,) ``u`` for acc_tol, tilt_max, rate_min, align_min; 0 = the paper's values.
+        log_temperature: log of the gate temperature used by the soft path.
+        hinge_offsets: (2, 2) degrees; thigh / shank hinge axis turned about anatomical Y, then Z.
+        superior_offsets: (2,) degrees; thigh / shank superior axis turned about the hinge.
+        (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
+    """
+
+    thresholds: Float[Array, "4"]
+    log_temperature: Float[Array, ""]
+    hinge_offsets: Float[Array, "2 2"]
+    superior_offsets: Float[Array, "2"]
+
+    @classmethod
+    def paper(cls, temperature: float = 0.1) -> "Tunable":
+        """The paper's thresholds and the calibration as it comes (all offsets zero)."""
+        return cls(
+            thresholds=jnp.zeros(4, jnp.float32),
+            log_temperature=jnp.asarray(np.log(max(temperature, 1e-12)), jnp.float32),
+            hinge_offsets=jnp.zeros((2, 2), jnp.float32),
+            superior_offsets=jnp.zeros(2, jnp.float32),
+        )
+
+    def with_temperature(self, temperature: float) -> "Tunable":
+        return eqx.tree_at(lambda t: t.log_temperature, self, jnp.asarray(np.log(max(temperature, 1e-12)), jnp.float32))
+
+    def threshold_values(self) -> Float[Array, "4"]:
+        """``(acc_tol, tilt_max, rate_min, align_min)`` in SI units (align dimensionless)."""
+        v = jnp.asarray(_CENTRE, jnp.float32) * jnp.exp(jnp.log(SPAN) * jnp.tanh(self.thresholds))
+        return v.at[3].set(1.0 - v[3])
+
+    def params(self, temperature=None, correction: str = "paper") -> kneejax.Params:
+        """The :class:`kneejax.Params` these values give; ``temperature=0`` for the hard path."""
+        acc, tilt, rate, align = self.threshold_values()
+        T = jnp.exp(self.log_temperature) if temperature is None else temperature
+        return kneejax.Params(acc_tol=acc, tilt_max=tilt, rate_min=rate, align_min=align, temperature=T, correction=correction)
+
+    def adjust(self, calibration: Calibration) -> Calibration:
+        """A session's calibration with the population offsets applied (works batched too)."""
+        return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets), units.deg2rad(self.superior_offsets))
+
+    @classmethod
+    def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None) -> "Tunable":
+        """Inverse of :meth:`threshold_values` (SI units), clipped into the range."""
+        v = np.array([acc_tol, tilt_max, rate_min, 1.0 - align_min], np.float64)
+        with np.errstate(divide="ignore"):  # a zero threshold clips to the bottom of the range
+            x = np.clip(np.log(v / _CENTRE) / np.log(SPAN), -0.999, 0.999)
+        t = cls.paper(temperature)
+        return eqx.tree_at(
+            lambda t: (t.thresholds, t.hinge_offsets, t.superior_offsets),
+            t,
+            (
+                jnp.asarray(np.arctanh(x), jnp.float32),
+                jnp.zeros((2, 2), jnp.float32) if hinge_offsets is None else jnp.asarray(hinge_offsets, jnp.float32),
+                jnp.zeros(2, jnp.float32) if superior_offsets is None else jnp.asarray(superior_offsets, jnp.float32),
+            ),
+        )
+
+
+def _rotate(v, axis, angle):
+    """Rodrigues: ``v`` turned by ``angle`` about unit ``axis`` (exact norm, smooth at angle 0)."""
+    c, s = jnp.cos(angle)[..., None], jnp.sin(angle)[..., None]
+    return v * c + jnp.cross(axis, v) * s + axis * jnp.sum(axis * v, axis=-1, keepdims=True) * (1.0 - c)
+
+
+def adjust_calibration(calibration: Calibration, hinge_offsets, superior_offsets) -> Calibration:
+    """Turn the hinge axes about anatomical Y then Z, and the superior axes about the hinge.
+
+    ``hinge_offsets`` (2, 2) and ``superior_offsets`` (2,) in rad, for (thigh, shank). The frames
+    are those of Eqs. 1-4 from the calibration itself, so the same offsets mean the same anatomical
+    correction whatever the IMU's mounting. Zero offsets return the axes unchanged.
+    """
+    hinge_offsets = jnp.asarray(hinge_offsets)
+    superior_offsets = jnp.asarray(superior_offsets)
+    out = []
+    for i, (a0, n) in enumerate(((calibration.a0_thigh, calibration.n_thigh), (calibration.a0_shank, calibration.n_shank))):
+        frame = jnp.vectorize(anatomical_frame, signature="(3),(3)->(3,3)")(a0, n)
+        x, y, z = frame[..., 0, :], frame[..., 1, :], frame[..., 2, :]
+        n1 = _rotate(n, y, hinge_offsets[i, 0])
+        n2 = _rotate(n1, _rotate(z, y, hinge_offsets[i, 0]), hinge_offsets[i, 1])
+        a1 = _rotate(a0, x, superior_offsets[i])
+        out += [a1, n2]
+    return eqx.tree_at(lambda c: (c.a0_thigh, c.n_thigh, c.a0_shank, c.n_shank), calibration, tuple(out))
+
+
+class TrainingSet(eqx.Module):
+    """All trial windows of a set of labelled sessions, padded into one batch.
+
+    Attributes:
+        signals: (B, L) :class:`kneejax.Signals`; padding is invalid.
+        calibration: (B,) each window's session calibration (leaves with a leading axis).
+        truth: (B, L, 3) ``truth_deg`` in the same layout.
+        mask: (B, L) 1 inside a trial proper (the scored samples), else 0.
+        session: (S, B) one-hot membership of each window in its session.
+        names: static; the session sources.
+    """
+
+    signals: Signals
+    calibration: Calibration
+    truth: Float[Array, "B L 3"]
+    mask: Float[Array, "B L"]
+    session: Float[Array, "S B"]
+    names: tuple = eqx.field(static=True)
+
+    @property
+    def n_sessions(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_samples(self) -> int:
+        return int(np.asarray(self.signals.valid).sum())
+
+
+def _calibrate_quietly(session):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return kneejax.calibrate(session)
+
+
+def prepare(sessions, calibrations=None, length: int | None = None, margin_s: float | None = None) -> TrainingSet:
+    """Cut labelled sessions into one :class:`TrainingSet`.
+
+    Args:
+        sessions: :class:`kneejax.Session` objects (or NPZ paths) with ``trials`` and ``truth_deg``.
+        calibrations: one per session, or ``None`` to calibrate each from its own windows.
+        length: common window length (default: the longest, rounded up to :data:`BUCKET`).
+        margin_s: rest kept around each trial (default that of :func:`kneejax.reproduce.trial_windows`).
+    """
+    sessions = [kneejax.load_session(s) if not isinstance(s, kneejax.Session) else s for s in sessions]
+    if not sessions:
+        raise ValueError("no training sessions")
+    for s in sessions:
+        if s.trials is None or s.truth_deg is None:
+            raise ValueError(f"{s.source}: fields 'trials'/'truth_deg': needed for tuning (labelled sessions)")
+    if calibrations is None:
+        calibrations = [_calibrate_quietly(s) for s in sessions]
+    kw = {} if margin_s is None else {"margin_s": margin_s}
+    windows = [trial_windows(s, **kw) for s in sessions]
+    longest = max(int((w[:, 1] - w[:, 0]).max()) for w in windows)
+    length = -(-longest // BUCKET) * BUCKET if length is None else int(length)
+    parts, cals, truths, masks, member = [], [], [], [], []
+    for k, (s, w, cal) in enumerate(zip(sessions, windows, calibrations)):
+        batch, lengths = kneejax.batch_windows(s, w, length=length)
+        idx = w[:, :1] + np.minimum(np.arange(length)[None, :], lengths[:, None] - 1)
+        in_trial = np.zeros(s.n, bool)
+        for a, b in s.trials:
+            in_trial[a:b] = True
+        parts.append(batch)
+        cals += [cal] * len(w)
+        truths.append(np.asarray(s.truth_deg, np.float32)[idx])
+        masks.append((in_trial[idx] & np.asarray(batch.valid)).astype(np.float32))
+        member += [k] * len(w)
+    cat = lambda *xs: jnp.concatenate(xs, axis=0)  # noqa: E731
+    signals = jax.tree.map(cat, *parts)
+    calibration = jax.tree.map(lambda *xs: jnp.stack(xs), *cals)
+    onehot = np.eye(len(sessions), dtype=np.float32)[np.asarray(member)].T
+    return TrainingSet(
+        signals=signals,
+        calibration=calibration,
+        truth=jnp.asarray(np.concatenate(truths)),
+        mask=jnp.asarray(np.concatenate(masks)),
+        session=jnp.asarray(onehot),
+        names=tuple(s.source for s in sessions),
+    )
+
+
+def _wrap(e):
+    return (e + 180.0) % 360.0 - 180.0
+
+
+def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correction: str = "paper") -> Float[Array, "S 3"]:
+    """Per-session RMS error (deg) of FE, IE, AA over the trial proper of its windows.
+
+    ``temperature=None`` uses the tunable's own (soft path); ``0.0`` the paper's hard path.
+    """
+    params = tunable.params(temperature, correction)
+    cal = tunable.adjust(data.calibration)
+    res = jax.vmap(estimate_signals, in_axes=(0, 0, None))(data.signals, cal, params)
+    err = _wrap(jnp.stack([res.fe, res.ie, res.aa], axis=-1) - data.truth)
+    se = jnp.sum(data.mask[..., None] * err**2, axis=1)  # (B, 3)
+    n = jnp.sum(data.mask, axis=1)  # (B,)
+    se_s = data.session @ se
+    n_s = jnp.maximum(data.session @ n, 1.0)
+    return jnp.sqrt(se_s / n_s[:, None] + 1e-12)
+
+
+def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str = "paper") -> Float[Array, ""]:
+    """Mean over sessions and axes of the RMS error, degrees (differentiable in ``tunable``)."""
+    return jnp.mean(session_rms(tunable, data, temperature, correction))
+
+
+#: the compiled evaluators: one value function (soft or hard path, by the temperature argument)
+#: and one value-and-gradient function; the correction variant is static
+evaluate = eqx.filter_jit(lambda t, data, temperature: (loss(t, data, temperature), session_rms(t, data, temperature)))
+value_and_grad = eqx.filter_jit(eqx.filter_value_and_grad(lambda t, data, temperature: loss(t, data, temperature)))
+
+
+def hard_rms(tunable: Tunable, data: TrainingSet) -> tuple[float, np.ndarray]:
+    """Hard-path (paper's comparisons) mean RMS and the per-session (S, 3) table, host values."""
+    val, per = evaluate(tunable, data, jnp.float32(0.0))
+    return float(val), np.asarray(per)
+
+
+def paper_params() -> kneejax.Params:
+    return dataclasses.replace(kneejax.Params())
+
+
+
+
+# --------------------------------------------------------------------------- PARAMS.json
+def tunable_to_json(tunable: Tunable, meta: dict | None = None) -> dict:
+    """``PARAMS.json`` content: hard-path thresholds under ``params`` (read by
+    :func:`kneejax.load_params`), the population calibration offsets under ``calibration``."""
+    p = tunable.params(temperature=0.0).to_json_dict()
+    h = np.asarray(tunable.hinge_offsets, np.float64)
+    s = np.asarray(tunable.superior_offsets, np.float64)
+    out = {
+        "params": p,
+        "calibration": {
+            "frame": "anatomical (Eqs. 1-4) of each session's own calibration; degrees",
+            "hinge_offsets_deg": {"thigh": [float(h[0, 0]), float(h[0, 1])], "shank": [float(h[1, 0]), float(h[1, 1])]},
+            "superior_offsets_deg": {"thigh": float(s[0]), "shank": float(s[1])},
+        },
+    }
+    if meta:
+        out["meta"] = meta
+    return out
+
+
+def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
+    """Inverse of :func:`tunable_to_json` (a file without ``calibration`` gives zero offsets)."""
+    params = kneejax.Params.from_json_dict(d.get("params", d), source=source)
+    cal = d.get("calibration") or {}
+    h = cal.get("hinge_offsets_deg", {})
+    s = cal.get("superior_offsets_deg", {})
+    hinge = np.array([h.get("thigh", [0.0, 0.0]), h.get("shank", [0.0, 0.0])], np.float64)
+    sup = np.array([s.get("thigh", 0.0), s.get("shank", 0.0)], np.float64)
+    if hinge.shape != (2, 2) or not np.all(np.isfinite(hinge)) or not np.all(np.isfinite(sup)):
+        raise ValueError(f"{source}: calibration offsets must be finite numbers ([Y, Z] per segment)")
+    return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
+                               hinge_offsets=hinge, superior_offsets=sup)
+
+
+def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
+    """Write ``PARAMS.json`` atomically."""
+    import json
+
+    from kneejax.session import atomic_write
+
+    text = json.dumps(tunable_to_json(tunable, meta), indent=2)
+    atomic_write(path, lambda f: f.write(text + "\n"))
+
+
+def load_tuned(path) -> tuple[kneejax.Params, "callable"]:
+    """``(params, adjust)`` from a ``PARAMS.json``: hard-path :class:`kneejax.Params` and a function
+    that applies the file's calibration offsets to a session's :class:`~kneejax.Calibration`::
+
+        params, adjust = tuning.load_tuned("PARAMS.json")
+        result = kneejax.estimate(session, adjust(kneejax.calibrate(session)), params)
+    """
+    import json
+
+    with open(path) as f:
+        d = json.load(f)
+    params = kneejax.load_params(path)
+    t = tunable_from_json(d, source=str(path))
+    return params, t.adjust
+
+
+def adjust_from_json(path, calibration: Calibration) -> Calibration:
+    """A calibration with the offsets of ``PARAMS.json`` applied (unchanged if it has none)."""
+    return load_tuned(path)[1](calibration)

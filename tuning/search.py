@@ -1,0 +1,65 @@
+"""The baseline a user would otherwise run: grid or random search on the hard path.
+
+Both score candidates with the same hard-path loss as :mod:`tuning.fit` (one pipeline pass over
+the training set per candidate) in the same coordinates (:class:`~tuning.loss.Tunable`): the
+grid over the four thresholds only (a grid over eight dimensions is out of reach), the random
+search over the thresholds and, optionally, the hinge-axis offsets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .loss import TrainingSet, Tunable, hard_rms
+
+
+@dataclasses.dataclass
+class SearchResult:
+    tunable: Tunable
+    hard_loss: float
+    n_evaluations: int
+    seconds: float
+    history: list  # best-so-far hard loss after each evaluation
+
+
+def _run(data, candidates, verbose, print_fn, label):
+    t0 = time.perf_counter()
+    best, best_loss, history = None, np.inf, []
+    n = len(candidates)
+    for k, cand in enumerate(candidates):
+        val, _ = hard_rms(cand, data)
+        if np.isfinite(val) and val < best_loss:
+            best, best_loss = cand, val
+        history.append(best_loss)
+        if verbose and ((k + 1) % max(n // 10, 1) == 0 or k + 1 == n):
+            print_fn(f"  {label}: {k + 1}/{n} evaluations, best hard-path RMS {best_loss:.3f} deg", flush=True)
+    return SearchResult(best, float(best_loss), n, time.perf_counter() - t0, history)
+
+
+def grid_search(data: TrainingSet, levels=(-0.6, 0.0, 0.6), verbose=True, print_fn=print) -> SearchResult:
+    """Full grid over the four thresholds; ``levels`` are values of ``tanh(u)``, i.e. exponents of
+    :data:`~tuning.loss.SPAN` (the default 3 levels: factors 0.25, 1, 4 of the paper's values,
+    ``1 - align_min`` likewise; 81 evaluations, the paper's point among them)."""
+    base = Tunable.paper()
+    u = np.arctanh(np.asarray(levels, np.float64))
+    cands = [eqx.tree_at(lambda t: t.thresholds, base, jnp.asarray(c, jnp.float32)) for c in itertools.product(u, repeat=4)]
+    return _run(data, cands, verbose, print_fn, "grid search")
+
+
+def random_search(data: TrainingSet, n: int = 100, seed: int = 0, axes_deg: float = 0.0, verbose=True, print_fn=print) -> SearchResult:
+    """``n`` candidates, ``tanh(u)`` uniform in (-0.9, 0.9) per threshold and, if ``axes_deg > 0``,
+    hinge offsets uniform in +-``axes_deg``; the paper's point is the first candidate."""
+    rng = np.random.default_rng(seed)
+    base = Tunable.paper()
+    cands = [base]
+    for _ in range(n - 1):
+        u = np.arctanh(rng.uniform(-0.9, 0.9, 4))
+        h = rng.uniform(-axes_deg, axes_deg, (2, 2)) if axes_deg > 0 else np.zeros((2, 2))
+        cands.append(eqx.tree_at(lambda t: (t.thresholds, t.hinge_offsets), base, (jnp.asarray(u, jnp.float32), jnp.asarray(h, jnp.float32))))
+    return _run(data, cands, verbose, print_fn, "random search")
