@@ -56,8 +56,11 @@ Sensors (sampled at ``fs``, errors drawn per IMU from a :class:`SensorProfile`)
 
 Orientation as a vendor delivers it (:func:`vendor_orientation`)
 ----------------------------------------------------------------
-kneejax has no orientation filter yet, so ``thigh_quat`` / ``shank_quat`` model the output of one
-(APDM's, Section 2.2): ``q_vendor(t) = q_err(t) ⊗ q_true(t)``, each IMU with its own *world*
+``thigh_quat`` / ``shank_quat`` model the output of a vendor's filter (APDM's, Section 2.2) as a
+documented error model, so that the world-frame misalignment the correction must remove is known
+exactly; ``kneejax reproduce --orientation filter`` (or :func:`kneejax.with_orientation` with
+``recompute=True``) instead runs kneejax's own filter (:mod:`kneejax.orientation`) on each IMU's
+simulated raw data. The model: ``q_vendor(t) = q_err(t) ⊗ q_true(t)``, each IMU with its own *world*
 frame, rotated from the true world by ``q_err(t) = q_tilt(t) ⊗ q_z(psi_err(t))``:
 
 * ``psi_err(t) = psi_0 + s r t + heading random walk``: ``psi_0`` uniform on the full circle (so
