@@ -225,7 +225,8 @@ def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session
 def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> None:
     """Write a file atomically: ``write(fileobj)`` into a temporary file beside ``path``, then rename.
 
-    Either the complete new file is at ``path`` afterwards or nothing changed.
+    Either the complete new file is at ``path`` afterwards or nothing changed. The file gets the
+    usual permissions (``0666`` less the umask; ``mkstemp`` alone would leave ``0600``).
     """
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
@@ -236,6 +237,9 @@ def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         try:

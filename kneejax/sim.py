@@ -75,8 +75,6 @@ The true correction of Eq. 9 is then ``C_WT/WS = q_err,T ⊗ q_err,S*``.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from typing import NamedTuple
 
 import jax
@@ -708,13 +706,6 @@ def save_session(path, session):
     Floating-point arrays are stored as float32 (signals and truth alike; ``truth_deg`` keeps its
     0.0003 deg grid to within 1e-5 deg), ``fs`` as float64, integers as int64.
     """
-    path = os.fspath(path)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **{k: _stored(k, v) for k, v in session.items()})
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    from .session import atomic_write
+
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **{k: _stored(k, v) for k, v in session.items()}), binary=True)
