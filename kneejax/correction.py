@@ -46,7 +46,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .rotations import (
+    c_quat_from_rotvec,
     c_quat_from_two_vectors,
+    c_quat_mul,
     c_quat_normalize,
     c_quat_rotate,
     c_quat_slerp,
@@ -227,3 +229,118 @@ def interpolate_corrections(
     """
     c, tau_p, tau_n = interpolate_corrections_c(split(measured), weight)
     return Interpolation(correction=jnp.stack(c, axis=-1), since_update=tau_p, until_update=tau_n)
+
+
+# --------------------------------------------------------------------------- variants (issue 9)
+def ew_two_sided_sums(x: tuple, tau_samples) -> tuple:
+    """``sum_k lam^|t-k| x_k`` per channel, ``lam = exp(-1 / tau_samples)``: forward + backward - x.
+
+    Runs on :func:`_linear_recurrences` (the Case 2 machinery) with a constant coefficient.
+    """
+    lam = jnp.exp(-1.0 / jnp.maximum(tau_samples, 1e-6))
+    coef = jnp.full_like(x[0], 1.0) * lam
+    fwd, _ = _linear_recurrences(coef, x, reverse=False)
+    bwd, _ = _linear_recurrences(coef, x, reverse=True)
+    return tuple(f + b - v for f, b, v in zip(fwd, bwd, x))
+
+
+def ew_two_sided_mean(x: tuple, weight, tau_samples) -> tuple:
+    """Weighted two-sided exponential-window mean of each channel of ``x`` (0 where no weight)."""
+    sums = ew_two_sided_sums(tuple(weight * v for v in x) + (weight,), tau_samples)
+    wsum = sums[-1]
+    ok = wsum > 1e-12
+    inv = 1.0 / jnp.where(ok, wsum, 1.0)
+    return tuple(jnp.where(ok, s * inv, 0.0) for s in sums[:-1])
+
+
+def fitted_correction_c(a, b, weight, *, tau_samples=None, tilt_prior=1e-3, tilt=True):
+    """Heading-constrained correction fitted by weighted least squares (Wahba) over a window.
+
+    The two world frames share the vertical up to a small tilt, so ``C = exp(theta) Rz(psi)`` with
+    ``theta = (theta_x, theta_y, 0)``. Over the window (two-sided exponential, time constant
+    ``tau_samples``; ``None``: the sample alone) with the update weights ``w``:
+
+    * heading: ``psi`` maximises ``sum w b_h . Rz(psi) a_h`` (2D Kabsch on the horizontal
+      projections): ``(cos, sin) ~ (S_xx + S_yy, S_yx - S_xy)`` with ``S = sum w b a^T``; exact
+      for a heading-only misalignment at any heading (180 deg included) and hinge elevation, and
+      weighting each sample by how horizontal its hinge is;
+    * tilt (``tilt=True``): the linearised least squares ``min sum w |b - a' - theta x a'|^2 +
+      mu |theta|^2`` with ``a' = Rz(psi) a`` and ``mu = tilt_prior sum w``, a 2x2 system from
+      ``S`` and ``Q = sum w a a^T`` rotated by ``psi``. Where the window's hinge directions do not
+      see a tilt component (a single direction: the tilt about the hinge) the prior sets it to 0,
+      as the minimal rotation of Eqs. 6-8 does.
+
+    The window sums use the Case 2 recurrences, so noise in the per-sample updates averages out
+    and every value is a smooth function of the weights (soft path). Component tuples in and out.
+    """
+    ax, ay, az = a
+    bx, by, bz = b
+    w = weight.astype(ax.dtype)
+    S = tuple(bi * aj for bi in b for aj in a)  # row-major S_ij = b_i a_j
+    Q = (ax * ax, ay * ay, az * az, ax * ay, ax * az, ay * az) if tilt else ()
+    ch = tuple(w * v for v in S + Q) + (w,)
+    if tau_samples is not None:
+        ch = ew_two_sided_sums(ch, tau_samples)
+    wsum = ch[-1]
+    ok = wsum > 1e-12
+    inv = 1.0 / jnp.where(ok, wsum, 1.0)
+    ch = tuple(jnp.where(ok, v * inv, 0.0) for v in ch[:-1])
+    Sxx, Sxy, Sxz, Syx, Syy, Syz, Szx, Szy, Szz = ch[:9]
+    one, zero = jnp.ones_like(ax), jnp.zeros_like(ax)
+    # heading: the rotation about z turning x onto (S_xx + S_yy, S_yx - S_xy); identity without data
+    hw, hz = _heading_c((one, zero, zero), (Sxx + Syy, Syx - Sxy, zero))
+    if not tilt:
+        return (hw, zero, zero, hz)
+    Qxx, Qyy, Qzz, Qxy, Qxz, Qyz = ch[9:]
+    c, s = hw * hw - hz * hz, 2.0 * hw * hz  # Rz(psi) = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    # S' = S Rz^T (columns = a' components): S'_iy = s S_ix + c S_iy; only what r needs
+    Sp_zy = s * Szx + c * Szy
+    Sp_xz, Sp_zx, Sp_yz = Sxz, c * Szx - s * Szy, Syz
+    # r = sum w a' x b (x, y components)
+    rx = Sp_zy - Sp_yz
+    ry = Sp_xz - Sp_zx
+    # A = tr(Q) I - Rz Q Rz^T, xy block
+    trq = Qxx + Qyy + Qzz
+    pxx = c * c * Qxx - 2.0 * c * s * Qxy + s * s * Qyy
+    pyy = s * s * Qxx + 2.0 * c * s * Qxy + c * c * Qyy
+    pxy = c * s * (Qxx - Qyy) + (c * c - s * s) * Qxy
+    mu = tilt_prior + 1e-9
+    a11, a22, a12 = trq - pxx + mu, trq - pyy + mu, -pxy
+    det = a11 * a22 - a12 * a12
+    det_ok = det > 1e-18
+    idet = 1.0 / jnp.where(det_ok, det, 1.0)
+    tx = jnp.where(det_ok, (a22 * rx - a12 * ry) * idet, 0.0)
+    ty = jnp.where(det_ok, (a11 * ry - a12 * rx) * idet, 0.0)
+    qt = c_quat_from_rotvec((tx, ty, zero))
+    return c_quat_mul(qt, (hw, zero, zero, hz))
+
+
+def smoothed_correction_c(measured, weight, tau_samples):
+    """The per-sample corrections ``measured``, fitted over a window of updates: heading and tilt.
+
+    The weighted two-sided exponential-window mean ``M`` of the corrections' rotation matrices
+    (quadratic in the quaternion, so blind to its sign) is projected back onto rotations of the
+    form ``C = exp(theta) Rz(psi)`` (the frames share the vertical up to a small tilt): ``psi``
+    from the 2D Kabsch of ``M``'s horizontal block, ``(cos, sin) ~ (M_xx + M_yy, M_yx - M_xy)``
+    (well-conditioned at any heading), then ``theta = (theta_x, theta_y, 0)`` from the
+    antisymmetric part of ``M Rz(psi)^T``. This is the least-squares (Wahba) rotation of the window
+    for the shared-vertical model; noise averages out, and the result is smooth in the weights.
+    """
+    w, x, y, z = measured
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
+    Rm = (
+        ww + xx - yy - zz, 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), ww - xx + yy - zz, 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), ww - xx - yy + zz,
+    )
+    Mxx, Mxy, Mxz, Myx, Myy, Myz, Mzx, Mzy, Mzz = ew_two_sided_mean(Rm, weight.astype(w.dtype), tau_samples)
+    one, zero = jnp.ones_like(w), jnp.zeros_like(w)
+    hw, hz = _heading_c((one, zero, zero), (Mxx + Myy, Myx - Mxy, zero))
+    c, s = hw * hw - hz * hz, 2.0 * hw * hz
+    # T = M Rz^T: T_iz = M_iz, T_ix = c M_ix - s M_iy, T_iy = s M_ix + c M_iy
+    t_zy = s * Mzx + c * Mzy
+    t_zx = c * Mzx - s * Mzy
+    tx = 0.5 * (t_zy - Myz)
+    ty = 0.5 * (Mxz - t_zx)
+    return c_quat_mul(c_quat_from_rotvec((tx, ty, zero)), (hw, zero, zero, hz))

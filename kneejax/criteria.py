@@ -8,8 +8,11 @@ to it as the temperature goes to 0.
 How the paper's formulas are read:
 
 * Eq. 10, ``max{|a_T - g|, |a_S - g|} <= 0.02 g``: ``a`` is measured in the sensor frame and ``g``
-  in the world, so the comparison is of magnitudes, ``| |a| - g |`` (the specific force's deviation
-  from gravity), with ``g = 9.81 m/s^2``.
+  in the world, so the comparison is of magnitudes, ``| |a| - |g| |`` (the specific force's
+  deviation from gravity). ``|g|`` is gravity as each accelerometer measures it, ``|a(0)|`` of the
+  still period (as Eq. 11 uses ``a(0)``), so that an accelerometer's bias or scale error (0.1-0.3
+  m/s^2 on consumer sensors, more than the 0.02 g = 0.196 m/s^2 tolerance) does not switch Case 1a
+  off; for a calibrated sensor ``|a(0)|`` is 9.81 m/s^2. The tolerance is ``acc_tol * 9.81``.
 * Eq. 11: the angle between ``a(t)`` and ``a(0)``, the mean still-period acceleration of the same
   IMU, averaged over the two IMUs; computed with ``atan2(|a x a0|, a . a0)``, which equals the
   paper's arccos but is accurate and differentiable at 0.
@@ -18,6 +21,12 @@ How the paper's formulas are read:
 * Eq. 13 is read with absolute values, ``mean(|w_T . n_T| / |w_T|, |w_S . n_S| / |w_S|) > 0.99``:
   the thigh and the shank may turn in opposite senses about the hinge (a flexing knee), and the
   hinge axes' signs are a convention, so only alignment, not direction, can be required.
+* Rate condition (an extension, off by default: ``Params.still_rate_max = inf``): the
+  accelerometers cannot see a turn about the vertical, so a knee turned in IE with both segments
+  vertical passes Eqs. 10-11. With ``still_rate_max`` finite (or ``correction="robust"``, which
+  then uses ``ROBUST_STILL_RATE``), Case 1a also needs the larger of the two segments' angular
+  rates, averaged by a two-sided exponential window of time constant ``window_s``, to be at most
+  ``still_rate_max``: the window keeps the slow turning points of a rotation out as well.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -30,7 +39,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import units
-from .params import Params
+from .params import ROBUST_STILL_RATE, Params
 from .rotations import atan2, c_cross, c_dot, c_safe_norm, split
 
 
@@ -71,6 +80,7 @@ def hinge_criteria(
     n_thigh: Float[Array, "3"],
     n_shank: Float[Array, "3"],
     params: Params,
+    fs: Float[Array, ""] | None = None,
 ) -> HingeCriteria:
     """Cases 1a (Eqs. 10-11) and 1b (Eqs. 12-13) for every sample.
 
@@ -80,22 +90,26 @@ def hinge_criteria(
         a0_thigh, a0_shank: mean still-period specific force (sensor frame), Eq. 11's ``a(0)``.
         n_thigh, n_shank: unit hinge axes in the sensor frames (Eq. 13's ``n_T``, ``n_S``).
         params: thresholds and gate temperature.
+        fs: sample rate, Hz; only the rate condition's window needs it (without it the rate
+            condition reads the instantaneous rate).
     """
     T = params.temperature
     g = units.G
     # component tuples: nothing is stacked in the hot path (see docs/performance.md)
     ta, sa, tw, sw = split(thigh_acc), split(shank_acc), split(thigh_gyr), split(shank_gyr)
     a0t, a0s, nt, ns = split(a0_thigh), split(a0_shank), split(n_thigh), split(n_shank)
-    # Eq. 10: deviation of the specific-force magnitude from gravity, worst of the two IMUs
-    dev = jnp.maximum(jnp.abs(c_safe_norm(ta) - g), jnp.abs(c_safe_norm(sa) - g))
+    # Eq. 10: deviation of the specific-force magnitude from gravity as each IMU measured it in the
+    # still period, worst of the two IMUs
+    dev = jnp.maximum(jnp.abs(c_safe_norm(ta) - c_safe_norm(a0t)), jnp.abs(c_safe_norm(sa) - c_safe_norm(a0s)))
     eq10 = gate(dev, params.acc_tol * g, T, upper=True)
     # Eq. 11: mean tilt from the still-period direction (angle_between, component-wise)
     tilt = 0.5 * (atan2(c_safe_norm(c_cross(ta, a0t)), c_dot(ta, a0t)) + atan2(c_safe_norm(c_cross(sa, a0s)), c_dot(sa, a0s)))
     eq11 = gate(tilt, params.tilt_max, T, upper=True)
     case1a = eq10 * eq11
-    # Eq. 12: both segments turn fast enough
     rate_t = c_safe_norm(tw)
     rate_s = c_safe_norm(sw)
+    case1a = case1a * still_rate_gate(rate_t, rate_s, params, fs)
+    # Eq. 12: both segments turn fast enough
     eq12 = gate(jnp.minimum(rate_t, rate_s), params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
@@ -106,3 +120,24 @@ def hinge_criteria(
     eq13 = gate(align, params.align_min, T, upper=False)
     case1b = (1.0 - case1a) * eq12 * eq13
     return HingeCriteria(case1a=case1a, case1b=case1b)
+
+
+def still_rate_gate(rate_t, rate_s, params: Params, fs=None):
+    """The rate condition of the stationary case (1 everywhere while it is off).
+
+    ``max(|w_T|, |w_S|)``, averaged by a two-sided exponential window (time constant
+    ``params.window_s``), must be at most the limit: ``params.still_rate_max``, or for
+    ``correction="robust"`` ``ROBUST_STILL_RATE`` where that field is ``inf``. An infinite limit
+    gives exactly 1 (and zero gradients), so the paper's path is unchanged.
+    """
+    limit = params.still_rate_max
+    if params.correction == "robust":
+        limit = jnp.where(jnp.isinf(limit), ROBUST_STILL_RATE, limit)
+    on = jnp.isfinite(limit)
+    safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
+    rate = jnp.maximum(rate_t, rate_s)
+    if fs is not None and rate.shape[-1] > 1:
+        from .correction import ew_two_sided_mean
+
+        rate = ew_two_sided_mean((rate,), jnp.ones_like(rate), params.window_s * fs)[0]
+    return jnp.where(on, gate(rate, safe_limit, params.temperature, upper=True), 1.0)

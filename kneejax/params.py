@@ -18,7 +18,10 @@ from jaxtyping import Array, Float
 from . import units
 
 #: correction variants understood by :func:`kneejax.estimate` (``"none"`` is Eq. 5)
-CORRECTIONS = ("paper", "absolute", "none")
+CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "none")
+#: the stationary-case rate limit that ``correction="robust"`` uses where ``still_rate_max`` is
+#: left at ``inf`` (rad/s; applied to the window-averaged rate, see :mod:`kneejax.criteria`)
+ROBUST_STILL_RATE = float(units.deg2rad(8.0))
 
 
 def _f(x) -> Float[Array, ""]:
@@ -36,9 +39,20 @@ class Params(eqx.Module):
         temperature: gate temperature. 0 gives the paper's hard comparisons; > 0 replaces each
             comparison ``value <= threshold`` by ``sigmoid((threshold - value) / (temperature * scale))``
             with ``scale`` the threshold itself, so the temperature is relative and dimensionless.
+        still_rate_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
+            larger of the two segments' angular rates, averaged over about ``2 * window_s``,
+            at most this, rad/s. ``correction="robust"`` uses ``ROBUST_STILL_RATE`` while it is
+            ``inf``.
+        window_s: time constant of the exponential window (each side) of the ``"windowed"`` and
+            ``"robust"`` corrections and of the rate condition, s.
+        tilt_prior: weight, relative to the window's update weight, of the prior "no tilt between
+            the world frames" in the windowed tilt fit (regularises the tilt about the hinge,
+            which a single hinge direction cannot see).
         correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
-            interpolation), ``"absolute"`` (Eqs. 6-8 literally) or ``"none"`` (Eq. 5). See
-            :mod:`kneejax.correction`.
+            interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
+            ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
+            (windowed plus the rate condition) or ``"none"`` (Eq. 5). See
+            :mod:`kneejax.correction` and ``docs/corrections.md``.
     """
 
     acc_tol: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.02), converter=_f)
@@ -46,6 +60,9 @@ class Params(eqx.Module):
     rate_min: Float[Array, ""] = eqx.field(default_factory=lambda: _f(units.deg2rad(30.0)), converter=_f)
     align_min: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.99), converter=_f)
     temperature: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.0), converter=_f)
+    still_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
+    window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
+    tilt_prior: Float[Array, ""] = eqx.field(default_factory=lambda: _f(1e-3), converter=_f)
     correction: str = eqx.field(default="paper", static=True)
 
     def __check_init__(self):
@@ -61,12 +78,16 @@ class Params(eqx.Module):
             "rate_min_dps": float(units.rad2deg(self.rate_min)),
             "align_min": float(self.align_min),
             "temperature": float(self.temperature),
+            "still_rate_max_dps": float(units.rad2deg(self.still_rate_max)),
+            "window_s": float(self.window_s),
+            "tilt_prior": float(self.tilt_prior),
             "correction": self.correction,
         }
 
     @classmethod
     def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
-        known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction"}
+        known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
+                 "still_rate_max_dps", "window_s", "tilt_prior"}
         unknown = set(d) - known - {"calibration", "meta"}
         if unknown:
             raise ValueError(f"{source}: unknown parameter(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -78,8 +99,11 @@ class Params(eqx.Module):
             align_min=d.get("align_min", float(p.align_min)),
             temperature=d.get("temperature", 0.0),
             correction=d.get("correction", "paper"),
+            still_rate_max=units.deg2rad(d.get("still_rate_max_dps", float("inf"))),
+            window_s=d.get("window_s", float(p.window_s)),
+            tilt_prior=d.get("tilt_prior", float(p.tilt_prior)),
         )
-        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature"):
+        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature", "still_rate_max", "window_s", "tilt_prior"):
             v = float(kw[k])
             if not (v == v) or v < 0:
                 raise ValueError(f"{source}: parameter {k} must be a finite non-negative number, got {v}")

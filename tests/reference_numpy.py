@@ -20,8 +20,9 @@ Conventions (``docs/CONVENTIONS.md``):
 
 Readings of places where the paper is terse (see also the docstrings):
 
-* Eq. 10 is read as a bound on the accelerometer *magnitude*: ``max(| |a_T| - g |, | |a_S| - g |)
-  <= 0.02 g`` (the sensor-frame ``a`` and the world-frame ``g`` cannot be subtracted as vectors).
+* Eq. 10 is read as a bound on the accelerometer *magnitude* against gravity as the same sensor
+  measured it in the still period: ``max(| |a_T| - |a0_T| |, | |a_S| - |a0_S| |) <= 0.02 g`` (the
+  sensor-frame ``a`` and the world-frame ``g`` cannot be subtracted as vectors).
 * Eq. 13 is read with absolute values: the sign of ``w . n`` depends on the arbitrary sign of the
   hinge axis and on whether the segment rotates in flexion or extension.
 * Eq. 6 gives the axis; it is normalised (the paper writes ``k-hat``).
@@ -302,7 +303,8 @@ def hinge_criteria(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-sample Case 1a (stationary hinge) and Case 1b (rotating hinge) flags.
 
-    * Eq. 10: ``max(| |a_T| - g |, | |a_S| - g |) <= acc_tol_g * g``;
+    * Eq. 10: ``max(| |a_T| - |a0_T| |, | |a_S| - |a0_S| |) <= acc_tol_g * g`` (gravity's magnitude
+      as each accelerometer measured it in the still period);
     * Eq. 11: ``mean(angle(a_T, a0_T), angle(a_S, a0_S)) <= tilt_max_deg``;
     * Case 1a = Eq. 10 and Eq. 11;
     * Eq. 12: ``min(|w_T|, |w_S|) >= rate_min_dps`` (gyros in rad/s, threshold in deg/s);
@@ -324,7 +326,8 @@ def hinge_criteria(
     case1b = np.zeros(N, dtype=bool)
     for t in range(N):
         # Eq. 10
-        dev = max(abs(np.linalg.norm(aT[t]) - g), abs(np.linalg.norm(aS[t]) - g))
+        # gravity as each accelerometer measured it in the still period, |a(0)|
+        dev = max(abs(np.linalg.norm(aT[t]) - np.linalg.norm(a0_T)), abs(np.linalg.norm(aS[t]) - np.linalg.norm(a0_S)))
         eq10 = dev <= acc_tol_g * g
         # Eq. 11
         tilt = 0.5 * (_angle_deg(aT[t], a0_T) + _angle_deg(aS[t], a0_S))

@@ -29,6 +29,16 @@ def test_eq10_magnitude_of_specific_force():
     assert _crit(UP, UP * 0.979, [0, 0, 0], [0, 0, 0]) == (0.0, 0.0)  # the max over both IMUs
 
 
+def test_eq10_uses_gravity_as_each_accelerometer_measured_it():
+    """A biased / mis-scaled accelerometer (|a(0)| = 10.1 m/s^2 in the still period) at rest is still."""
+    a0 = UP * (10.1 / G)
+    f = lambda v: jnp.atleast_2d(jnp.asarray(v, jnp.float32))  # noqa: E731
+    c = hinge_criteria(f(a0), f(UP), f([0, 0, 0]), f([0, 0, 0]), a0, UP, X, X, Params())
+    assert float(c.case1a[0]) == 1.0
+    c = hinge_criteria(f(UP), f(UP), f([0, 0, 0]), f([0, 0, 0]), a0, UP, X, X, Params())
+    assert float(c.case1a[0]) == 0.0  # 0.29 m/s^2 below its own gravity
+
+
 def test_eq11_mean_tilt():
     assert _crit(_tilted(5.9), UP, [0, 0, 0], [0, 0, 0])[0] == 1.0  # mean 2.95 deg
     assert _crit(_tilted(6.1), UP, [0, 0, 0], [0, 0, 0])[0] == 0.0  # mean 3.05 deg

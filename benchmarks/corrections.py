@@ -1,0 +1,149 @@
+"""RMS error per axis, per scenario, for each correction variant and qmt's heading correction (issue 9).
+
+    .venv/bin/python benchmarks/corrections.py [--trials N] [--seeds 1 2] [--no-qmt] [--write-docs]
+
+Scenarios: :mod:`kneejax.scenarios` (the paper's own conditions and the four failure modes of
+issue 9). kneejax: ``reproduce.evaluate_session(session, params=kneejax.Params(correction=NAME))``
+(RMS over the trial windows, pooled over the trials). qmt: the knee pipeline of
+``benchmarks/qmt_side_by_side.py`` (Olsson's hinge fit on ``hinge_cal``, ``headingCorrection``
+with the 1D joint, Laidig et al. 2017) on the same sessions, scored on the same samples.
+``--write-docs`` replaces the table between the markers in ``docs/corrections.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import kneejax  # noqa: E402
+from kneejax import reproduce, scenarios  # noqa: E402
+
+VARIANTS = ("paper", "absolute", "heading", "windowed", "robust")
+DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "corrections.md")
+BEGIN, END = "<!-- table:begin (benchmarks/corrections.py --write-docs) -->", "<!-- table:end -->"
+#: "matches within 10%" is judged with this floor, deg (RMS values of a few hundredths of a degree)
+FLOOR_DEG = 0.05
+
+
+def score_qmt(qmt, d):
+    from qmt_side_by_side import qmt_knee
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        qa, _ = qmt_knee(qmt, d, tuple(d["still"]), tuple(d["hinge_cal"]), {"quiet": True})
+    mask = np.zeros(len(d["thigh_gyr"]), bool)
+    for a, b in d["trials"]:
+        mask[a:b] = True
+    e = qa[mask] - d["truth_deg"][mask]
+    return np.sqrt(np.mean(e**2, axis=0))
+
+
+def run(names, seeds, trials, use_qmt):
+    qmt = None
+    if use_qmt:
+        try:
+            import qmt
+        except ImportError:
+            print("qmt not installed: its column is left out", file=sys.stderr)
+    rows = {}  # (scenario, method) -> list of (3,) RMS over seeds
+    for name in names:
+        for seed in seeds:
+            t0 = time.perf_counter()
+            d = scenarios.build(name, trials, seed=seed)
+            s = kneejax.validate_session(d, source=f"{name}:{seed}")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cal = kneejax.calibrate(s)
+            for v in VARIANTS:
+                r = reproduce.evaluate_session(s, params=kneejax.Params(correction=v), calibration=cal)
+                m = r["corrected"].as_dict()
+                rows.setdefault((name, v), []).append([m[a]["rms"] for a in ("FE", "IE", "AA")])
+            if qmt is not None:
+                rows.setdefault((name, "qmt"), []).append(score_qmt(qmt, d).tolist())
+            print(f"  {name} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    # pooled over seeds: root of the mean square
+    return {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in rows.items()}
+
+
+def table(res, names, methods):
+    head = "| scenario | failure | " + " | ".join(methods) + " |"
+    lines = [head, "|" + "---|" * (len(methods) + 2)]
+    for n in names:
+        cells = []
+        for m in methods:
+            v = res.get((n, m))
+            cells.append("n/a" if v is None else " / ".join(f"{x:.2f}" for x in v))
+        lines.append(f"| `{n}` | {scenarios.SCENARIOS[n][2]} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("Each cell: RMS error FE / IE / AA, degrees, over the trial windows. Worst axis per scenario:")
+    lines.append("")
+    lines.append("| scenario | " + " | ".join(methods) + " |")
+    lines.append("|" + "---|" * (len(methods) + 1))
+    for n in names:
+        lines.append(f"| `{n}` | " + " | ".join("n/a" if (n, m) not in res else f"{max(res[(n, m)]):.2f}" for m in methods) + " |")
+    worst = {m: max(max(res[(n, m)]) for n in names if (n, m) in res) for m in methods if any((n, m) in res for n in names)}
+    lines.append("| **worst case** | " + " | ".join(f"**{worst[m]:.2f}**" if m in worst else "n/a" for m in methods) + " |")
+    return "\n".join(lines), worst
+
+
+def criteria(res, names, best="robust"):
+    out = []
+    ok_all = True
+    good = [n for n in names if max(res[(n, "paper")]) <= 1.0]
+    bad = [n for n in names if n not in good]
+    for n in good:
+        p, b = np.asarray(res[(n, "paper")]), np.asarray(res[(n, best)])
+        ok = bool(np.all(b <= 1.1 * p + FLOOR_DEG))
+        ok_all &= ok
+        out.append(f"- `{n}` (paper good, worst axis {p.max():.2f}): {best} within 10% (+{FLOOR_DEG} deg) on every axis: {'yes' if ok else 'NO'}"
+                   f" ({' / '.join(f'{x:.2f}' for x in b)} vs {' / '.join(f'{x:.2f}' for x in p)})")
+    for n in bad:
+        p, b = max(res[(n, "paper")]), max(res[(n, best)])
+        ok = b * 3 <= p
+        ok_all &= ok
+        out.append(f"- `{n}` (paper fails, worst axis {p:.2f}): {best} worst axis {b:.2f}, cut {p / max(b, 1e-9):.1f}x (>= 3x: {'yes' if ok else 'NO'})")
+    wp = max(max(res[(n, "paper")]) for n in names)
+    wb = max(max(res[(n, best)]) for n in names)
+    out.append(f"- worst case over all scenarios: paper {wp:.2f}, {best} {wb:.2f} (cut {wp / max(wb, 1e-9):.1f}x)")
+    if all((n, "qmt") in res for n in names):
+        wq = max(max(res[(n, "qmt")]) for n in names)
+        ok = wb < wq
+        ok_all &= ok
+        out.append(f"- qmt's worst case {wq:.2f}; {best} smaller: {'yes' if ok else 'NO'}")
+    out.append(f"- all criteria met: {'yes' if ok_all else 'NO'}")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", nargs="+", default=list(scenarios.SCENARIOS))
+    p.add_argument("--trials", type=int, default=None, help="trials per session (default: each scenario's)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--no-qmt", action="store_true")
+    p.add_argument("--write-docs", action="store_true")
+    a = p.parse_args(argv)
+    res = run(a.scenarios, a.seeds, a.trials, not a.no_qmt)
+    methods = list(VARIANTS) + (["qmt"] if any(k[1] == "qmt" for k in res) else [])
+    text, _ = table(res, a.scenarios, methods)
+    crit = criteria(res, a.scenarios)
+    cmd = "python benchmarks/corrections.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    block = f"{text}\n\nSeeds {a.seeds}, pooled (root mean square over the seeds). Made by `{cmd.strip()}`.\n\nCriteria of issue 9 (best variant: `robust`):\n\n{crit}"
+    print(block)
+    if a.write_docs:
+        doc = open(DOC).read()
+        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
+        with open(DOC, "w") as f:
+            f.write(doc[:i] + "\n" + block + "\n" + doc[j:])
+        print(f"wrote the table into {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
