@@ -19,7 +19,7 @@ import warnings
 import numpy as np
 
 from .params import CORRECTIONS
-from .session import SessionError
+from .session import SessionError, session_files
 
 
 class CliError(Exception):
@@ -121,20 +121,10 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
     return lines, problems
 
 
-def _inputs(paths: list[str]) -> list[str]:
-    files = []
-    for p in paths:
-        if os.path.isdir(p):
-            files += sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
-        else:
-            files.append(p)
-    return files
-
-
 def run_estimate(args) -> int:
     import kneejax
 
-    files = _inputs(args.sessions)
+    files = session_files(args.sessions)
     if args.plot and (len(files) != 1 or args.out_dir):
         raise CliError("--plot takes exactly one session")
     if args.out and (len(files) != 1 or args.out_dir):

@@ -253,66 +253,13 @@ def ew_two_sided_mean(x: tuple, weight, tau_samples) -> tuple:
     return tuple(jnp.where(ok, s * inv, 0.0) for s in sums[:-1])
 
 
-def fitted_correction_c(a, b, weight, *, tau_samples=None, tilt_prior=1e-3, tilt=True):
-    """Heading-constrained correction fitted by weighted least squares (Wahba) over a window.
-
-    The two world frames share the vertical up to a small tilt, so ``C = exp(theta) Rz(psi)`` with
-    ``theta = (theta_x, theta_y, 0)``. Over the window (two-sided exponential, time constant
-    ``tau_samples``; ``None``: the sample alone) with the update weights ``w``:
-
-    * heading: ``psi`` maximises ``sum w b_h . Rz(psi) a_h`` (2D Kabsch on the horizontal
-      projections): ``(cos, sin) ~ (S_xx + S_yy, S_yx - S_xy)`` with ``S = sum w b a^T``; exact
-      for a heading-only misalignment at any heading (180 deg included) and hinge elevation, and
-      weighting each sample by how horizontal its hinge is;
-    * tilt (``tilt=True``): the linearised least squares ``min sum w |b - a' - theta x a'|^2 +
-      mu |theta|^2`` with ``a' = Rz(psi) a`` and ``mu = tilt_prior sum w``, a 2x2 system from
-      ``S`` and ``Q = sum w a a^T`` rotated by ``psi``. Where the window's hinge directions do not
-      see a tilt component (a single direction: the tilt about the hinge) the prior sets it to 0,
-      as the minimal rotation of Eqs. 6-8 does.
-
-    The window sums use the Case 2 recurrences, so noise in the per-sample updates averages out
-    and every value is a smooth function of the weights (soft path). Component tuples in and out.
-    """
-    ax, ay, az = a
-    bx, by, bz = b
-    w = weight.astype(ax.dtype)
-    S = tuple(bi * aj for bi in b for aj in a)  # row-major S_ij = b_i a_j
-    Q = (ax * ax, ay * ay, az * az, ax * ay, ax * az, ay * az) if tilt else ()
-    ch = tuple(w * v for v in S + Q) + (w,)
-    if tau_samples is not None:
-        ch = ew_two_sided_sums(ch, tau_samples)
-    wsum = ch[-1]
-    ok = wsum > 1e-12
-    inv = 1.0 / jnp.where(ok, wsum, 1.0)
-    ch = tuple(jnp.where(ok, v * inv, 0.0) for v in ch[:-1])
-    Sxx, Sxy, Sxz, Syx, Syy, Syz, Szx, Szy, Szz = ch[:9]
-    one, zero = jnp.ones_like(ax), jnp.zeros_like(ax)
-    # heading: the rotation about z turning x onto (S_xx + S_yy, S_yx - S_xy); identity without data
-    hw, hz = _heading_c((one, zero, zero), (Sxx + Syy, Syx - Sxy, zero))
-    if not tilt:
-        return (hw, zero, zero, hz)
-    Qxx, Qyy, Qzz, Qxy, Qxz, Qyz = ch[9:]
-    c, s = hw * hw - hz * hz, 2.0 * hw * hz  # Rz(psi) = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    # S' = S Rz^T (columns = a' components): S'_iy = s S_ix + c S_iy; only what r needs
-    Sp_zy = s * Szx + c * Szy
-    Sp_xz, Sp_zx, Sp_yz = Sxz, c * Szx - s * Szy, Syz
-    # r = sum w a' x b (x, y components)
-    rx = Sp_zy - Sp_yz
-    ry = Sp_xz - Sp_zx
-    # A = tr(Q) I - Rz Q Rz^T, xy block
-    trq = Qxx + Qyy + Qzz
-    pxx = c * c * Qxx - 2.0 * c * s * Qxy + s * s * Qyy
-    pyy = s * s * Qxx + 2.0 * c * s * Qxy + c * c * Qyy
-    pxy = c * s * (Qxx - Qyy) + (c * c - s * s) * Qxy
-    mu = tilt_prior + 1e-9
-    a11, a22, a12 = trq - pxx + mu, trq - pyy + mu, -pxy
-    det = a11 * a22 - a12 * a12
-    det_ok = det > 1e-18
-    idet = 1.0 / jnp.where(det_ok, det, 1.0)
-    tx = jnp.where(det_ok, (a22 * rx - a12 * ry) * idet, 0.0)
-    ty = jnp.where(det_ok, (a11 * ry - a12 * rx) * idet, 0.0)
-    qt = c_quat_from_rotvec((tx, ty, zero))
-    return c_quat_mul(qt, (hw, zero, zero, hz))
+def heading_correction_c(a, b):
+    """The ``"heading"`` correction on component tuples: the rotation about the shared vertical
+    that turns the horizontal projection of ``a`` onto that of ``b`` (:func:`heading_alignment`),
+    with no tilt term. Well-conditioned at any heading offset, 180 deg included."""
+    cw, cz = _heading_c(a, b)
+    zero = jnp.zeros_like(cw)
+    return (cw, zero, zero, cz)
 
 
 def smoothed_correction_c(measured, weight, tau_samples):

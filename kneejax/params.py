@@ -45,13 +45,10 @@ class Params(eqx.Module):
             ``inf``.
         window_s: time constant of the exponential window (each side) of the ``"windowed"`` and
             ``"robust"`` corrections and of the rate condition, s.
-        tilt_prior: weight, relative to the window's update weight, of the prior "no tilt between
-            the world frames" in the windowed tilt fit (regularises the tilt about the hinge,
-            which a single hinge direction cannot see).
         correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
-            (windowed plus the rate condition) or ``"none"`` (Eq. 5). See
+            (the paper's correction plus the stationary rate condition) or ``"none"`` (Eq. 5). See
             :mod:`kneejax.correction` and ``docs/corrections.md``.
     """
 
@@ -62,7 +59,6 @@ class Params(eqx.Module):
     temperature: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.0), converter=_f)
     still_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
     window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
-    tilt_prior: Float[Array, ""] = eqx.field(default_factory=lambda: _f(1e-3), converter=_f)
     correction: str = eqx.field(default="paper", static=True)
 
     def __check_init__(self):
@@ -80,14 +76,13 @@ class Params(eqx.Module):
             "temperature": float(self.temperature),
             "still_rate_max_dps": float(units.rad2deg(self.still_rate_max)),
             "window_s": float(self.window_s),
-            "tilt_prior": float(self.tilt_prior),
             "correction": self.correction,
         }
 
     @classmethod
     def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
-                 "still_rate_max_dps", "window_s", "tilt_prior"}
+                 "still_rate_max_dps", "window_s"}
         unknown = set(d) - known - {"calibration", "meta"}
         if unknown:
             raise ValueError(f"{source}: unknown parameter(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -101,9 +96,8 @@ class Params(eqx.Module):
             correction=d.get("correction", "paper"),
             still_rate_max=units.deg2rad(d.get("still_rate_max_dps", float("inf"))),
             window_s=d.get("window_s", float(p.window_s)),
-            tilt_prior=d.get("tilt_prior", float(p.tilt_prior)),
         )
-        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature", "still_rate_max", "window_s", "tilt_prior"):
+        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature", "still_rate_max", "window_s"):
             v = float(kw[k])
             if not (v == v) or v < 0:
                 raise ValueError(f"{source}: parameter {k} must be a finite non-negative number, got {v}")

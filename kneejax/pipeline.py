@@ -26,7 +26,7 @@ from jaxtyping import Array, Bool, Float
 from . import units
 from .angles import decompose_xzy_c, knee_rotation_c
 from .calibration import Calibration, calibrate_windows
-from .correction import aligned_correction_c, fitted_correction_c, hinge_axes_in_world_c, interpolate_corrections_c, smoothed_correction_c
+from .correction import aligned_correction_c, heading_correction_c, hinge_axes_in_world_c, interpolate_corrections_c, smoothed_correction_c
 from .rotations import c_quat_from_two_vectors, split
 from .criteria import hinge_criteria
 from .params import Params
@@ -140,11 +140,11 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
     if params.correction == "absolute":
         measured = c_quat_from_two_vectors(a, b)  # Eqs. 6-8 literally
     elif params.correction == "heading":
-        measured = fitted_correction_c(a, b, jnp.ones_like(weight), tilt=False)  # about the shared vertical only
-    elif params.correction in ("windowed", "robust"):
+        measured = heading_correction_c(a, b)  # about the shared vertical only
+    elif params.correction == "windowed":
         # heading and tilt fitted over a window of updates (docs/corrections.md)
         measured = smoothed_correction_c(aligned_correction_c(a, b), weight, params.window_s * signals.fs)
-    else:
+    else:  # "paper", and "robust" (the paper's correction with the stationary rate condition)
         measured = aligned_correction_c(a, b)  # heading first, then Eqs. 6-8 on the rest
     corr, tau_p, _ = interpolate_corrections_c(measured, weight)
     q = knee_rotation_c(thigh_quat, shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),

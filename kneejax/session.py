@@ -222,6 +222,18 @@ def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session
     return validate_session(d, source=path, require_quat=require_quat)
 
 
+def session_files(paths) -> list[str]:
+    """Session NPZ files from paths that are files or folders (a folder's ``*.npz``, sorted)."""
+    files = []
+    for p in paths:
+        p = os.fspath(p)
+        if os.path.isdir(p):
+            files += sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
+        else:
+            files.append(p)
+    return files
+
+
 def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> None:
     """Write a file atomically: ``write(fileobj)`` into a temporary file beside ``path``, then rename.
 

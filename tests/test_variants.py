@@ -10,7 +10,7 @@ import pytest
 
 import kneejax
 from kneejax import rotations as R
-from kneejax.correction import aligned_correction_c, fitted_correction_c, smoothed_correction_c
+from kneejax.correction import aligned_correction_c, heading_correction_c, smoothed_correction_c
 from kneejax.criteria import hinge_criteria
 from kneejax.params import CORRECTIONS
 from kneejax.pipeline import Signals, estimate_signals
@@ -60,7 +60,7 @@ def test_heading_variant_exact_at_179_9_deg():
     a = jnp.asarray(a, jnp.float32)
     q_true = R.quat_from_axis_angle(Z, jnp.radians(jnp.float32(179.9)))
     b = R.quat_rotate(q_true, a)
-    q = jnp.stack(fitted_correction_c(split(a), split(b), jnp.ones(20), tilt=False), axis=-1)
+    q = jnp.stack(heading_correction_c(split(a), split(b)), axis=-1)
     assert np.max(_angle_deg(q, q_true)) < 1e-2  # float32 near the half turn
     # the windowed fit of the same pairs too
     qw = jnp.stack(smoothed_correction_c(aligned_correction_c(split(a), split(b)), jnp.ones(20), 5.0), axis=-1)

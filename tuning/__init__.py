@@ -8,6 +8,8 @@ random-search baseline, and :func:`save_tuned` / :func:`load_tuned` write and re
 See docs/tuning.md.
 """
 
+from kneejax.session import session_files
+
 from .fit import FitResult, fit
 from .loss import adjust_from_json, load_tuned, save_tuned, tunable_from_json, tunable_to_json
 from .loss import SPAN, TrainingSet, Tunable, adjust_calibration, hard_rms, loss, prepare, session_rms
@@ -36,18 +38,6 @@ def add_arguments(p) -> None:
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
 
 
-def _files(paths):
-    import os
-
-    out = []
-    for p in paths:
-        if os.path.isdir(p):
-            out += sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
-        else:
-            out.append(p)
-    return out
-
-
 def _axes_line(label, per):
     import numpy as np
 
@@ -64,7 +54,7 @@ def cli_tune(args) -> int:
     import kneejax
 
     t_start = time.perf_counter()
-    train_files, hold_files = _files(args.train), _files(args.holdout)
+    train_files, hold_files = session_files(args.train), session_files(args.holdout)
     if not train_files:
         raise ValueError("no training sessions (*.npz)")
     print(f"kneejax tune: {len(train_files)} training, {len(hold_files)} held-out sessions", flush=True)
