@@ -22,6 +22,12 @@ How Eqs. 6-8 are applied (``Params.correction``):
   have small heading offsets the two readings coincide.
 * ``"absolute"``: Eqs. 6-8 literally, ``C = R(a -> b)``. Kept for comparison (its failure at
   large heading offsets with a tilted hinge is one of the failure modes the variants address).
+* ``"heading"`` (:func:`heading_correction_c`): the heading rotation ``H`` alone, no tilt term.
+* ``"windowed"`` (:func:`smoothed_correction_c`): the ``"paper"`` corrections averaged over a
+  two-sided exponential window of update samples (``Params.window_s``), weighted by the update
+  weights, projected back onto a heading plus a small tilt.
+* ``"robust"``: the ``"paper"`` correction, with the stationary-case rate condition of
+  :mod:`kneejax.criteria` switched on (``docs/corrections.md``).
 
 Case 2 consumes update *weights* ``w`` in [0, 1] through three linear recurrences that share the
 coefficient ``1 - w``:
