@@ -40,7 +40,7 @@ coefficient ``1 - w``:
 With 0/1 weights these are exactly "previous update", "next update" and the sample distances to
 them, and ``C_t = slerp(P_t, N_t, tau_p / (tau_p + tau_n))`` is the paper's interpolation. All
 recurrences run in one two-level scan (:func:`_linear_recurrences`: a sequential ``lax.scan`` over
-the position within chunks of 64 samples, vectorised over the chunks, then an associative scan over
+the position within chunks of ``_CHUNK`` = 16 samples, vectorised over the chunks, then an associative scan over
 the chunks), and the whole stage is differentiable in the weights.
 """
 
