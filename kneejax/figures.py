@@ -31,10 +31,9 @@ def _plt():
 
 def yaw_deg(quat: np.ndarray) -> np.ndarray:
     """Fig. 2's yaw: the heading of the sensor's x axis projected on its world's horizontal plane, deg."""
-    from .rotations import quat_rotate
+    from .plots import yaw_of_hinge
 
-    x = np.asarray(quat_rotate(np.asarray(quat, np.float32), np.array([1.0, 0.0, 0.0], np.float32)))
-    return np.degrees(np.unwrap(np.arctan2(x[:, 1], x[:, 0])))
+    return yaw_of_hinge(quat, np.array([1.0, 0.0, 0.0]))
 
 
 def _error_figure(plt, res, k, fs, title, path):

@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from . import units
-from .session import Session, SessionError, validate_session
+from .session import Session, SessionError, read_npz, validate_session
 
 __all__ = [
     "CSV_DEFAULT_COLUMNS",
@@ -89,18 +89,6 @@ def _reorder_quat(q: np.ndarray, order: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- NPZ
-def read_npz(path: str | os.PathLike) -> dict[str, Any]:
-    """A session NPZ as a dictionary (not yet validated)."""
-    path = os.fspath(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise SessionError(f"{path}: file not found") from None
-    except Exception as e:
-        raise SessionError(f"{path}: not a readable NPZ session file ({type(e).__name__}: {e})") from None
-
-
 # --------------------------------------------------------------------------- APDM Opal HDF5
 def _h5py(path):
     try:
@@ -415,14 +403,13 @@ def with_estimated_orientation(d: Mapping[str, Any]) -> dict[str, Any]:
     For recordings without orientation, or whose quaternions do not describe the IMU frames (the
     qmt example's, see docs/real_data.md).
     """
-    from .orientation import estimate_orientation
+    from .orientation import estimate_pair
 
     out = dict(d)
-    gyr = np.stack([np.asarray(d["thigh_gyr"], np.float64), np.asarray(d["shank_gyr"], np.float64)])
-    acc = np.stack([np.asarray(d["thigh_acc"], np.float64), np.asarray(d["shank_acc"], np.float64)])
-    q = np.asarray(estimate_orientation(gyr, acc, fs=float(np.asarray(d["fs"]))), np.float64)
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    out["thigh_quat"], out["shank_quat"] = q[0], q[1]
+    out["thigh_quat"], out["shank_quat"] = estimate_pair(
+        np.asarray(d["thigh_gyr"]), np.asarray(d["shank_gyr"]), np.asarray(d["thigh_acc"]), np.asarray(d["shank_acc"]),
+        float(np.asarray(d["fs"])),
+    )
     return out
 
 

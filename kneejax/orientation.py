@@ -52,6 +52,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike, Float
 
 from kneejax.rotations import quat_mul, quat_rotate, quat_to_matrix
+from kneejax.session import MAX_PLAUSIBLE_RATE
 from kneejax.units import DEG as _DEG
 
 __all__ = [
@@ -703,9 +704,9 @@ def validate_imu(gyr, acc, mag=None, fs=None, name: str = "imu") -> None:
     gc = _concrete(gyr)
     if gc is not None:
         p99 = float(np.percentile(np.linalg.norm(gc.reshape(-1, 3), axis=-1), 99))
-        if p99 > 35.0:
+        if p99 > MAX_PLAUSIBLE_RATE:
             raise ValueError(
-                f"{name}: gyr looks like deg/s (99th percentile of |gyr| = {p99:.1f} > 35 rad/s); "
+                f"{name}: gyr looks like deg/s (99th percentile of |gyr| = {p99:.1f} > {MAX_PLAUSIBLE_RATE:g} rad/s); "
                 "the gyroscope must be in rad/s (see kneejax.units)"
             )
     ac = _concrete(acc)
@@ -786,6 +787,20 @@ def estimate_orientation(
 
 
 # =========================================================================== evaluation
+def estimate_pair(thigh_gyr, shank_gyr, thigh_acc, shank_acc, fs, thigh_mag=None, shank_mag=None):
+    """Both IMUs of a knee in one compiled call: ``(q_thigh, q_shank)``, (N, 4) float64 NumPy.
+
+    9D where both magnetometers are given, 6D otherwise; each IMU in its own world frame.
+    """
+    use_mag = thigh_mag is not None and shank_mag is not None
+    gyr = np.stack([thigh_gyr, shank_gyr]).astype(np.float32)
+    acc = np.stack([thigh_acc, shank_acc]).astype(np.float32)
+    mag = np.stack([thigh_mag, shank_mag]).astype(np.float32) if use_mag else None
+    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=fs), dtype=np.float64)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return q[0], q[1]
+
+
 def orientation_errors(
     q_est: Float[ArrayLike, "N 4"],
     q_ref: Float[ArrayLike, "N 4"],

@@ -189,14 +189,11 @@ def with_orientation(session: Session, recompute: bool = False) -> Session:
     """
     if not recompute and session.thigh_quat is not None and session.shank_quat is not None:
         return session
-    from .orientation import estimate_orientation
+    from .orientation import estimate_pair
 
-    use_mag = session.thigh_mag is not None and session.shank_mag is not None
-    gyr = np.stack([session.thigh_gyr, session.shank_gyr]).astype(np.float32)
-    acc = np.stack([session.thigh_acc, session.shank_acc]).astype(np.float32)
-    mag = np.stack([session.thigh_mag, session.shank_mag]).astype(np.float32) if use_mag else None
-    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=session.fs), dtype=np.float64)  # both IMUs in one call
-    return dataclasses.replace(session, thigh_quat=q[0], shank_quat=q[1])
+    q_t, q_s = estimate_pair(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
+                             session.fs, session.thigh_mag, session.shank_mag)
+    return dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
 
 
 def calibrate(session: Session) -> Calibration:

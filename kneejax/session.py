@@ -205,6 +205,18 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     )
 
 
+def read_npz(path: str | os.PathLike) -> dict[str, Any]:
+    """A session NPZ as a dictionary (not yet validated); unreadable files raise :class:`SessionError`."""
+    path = os.fspath(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise SessionError(f"{path}: file not found") from None
+    except Exception as e:  # zipfile.BadZipFile, ValueError, OSError, pickle refusal, ...
+        raise SessionError(f"{path}: not a readable NPZ session file ({type(e).__name__}: {e})") from None
+
+
 def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session:
     """Read and validate a session NPZ file (see the module docstring for the contract).
 
@@ -212,14 +224,7 @@ def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session
     estimator then computes orientations with :func:`kneejax.orientation.estimate_orientation`.
     """
     path = os.fspath(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise SessionError(f"{path}: file not found") from None
-    except Exception as e:  # zipfile.BadZipFile, ValueError, OSError, pickle refusal, ...
-        raise SessionError(f"{path}: not a readable NPZ session file ({type(e).__name__}: {e})") from None
-    return validate_session(d, source=path, require_quat=require_quat)
+    return validate_session(read_npz(path), source=path, require_quat=require_quat)
 
 
 def session_files(paths) -> list[str]:

@@ -36,6 +36,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import units
+from .rotations import angle_between, normalize
 from .session import MIN_HINGE_S, MIN_STILL_S, SessionError
 
 __all__ = ["WindowReport", "detect_hinge", "detect_still", "fill_windows", "hinge_scores"]
@@ -98,11 +99,11 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.linalg.norm(v)), 1e-12)
+    return np.asarray(normalize(np.asarray(v, np.float64)))
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(units.rad2deg(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b))))
+    return float(units.rad2deg(angle_between(np.asarray(a, np.float64), np.asarray(b, np.float64))))
 
 
 def _arrays(d: Mapping[str, Any], source: str) -> tuple[float, dict[str, np.ndarray]]:
@@ -259,7 +260,7 @@ def detect_still(
         notes.append("no hinge window to compare poses with: the longest still stretch was taken (it may not be the standing pose)")
         return w, None, notes
     h = slice(*hinge)
-    ref = {seg: _unit(np.mean([_unit(a) for a in arr[f"{seg}_acc"][h]], axis=0)) for seg in ("thigh", "shank")}
+    ref = {seg: _unit(np.mean(_unit(arr[f"{seg}_acc"][h]), axis=0)) for seg in ("thigh", "shank")}  # rows normalised at once
     poses = []
     for a, b in cands:
         poses.append(tuple(_angle_deg(_unit(arr[f"{seg}_acc"][a:b].mean(axis=0)), ref[seg]) for seg in ("thigh", "shank")))
