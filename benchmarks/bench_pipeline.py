@@ -300,13 +300,16 @@ def main(argv=None) -> int:
         b500 = tile_batch(batch, 10)
         comp = hard.lower(b500, cal, params).compile()
         t = timed(lambda: comp(b500, cal, params).fe, max(3, reps // 3))
-        row("hard path, 500 trials", "float32", 10 * n50, None, t, xla_bytes(comp), nbytes(b500))
+        r_hard500 = row("hard path, 500 trials", "float32", 10 * n50, None, t, xla_bytes(comp), nbytes(b500))
+        kneejax.estimate(b500, cal, params)  # compile the groups' shape
+        t = timed(lambda: kneejax.estimate(b500, cal, params).fe, max(3, reps // 3))
+        row(f"kneejax.estimate, 500 trials (groups of {kneejax.pipeline.PIECE // b500.valid.shape[1]})", "float32", 10 * n50, None, t)
         t = timed(lambda: [comp(b500, cal, params).fe for _ in range(10)][-1], 2)
         row("hard path, 5,000 trials (10 x 500)", "float32", 100 * n50, None, t)
         trials500 = trials_np * 10
         t = timed(lambda: nb.estimate_trials(trials500, cal_np), 1)
         r_np500 = row("NumPy loop over trials, 500 trials", "float64", int(10 * lengths.sum()), None, t)
-        info["speedup_vs_numpy_500"] = r_np500["median_s"] / rows[-3]["median_s"]
+        info["speedup_vs_numpy_500"] = r_np500["median_s"] / r_hard500["median_s"]
         del b500
 
     # -- scaling with the recording length (one continuous recording)
@@ -318,13 +321,17 @@ def main(argv=None) -> int:
         comp = one.lower(sig, cal, params).compile()
         comp_s = time.perf_counter() - t0
         t = timed(lambda: comp(sig, cal, params).fe, max(3, reps // 3))
-        row(f"hard path, one recording of {n / FS / 3600:.3g} h", "float32", n, comp_s, t, xla_bytes(comp), nbytes(sig))
+        r_long = row(f"hard path, one recording of {n / FS / 3600:.3g} h", "float32", n, comp_s, t, xla_bytes(comp), nbytes(sig))
+        if n > kneejax.pipeline.PIECE:
+            kneejax.estimate(sig, cal, params)  # compile the pieces' functions
+            t = timed(lambda: kneejax.estimate(sig, cal, params).fe, max(3, reps // 3))
+            row(f"kneejax.estimate in pieces of 2^17, {n / FS / 3600:.3g} h", "float32", n, None, t)
     if not quick:
         sig = long_recording(session, HOUR)
         rec = [{k: np.asarray(getattr(sig, k), float) for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")}]
         t = timed(lambda: nb.estimate_trials(rec, cal_np), 1)
         r = row("NumPy, one recording of 1 h", "float64", HOUR, None, t)
-        info["speedup_vs_numpy_hour"] = r["median_s"] / rows[-2]["median_s"]
+        info["speedup_vs_numpy_hour"] = r["median_s"] / r_long["median_s"]
 
     info["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     info["notes"] = notes

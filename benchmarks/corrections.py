@@ -7,7 +7,11 @@ issue 9). kneejax: ``reproduce.evaluate_session(session, params=kneejax.Params(c
 (RMS over the trial windows, pooled over the trials). qmt: the knee pipeline of
 ``benchmarks/qmt_side_by_side.py`` (Olsson's hinge fit on ``hinge_cal``, ``headingCorrection``
 with the 1D joint, Laidig et al. 2017) on the same sessions, scored on the same samples.
-``--write-docs`` replaces the table between the markers in ``docs/corrections.md``.
+``exact C`` (a reference, not a variant): Eq. 9 with kneejax's calibration and the simulator's
+true correction ``C_WT/WS = q_err,T ⊗ q_err,S*`` (``q_err = q_vendor ⊗ q_true*`` per IMU): the
+error of the calibration alone. It is not a floor: a correction fitted to the calibrated hinge axes
+can compensate part of the axes' errors (``paper`` beats it on ``paper_fe``). ``--write-docs`` replaces the table
+between the markers in ``docs/corrections.md``.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from kneejax import reproduce, scenarios  # noqa: E402
 VARIANTS = ("paper", "absolute", "heading", "windowed", "robust")
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "corrections.md")
 BEGIN, END = "<!-- table:begin (benchmarks/corrections.py --write-docs) -->", "<!-- table:end -->"
+#: the reference column (true correction, kneejax's calibration); not a method, not in the criteria
+EXACT = "exact C"
 #: "matches within 10%" is judged with this floor, deg (RMS values of a few hundredths of a degree)
 FLOOR_DEG = 0.05
 
@@ -43,6 +49,22 @@ def score_qmt(qmt, d):
         mask[a:b] = True
     e = qa[mask] - d["truth_deg"][mask]
     return np.sqrt(np.mean(e**2, axis=0))
+
+
+def score_exact(d, cal):
+    """RMS error (deg, FE / IE / AA) over the trials with the true correction (see the docstring)."""
+    from kneejax import rotations as rot
+    from kneejax.angles import decompose_xzy, knee_rotation
+
+    err = [rot.quat_mul(d[f"{seg}_quat"], rot.quat_conj(d[f"sim_true_{seg}_quat"])) for seg in ("thigh", "shank")]
+    c = np.asarray(rot.quat_mul(err[0], rot.quat_conj(err[1])), np.float32)
+    q = knee_rotation(np.asarray(d["thigh_quat"], np.float32), np.asarray(d["shank_quat"], np.float32),
+                      cal.q_at_t, cal.q_as_s, c)
+    angles = np.degrees(np.stack([np.asarray(x) for x in decompose_xzy(q)], axis=-1))
+    mask = np.zeros(len(angles), bool)
+    for a, b in d["trials"]:
+        mask[a:b] = True
+    return np.sqrt(np.mean((angles[mask] - d["truth_deg"][mask]) ** 2, axis=0))
 
 
 def run(names, seeds, trials, use_qmt):
@@ -67,6 +89,7 @@ def run(names, seeds, trials, use_qmt):
                 rows.setdefault((name, v), []).append([m[a]["rms"] for a in ("FE", "IE", "AA")])
             if qmt is not None:
                 rows.setdefault((name, "qmt"), []).append(score_qmt(qmt, d).tolist())
+            rows.setdefault((name, EXACT), []).append(score_exact(d, cal).tolist())
             print(f"  {name} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     # pooled over seeds: root of the mean square
     return {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in rows.items()}
@@ -82,14 +105,17 @@ def table(res, names, methods):
             cells.append("n/a" if v is None else " / ".join(f"{x:.2f}" for x in v))
         lines.append(f"| `{n}` | {scenarios.SCENARIOS[n][2]} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("Each cell: RMS error FE / IE / AA, degrees, over the trial windows. Worst axis per scenario:")
+    lines.append(f"Each cell: RMS error FE / IE / AA, degrees, over the trial windows; `{EXACT}`: the true correction with"
+                 " kneejax's calibration (the calibration's own error; not a floor). Worst axis per scenario:")
     lines.append("")
     lines.append("| scenario | " + " | ".join(methods) + " |")
     lines.append("|" + "---|" * (len(methods) + 1))
     for n in names:
         lines.append(f"| `{n}` | " + " | ".join("n/a" if (n, m) not in res else f"{max(res[(n, m)]):.2f}" for m in methods) + " |")
     worst = {m: max(max(res[(n, m)]) for n in names if (n, m) in res) for m in methods if any((n, m) in res for n in names)}
-    lines.append("| **worst case** | " + " | ".join(f"**{worst[m]:.2f}**" if m in worst else "n/a" for m in methods) + " |")
+    if EXACT in worst:
+        worst[EXACT] = None  # a reference, not a method: no worst case
+    lines.append("| **worst case** | " + " | ".join(f"**{worst[m]:.2f}**" if worst.get(m) is not None else "n/a" for m in methods) + " |")
     return "\n".join(lines), worst
 
 
@@ -130,7 +156,7 @@ def main(argv=None):
     p.add_argument("--write-docs", action="store_true")
     a = p.parse_args(argv)
     res = run(a.scenarios, a.seeds, a.trials, not a.no_qmt)
-    methods = list(VARIANTS) + (["qmt"] if any(k[1] == "qmt" for k in res) else [])
+    methods = list(VARIANTS) + (["qmt"] if any(k[1] == "qmt" for k in res) else []) + [EXACT]
     text, _ = table(res, a.scenarios, methods)
     crit = criteria(res, a.scenarios)
     cmd = "python benchmarks/corrections.py " + " ".join(argv if argv is not None else sys.argv[1:])

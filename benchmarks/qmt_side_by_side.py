@@ -41,6 +41,12 @@ QMT_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data",
 OLSSON_KNEE = dict(wa=10, wg=3, useSampleSelection=True, angRateEnergyThreshold=51, winSize=41, dataSize=7500, tol=1e-8, quiet=True)
 
 
+def _axis_angle(u, v):
+    """Angle (deg) between two axes, sign ignored."""
+    u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    return float(np.degrees(np.arccos(min(abs(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v)), 1.0))))
+
+
 def qmt_knee(qmt, d, still, hinge=None, olsson_settings=None):
     """qmt's knee pipeline on a session dict; returns (angles (N,3) deg [FE, IE, AA], info)."""
     fs = float(d["fs"])
@@ -153,7 +159,14 @@ def real_recording(qmt, figures):
             "windows": rep.describe(),
             "file_quat_vs_gyro_rms_rad_s_walking": mism,
             "kneejax": {
+                "hinge_fit": "gravity-aided robust" if float(cal.hinge_aided) else "gyro only (Seel 2014)",
                 "hinge_residual_deg_s": float(np.degrees(float(cal.residual_rms))),
+                "gyro_only_relative_residual": float(cal.gyro_only_relative_residual),
+                "vertical_rms": float(cal.vertical_rms),
+                "axes_vs_olsson_deg": [_axis_angle(cal.n_thigh, info["j_thigh"]), _axis_angle(cal.n_shank, info["j_shank"])],
+                "fe_p5_p50_p95_walking": np.percentile(kj[walk, 0], [5, 50, 95]).round(1).tolist(),
+                "fe_p50_sitting": float(np.median(kj[int(15 * raw["fs"]):int(38 * raw["fs"]), 0])),
+                "fe_p50_standing_45_48": float(np.median(kj[int(45 * raw["fs"]):int(48 * raw["fs"]), 0])),
                 "identifiability": float(cal.identifiability),
                 "sign_agreement": float(cal.sign_agreement),
                 "update_share": float(r.update_share),
@@ -204,12 +217,14 @@ def simulated(qmt, movements, seeds, n_trials):
             for a, b in d["trials"]:
                 mask[a:b] = True
             truth = d["truth_deg"]
-            _, _, _, kj = kneejax_knee(d)
+            _, cal, _, kj = kneejax_knee(d)
             qa, _ = qmt_knee(qmt, d, tuple(d["still"]), tuple(d["hinge_cal"]), {"quiet": True})
             e_k = np.sqrt(np.mean((kj[mask] - truth[mask]) ** 2, axis=0))
             e_q = np.sqrt(np.mean((qa[mask] - truth[mask]) ** 2, axis=0))
-            rows.append({"movement": movement, "seed": seed, "kneejax_rms": e_k.round(2).tolist(), "qmt_rms": e_q.round(2).tolist()})
-            print(f"  {movement:9s} seed {seed}: kneejax FE/IE/AA {e_k[0]:6.2f} {e_k[1]:6.2f} {e_k[2]:6.2f} | qmt {e_q[0]:6.2f} {e_q[1]:6.2f} {e_q[2]:6.2f} deg", flush=True)
+            rows.append({"movement": movement, "seed": seed, "kneejax_rms": e_k.round(2).tolist(), "qmt_rms": e_q.round(2).tolist(),
+                         "kneejax_hinge_fit": "aided" if float(cal.hinge_aided) else "gyro"})
+            print(f"  {movement:9s} seed {seed}: kneejax FE/IE/AA {e_k[0]:6.2f} {e_k[1]:6.2f} {e_k[2]:6.2f} | qmt {e_q[0]:6.2f} {e_q[1]:6.2f} {e_q[2]:6.2f} deg"
+                  f" (kneejax hinge fit: {rows[-1]['kneejax_hinge_fit']})", flush=True)
     return rows
 
 

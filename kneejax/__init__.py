@@ -15,7 +15,7 @@ from .calibration import Calibration, HingeFit, anatomical_frame, fit_hinge_axes
 from .criteria import HingeCriteria, gate, hinge_criteria
 from .orientation import OrientationParams, OrientationResult, estimate_orientation, orientation_errors, validate_imu
 from .params import Params, load_params
-from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_signals, with_orientation
+from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_long, estimate_signals, with_orientation
 from .session import Session, SessionError, load_session, validate_session
 from . import io, windows  # readers (kneejax.io), automatic calibration windows
 from .io import load_recording, read_recording
@@ -39,6 +39,7 @@ __all__ = [
     "batch_windows",
     "calibrate",
     "estimate",
+    "estimate_long",
     "estimate_orientation",
     "estimate_signals",
     "fill_windows",

@@ -42,9 +42,11 @@ def _summary_lines(session, calibration, result, correction, args, angles) -> li
 
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
+    source = getattr(args, "calibration", None)  # `kneejax plot` has no --calibration
     lines = [
         f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}",
-        f"  calibration  {'from ' + args.calibration if args.calibration else 'from the session'}: hinge fit residual "
+        f"  calibration  {'from ' + source if source else 'from the session'}: "
+        f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
         f"sign agreement {float(calibration.sign_agreement):.2f}",
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
@@ -74,19 +76,17 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
 
     from .io import session_from_args
 
-    session, windows = session_from_args(path, args)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
-    session = kneejax.with_orientation(session, recompute=args.orientation == "recompute")
+    with warnings.catch_warnings(record=True) as caught:  # the input's and the calibration's warnings
+        warnings.simplefilter("always")
+        session, windows = session_from_args(path, args)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
+        session = kneejax.with_orientation(session, recompute=args.orientation == "recompute")
+        given = calibration is not None
+        if not given:
+            calibration = kneejax.calibrate(session)  # warns about a poor fit
+    problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params = kneejax.load_params(args.params) if args.params else kneejax.Params()
     correction = "none" if args.no_correction else (args.correction or params.correction)
     params = dataclasses.replace(params, correction=correction)
-    problems: list[str] = []
-    if calibration is None:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            calibration = kneejax.calibrate(session)
-        problems += [str(w.message) for w in caught]
-    else:
-        problems += calibration.warnings()
     if args.params:  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
         from tuning import adjust_from_json
 

@@ -46,6 +46,8 @@ the chunks), and the whole stage is differentiable in the weights.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -157,9 +159,11 @@ def _combine(left, right):
     return a_l * a_r, tuple(a_r * x + y for x, y in zip(b_l, b_r))
 
 
-def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...], reverse: bool = False):
-    """``x_t = a_t x_{t-1} + b_t`` with ``x_{-1} = 0`` (or run from the end when ``reverse``), per channel.
+def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...], reverse: bool = False, init=None):
+    """``x_t = a_t x_{t-1} + b_t`` with ``x_{-1} = init`` (or run from the end when ``reverse``), per channel.
 
+    ``init`` (one scalar per channel, default 0) is the value carried in from the samples before
+    (after, when ``reverse``): a recording processed in pieces gives the same result as in one.
     Returns ``(x, P)`` with ``P_t = a_0 ... a_t`` (or ``a_t ... a_{N-1}``) the running product. Two
     levels, O(N) work: the series is cut into chunks of ``_CHUNK`` samples; one sequential
     ``lax.scan`` over the position in the chunk runs every chunk and channel at once as a vector
@@ -187,8 +191,8 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
         xv = tuple(ak * x + y for x, y in zip(xv, bk))
         return (p, xv), (p, xv)
 
-    init = (jnp.ones_like(A[0]), tuple(jnp.zeros_like(x[0]) for x in B))
-    _, (P, X) = jax.lax.scan(step, init, (A, B), reverse=reverse)
+    start = (jnp.ones_like(A[0]), tuple(jnp.zeros_like(x[0]) for x in B))
+    _, (P, X) = jax.lax.scan(step, start, (A, B), reverse=reverse)
     # value carried into each chunk: the recurrence over the chunks' end values, shifted by one
     last = 0 if reverse else -1
     ends_p, ends_x = jax.lax.associative_scan(_combine, (P[last], tuple(x[last] for x in X)), reverse=reverse)
@@ -196,18 +200,73 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
     into_p = shift(ends_p, 1.0)
     into_x = tuple(shift(e, 0.0) for e in ends_x)
     back = lambda x: x.T.reshape(c * k)[:n]  # noqa: E731
-    return tuple(back(x + P * i) for x, i in zip(X, into_x)), back(P * into_p)
+    prod = back(P * into_p)
+    x = tuple(back(x + P * i) for x, i in zip(X, into_x))
+    if init is not None:
+        x = tuple(v + prod * v0 for v, v0 in zip(x, init))
+    return x, prod
 
 
-def interpolate_corrections_c(measured, weight):
-    """:func:`interpolate_corrections` on a component tuple; returns ``(correction, tau_p, tau_n)``."""
+class Case2State(NamedTuple):
+    """Case 2's recurrences at a border between two pieces of one recording.
+
+    ``x``: the five channels (the weighted correction ``w, x, y, z`` and the distance ``tau``);
+    ``prod``: the running product of ``1 - weight`` (1 while no update has been seen). Running
+    the recurrences over a piece from :meth:`empty` gives the piece's *summary*; :meth:`then`
+    carries a state across a piece from its summary, so pieces of a long recording can be
+    summarised in any order and then processed with the exact states at their borders.
+    """
+
+    x: tuple
+    prod: Float[Array, ""]
+
+    @classmethod
+    def empty(cls, dtype=jnp.float32) -> "Case2State":
+        """The state before a recording's first sample (after its last): no update seen."""
+        return cls(tuple(jnp.zeros((), dtype) for _ in range(5)), jnp.ones((), dtype))
+
+    def then(self, summary: "Case2State") -> "Case2State":
+        """The state after a piece with ``summary``, entered in this state."""
+        return Case2State(tuple(summary.prod * v + s for v, s in zip(self.x, summary.x)), summary.prod * self.prod)
+
+
+def _case2_recurrences(measured, weight, before: Case2State | None, after: Case2State | None, valid=None):
+    """The forward and backward recurrences of Case 2 (module docstring), each ``(x, prod)``.
+
+    ``before`` / ``after``: the states carried in from the samples before / after these (default:
+    none, the recording starts / ends here). ``valid`` (default: all 1): padding (0) neither
+    updates nor counts towards the distances ``tau``.
+    """
     w = weight.astype(measured[0].dtype)
     keep = 1.0 - w
-    # channels: the quaternion (4) and the distance tau (1), forward and backward; the existence
-    # weight h is 1 - (running product of keep)
-    b = tuple(w * m for m in measured) + (keep,)
-    fwd, prod_f = _linear_recurrences(keep, b, reverse=False)
-    bwd, prod_b = _linear_recurrences(keep, b, reverse=True)
+    # channels: the quaternion (4) and the distance tau (1); the existence weight h of an update
+    # is 1 - (running product of keep)
+    b = tuple(w * m for m in measured) + (keep if valid is None else keep * valid.astype(keep.dtype),)
+    fwd, prod_f = _linear_recurrences(keep, b, reverse=False, init=None if before is None else before.x)
+    bwd, prod_b = _linear_recurrences(keep, b, reverse=True, init=None if after is None else after.x)
+    if before is not None:
+        prod_f = prod_f * before.prod
+    if after is not None:
+        prod_b = prod_b * after.prod
+    return (fwd, prod_f), (bwd, prod_b)
+
+
+def case2_summary(measured, weight, valid=None) -> tuple[Case2State, Case2State]:
+    """A piece's summaries: the forward state at its last sample and the backward state at its
+    first, each run from :meth:`Case2State.empty` (see :class:`Case2State`)."""
+    (fwd, prod_f), (bwd, prod_b) = _case2_recurrences(measured, weight, None, None, valid)
+    return Case2State(tuple(v[-1] for v in fwd), prod_f[-1]), Case2State(tuple(v[0] for v in bwd), prod_b[0])
+
+
+def interpolate_corrections_c(measured, weight, before: Case2State | None = None, after: Case2State | None = None,
+                              valid=None):
+    """:func:`interpolate_corrections` on a component tuple; returns ``(correction, tau_p, tau_n)``.
+
+    ``before`` / ``after``: Case 2 states at the borders when these samples are one piece of a
+    longer recording (:class:`Case2State`); the result then equals that of the whole recording.
+    ``valid``: 0 on padding, which then does not count towards the distances.
+    """
+    (fwd, prod_f), (bwd, prod_b) = _case2_recurrences(measured, weight, before, after, valid)
     p, tau_p, h_p = fwd[:4], fwd[4], 1.0 - prod_f
     n, tau_n, h_n = bwd[:4], bwd[4], 1.0 - prod_b
     # fraction towards the next update; 1 when there is none before, 0 when there is none after

@@ -3,7 +3,10 @@
 Every comparison goes through one :func:`gate`: a step for the paper's hard path (temperature 0)
 and a sigmoid of the relative margin for the soft, differentiable path. The cases combine as
 products of gates, so the hard path is the exact Boolean logic of the paper and the soft path tends
-to it as the temperature goes to 0.
+to it as the temperature goes to 0. The max of Eq. 10 and the min of Eq. 12 are products of per-IMU
+gates too (``max(a, b) <= t`` iff both are, ``min(a, b) >= t`` iff both are): bit-identical on the
+hard path, smooth in both IMUs' values on the soft one. The means of Eqs. 11 and 13 are smooth
+already.
 
 How the paper's formulas are read:
 
@@ -24,9 +27,13 @@ How the paper's formulas are read:
 * Rate condition (an extension, off by default: ``Params.still_rate_max = inf``): the
   accelerometers cannot see a turn about the vertical, so a knee turned in IE with both segments
   vertical passes Eqs. 10-11. With ``still_rate_max`` finite (or ``correction="robust"``, which
-  then uses ``ROBUST_STILL_RATE``), Case 1a also needs the larger of the two segments' angular
-  rates, averaged by a two-sided exponential window of time constant ``window_s``, to be at most
-  ``still_rate_max``: the window keeps the slow turning points of a rotation out as well.
+  then uses ``ROBUST_STILL_RATE``), Case 1a also needs the relative turn about the vertical,
+  ``|w_T . z_T - w_S . z_S|`` with ``z = a(0) / |a(0)|`` each IMU's superior axis (the vertical
+  wherever Eq. 11 holds), averaged by a two-sided exponential window of time constant
+  ``window_s``, to be at most ``still_rate_max``: exactly the motion the accelerometers cannot
+  see, while a common turn of both segments (the assembly or the body turning, which moves both
+  world frames alike) and slow hinge motion keep their Case 1a updates. The window keeps the slow
+  turning points of a rotation out as well.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -40,7 +47,7 @@ from jaxtyping import Array, Float
 
 from . import units
 from .params import ROBUST_STILL_RATE, Params
-from .rotations import atan2, c_cross, c_dot, c_safe_norm, split
+from .rotations import atan2, c_cross, c_dot, c_normalize, c_safe_norm, split
 
 
 class HingeCriteria(eqx.Module):
@@ -81,6 +88,7 @@ def hinge_criteria(
     n_shank: Float[Array, "3"],
     params: Params,
     fs: Float[Array, ""] | None = None,
+    valid: Float[Array, " N"] | None = None,
 ) -> HingeCriteria:
     """Cases 1a (Eqs. 10-11) and 1b (Eqs. 12-13) for every sample.
 
@@ -92,6 +100,8 @@ def hinge_criteria(
         params: thresholds and gate temperature.
         fs: sample rate, Hz; only the rate condition's window needs it (without it the rate
             condition reads the instantaneous rate).
+        valid: 1 for real samples, 0 for padding (default: all real); padding stays out of the
+            rate condition's window.
     """
     T = params.temperature
     g = units.G
@@ -100,17 +110,23 @@ def hinge_criteria(
     a0t, a0s, nt, ns = split(a0_thigh), split(a0_shank), split(n_thigh), split(n_shank)
     # Eq. 10: deviation of the specific-force magnitude from gravity as each IMU measured it in the
     # still period, worst of the two IMUs
-    dev = jnp.maximum(jnp.abs(c_safe_norm(ta) - c_safe_norm(a0t)), jnp.abs(c_safe_norm(sa) - c_safe_norm(a0s)))
-    eq10 = gate(dev, params.acc_tol * g, T, upper=True)
+    # (max(d_T, d_S) <= tol is "both <= tol": the product of the per-IMU gates, exact on the hard
+    # path and smooth in both deviations on the soft one)
+    tol = params.acc_tol * g
+    eq10 = gate(jnp.abs(c_safe_norm(ta) - c_safe_norm(a0t)), tol, T, upper=True) * gate(
+        jnp.abs(c_safe_norm(sa) - c_safe_norm(a0s)), tol, T, upper=True)
     # Eq. 11: mean tilt from the still-period direction (angle_between, component-wise)
     tilt = 0.5 * (atan2(c_safe_norm(c_cross(ta, a0t)), c_dot(ta, a0t)) + atan2(c_safe_norm(c_cross(sa, a0s)), c_dot(sa, a0s)))
     eq11 = gate(tilt, params.tilt_max, T, upper=True)
     case1a = eq10 * eq11
     rate_t = c_safe_norm(tw)
     rate_s = c_safe_norm(sw)
-    case1a = case1a * still_rate_gate(rate_t, rate_s, params, fs)
-    # Eq. 12: both segments turn fast enough
-    eq12 = gate(jnp.minimum(rate_t, rate_s), params.rate_min, T, upper=False)
+    # rate condition (off by default): the relative turn about the superior axes (the vertical)
+    zt, zs = c_normalize(a0t), c_normalize(a0s)
+    case1a = case1a * still_rate_gate(jnp.abs(c_dot(tw, zt) - c_dot(sw, zs)), params, fs, valid)
+    # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
+    # per-IMU gates, as for Eq. 10)
+    eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
         jnp.abs(c_dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
@@ -122,22 +138,24 @@ def hinge_criteria(
     return HingeCriteria(case1a=case1a, case1b=case1b)
 
 
-def still_rate_gate(rate_t, rate_s, params: Params, fs=None):
+def still_rate_gate(turn, params: Params, fs=None, valid=None):
     """The rate condition of the stationary case (1 everywhere while it is off).
 
-    ``max(|w_T|, |w_S|)``, averaged by a two-sided exponential window (time constant
-    ``params.window_s``), must be at most the limit: ``params.still_rate_max``, or for
-    ``correction="robust"`` ``ROBUST_STILL_RATE`` where that field is ``inf``. An infinite limit
-    gives exactly 1 (and zero gradients), so the paper's path is unchanged.
+    ``turn`` (rad/s, per sample) is the relative turn about the vertical (:func:`hinge_criteria`);
+    averaged by a two-sided exponential window (time constant ``params.window_s``) it must be at
+    most the limit: ``params.still_rate_max``, or for ``correction="robust"``
+    ``ROBUST_STILL_RATE`` where that field is ``inf``. An infinite limit gives exactly 1 (and zero
+    gradients), so the paper's path is unchanged. ``valid`` (1 for real samples, 0 for padding)
+    weights the window, so padding does not enter it.
     """
     limit = params.still_rate_max
     if params.correction == "robust":
         limit = jnp.where(jnp.isinf(limit), ROBUST_STILL_RATE, limit)
     on = jnp.isfinite(limit)
     safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
-    rate = jnp.maximum(rate_t, rate_s)
-    if fs is not None and rate.shape[-1] > 1:
+    if fs is not None and turn.shape[-1] > 1:
         from .correction import ew_two_sided_mean
 
-        rate = ew_two_sided_mean((rate,), jnp.ones_like(rate), params.window_s * fs)[0]
-    return jnp.where(on, gate(rate, safe_limit, params.temperature, upper=True), 1.0)
+        weight = jnp.ones_like(turn) if valid is None else valid.astype(turn.dtype)
+        turn = ew_two_sided_mean((turn,), weight, params.window_s * fs)[0]
+    return jnp.where(on, gate(turn, safe_limit, params.temperature, upper=True), 1.0)

@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from . import units
-from .session import Session, SessionError, read_npz, validate_session
+from .session import Session, SessionError, read_npz, sample_rate_from_time, validate_session
 
 __all__ = [
     "CSV_DEFAULT_COLUMNS",
@@ -67,21 +67,6 @@ def _choice(source, field, value, allowed):
     if value not in allowed:
         raise _err(source, field, f"unknown option {value!r}; choose one of {', '.join(allowed)}")
     return allowed[value] if isinstance(allowed, dict) else value
-
-
-def _fs_from_time(t: np.ndarray, source: str, field: str) -> float:
-    t = np.asarray(t, dtype=np.float64).reshape(-1)
-    if len(t) < 2:
-        raise _err(source, field, f"only {len(t)} time stamp(s)")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        i = int(np.flatnonzero(dt <= 0)[0])
-        raise _err(source, field, f"time stamps not increasing (at sample {i + 1})")
-    step = float(np.median(dt))
-    if np.any(np.abs(dt - step) > 0.5 * step):
-        i = int(np.flatnonzero(np.abs(dt - step) > 0.5 * step)[0])
-        raise _err(source, field, f"irregular sampling (step {dt[i]:.6g} s at sample {i + 1}, typical {step:.6g} s): samples missing?")
-    return 1.0 / step
 
 
 def _reorder_quat(q: np.ndarray, order: str) -> np.ndarray:
@@ -189,7 +174,7 @@ def read_apdm(path: str | os.PathLike, thigh: str, shank: str) -> dict[str, Any]
         if len(t) < 2:
             raise _err(path, f"Sensors/{ids['shank']}/Time", f"no time stamps shared with the thigh sensor {ids['thigh']}: not recorded together")
         keep = {"thigh": i_t, "shank": i_s}
-    out: dict[str, Any] = {"fs": _fs_from_time((t - t[0]) * 1e-6, path, f"Sensors/{ids['thigh']}/Time")}
+    out: dict[str, Any] = {"fs": sample_rate_from_time((t - t[0]) * 1e-6, path, f"Sensors/{ids['thigh']}/Time")}
     for seg, sid in ids.items():
         r = raw[seg]
         for key, name in (("acc", "Accelerometer"), ("gyr", "Gyroscope"), ("mag", "Magnetometer")):
@@ -303,7 +288,7 @@ def read_csv(
             raise _err(path, "fs", f"sample rate must be positive, got {fs}")
         d["fs"] = float(fs)
     elif t is not None:
-        d["fs"] = _fs_from_time(t, path, f"t (column '{mapping['t'][0]}')")
+        d["fs"] = sample_rate_from_time(t, path, f"t (column '{mapping['t'][0]}')")
     else:
         raise _err(path, "fs", f"no time column '{mapping['t'][0]}' and no sample rate given (fs=... / --fs)")
     return d
@@ -340,7 +325,7 @@ def read_qmt_mat(
     segments = sorted(k for k, v in m.items() if isinstance(v, dict) and not k.startswith("__"))
     if "t" not in m:
         raise _err(path, "t", "missing: the time vector in seconds")
-    out: dict[str, Any] = {"fs": _fs_from_time(m["t"], path, "t")}
+    out: dict[str, Any] = {"fs": sample_rate_from_time(m["t"], path, "t")}
     for role, name in (("thigh", thigh), ("shank", shank)):
         if name not in m or not isinstance(m[name], dict):
             raise _err(path, name, f"no such segment ({role}); the file has: {', '.join(segments)}")

@@ -17,8 +17,11 @@ Read in the order of the method::
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
@@ -26,7 +29,15 @@ from jaxtyping import Array, Bool, Float
 from . import units
 from .angles import decompose_xzy_c, knee_rotation_c
 from .calibration import Calibration, calibrate_windows
-from .correction import aligned_correction_c, heading_correction_c, hinge_axes_in_world_c, interpolate_corrections_c, smoothed_correction_c
+from .correction import (
+    Case2State,
+    aligned_correction_c,
+    case2_summary,
+    heading_correction_c,
+    hinge_axes_in_world_c,
+    interpolate_corrections_c,
+    smoothed_correction_c,
+)
 from .rotations import c_quat_from_two_vectors, split
 from .criteria import hinge_criteria
 from .params import Params
@@ -115,8 +126,31 @@ class Result(eqx.Module):
         return self.case1a + self.case1b
 
 
-def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
-    """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
+class _Updates(NamedTuple):
+    """The per-sample outputs of the hinge criteria (Eqs. 10-13) and of Eqs. 6-8."""
+
+    case1a: Float[Array, " N"]
+    case1b: Float[Array, " N"]
+    measured: tuple  # C_WT/WS at every sample (w, x, y, z), used where the update weight > 0
+    thigh_quat: tuple
+    shank_quat: tuple
+    valid: Float[Array, " N"]
+
+    @property
+    def weight(self) -> Float[Array, " N"]:
+        return self.case1a + self.case1b
+
+    def trim(self, halo: int) -> "_Updates":
+        """Without ``halo`` samples at either end (the context of a piece, see :func:`estimate_long`)."""
+        if not halo:
+            return self
+        cut = lambda x: x[halo:-halo]  # noqa: E731
+        return _Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
+
+
+def _updates(signals: Signals, calibration: Calibration, params: Params) -> _Updates:
+    """Hinge criteria (Eqs. 10-13) and the correction measured at every sample (Eqs. 6-8)."""
+    valid = signals.valid.astype(signals.thigh_acc.dtype)
     crit = hinge_criteria(
         signals.thigh_acc,
         signals.shank_acc,
@@ -128,11 +162,10 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
         calibration.n_shank,
         params,
         fs=signals.fs,
+        valid=valid,
     )
-    valid = signals.valid.astype(crit.case1a.dtype)
     case1a = crit.case1a * valid
     case1b = crit.case1b * valid
-    weight = case1a + case1b
     # the per-sample chain on component tuples (w, x, y, z): nothing is stacked until the outputs
     # (stacking inside the chain makes XLA recompute it per column; see docs/performance.md)
     thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
@@ -143,22 +176,29 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
         measured = heading_correction_c(a, b)  # about the shared vertical only
     elif params.correction == "windowed":
         # heading and tilt fitted over a window of updates (docs/corrections.md)
-        measured = smoothed_correction_c(aligned_correction_c(a, b), weight, params.window_s * signals.fs)
+        measured = smoothed_correction_c(aligned_correction_c(a, b), case1a + case1b, params.window_s * signals.fs)
     else:  # "paper", and "robust" (the paper's correction with the stationary rate condition)
         measured = aligned_correction_c(a, b)  # heading first, then Eqs. 6-8 on the rest
-    corr, tau_p, _ = interpolate_corrections_c(measured, weight)
-    q = knee_rotation_c(thigh_quat, shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
+    return _Updates(case1a, case1b, measured, thigh_quat, shank_quat, valid)
+
+
+def _result(u: _Updates, calibration: Calibration, params: Params, fs, before=None, after=None) -> Result:
+    """Case 2 between the updates, Eq. 9 and the decomposition; ``before`` / ``after``: the Case 2
+    states at the borders of a piece of a longer recording (:class:`~kneejax.correction.Case2State`)."""
+    weight = u.weight
+    corr, tau_p, _ = interpolate_corrections_c(u.measured, weight, before, after, u.valid)
+    q = knee_rotation_c(u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
                         None if params.correction == "none" else corr)
     fe, ie, aa = decompose_xzy_c(q)
-    n_valid = jnp.maximum(jnp.sum(valid), 1.0)
+    n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
     share = jnp.sum(weight) / n_valid
-    longest = jnp.max(tau_p * valid) / signals.fs
+    longest = jnp.max(tau_p * u.valid) / fs
     return Result(
         fe=units.rad2deg(fe),
         ie=units.rad2deg(ie),
         aa=units.rad2deg(aa),
-        case1a=case1a,
-        case1b=case1b,
+        case1a=u.case1a,
+        case1b=u.case1b,
         correction=jnp.stack(corr, axis=-1),
         since_update=tau_p,
         update_share=share,
@@ -166,6 +206,11 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
         calibration_residual=calibration.residual_rms,
         result=RESULTS.where(jnp.sum(weight) > 0, RESULTS.successful, RESULTS.no_updates),
     )
+
+
+def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
+    """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
+    return _result(_updates(signals, calibration, params), calibration, params, signals.fs)
 
 
 _estimate_one = eqx.filter_jit(estimate_signals)
@@ -211,13 +256,25 @@ def calibrate(session: Session) -> Calibration:
         session.shank_gyr[cal],
         thigh_quat[cal],
         shank_quat[cal],
+        fs=session.fs,
     )
+
+
+#: samples per compiled call of :func:`estimate`: a longer recording is processed in pieces of this
+#: length (:func:`estimate_long`; 17 min at 128 Hz), a larger batch of trials in groups of at most
+#: this many samples (bounded memory; calls of this size also stay in the CPU's caches,
+#: docs/performance.md)
+PIECE = 1 << 17
+#: context each side of a piece, in time constants of each two-sided window in use (exp(-40) ~ 4e-18)
+_CONTEXT_TAUS = 40.0
+_SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")
 
 
 def estimate(
     session: Session | Signals,
     calibration: Calibration | None = None,
     params: Params | None = None,
+    piece: int | None = PIECE,
 ) -> Result:
     """FE, IE, AA (degrees) of a session or of a batch of trials.
 
@@ -227,6 +284,9 @@ def estimate(
             vmapped and share one calibration).
         calibration: from :func:`calibrate`; required for :class:`Signals`.
         params: thresholds and variant; the paper's defaults if ``None``.
+        piece: a single recording longer than this many samples is processed in pieces by
+            :func:`estimate_long`, a batch of trials in groups of at most this many samples
+            (bounded memory, the same result); ``None``: always in one call.
 
     Compiled once per input shape (and correction variant); later calls with the same shapes
     reuse the compiled function.
@@ -238,8 +298,130 @@ def estimate(
         session = Signals.from_session(session)
     elif calibration is None:
         raise ValueError("estimate(Signals, ...) needs a calibration (kneejax.calibrate(session))")
-    fn = _estimate_batch if session.thigh_gyr.ndim == 3 else _estimate_one
-    return fn(session, calibration, params)
+    if session.thigh_gyr.ndim == 3:
+        trials, n = session.valid.shape
+        group = trials if piece is None else max(1, piece // n)
+        if trials <= group:
+            return _estimate_batch(session, calibration, params)
+        return _estimate_groups(session, calibration, params, group)
+    if piece is not None and session.valid.shape[-1] > piece:
+        return estimate_long(session, calibration, params, piece)
+    return _estimate_one(session, calibration, params)
+
+
+def _estimate_groups(batch: Signals, calibration: Calibration, params: Params, group: int) -> Result:
+    """A batch of trials in groups of ``group`` (one compiled shape: the last group is padded with
+    invalid copies of the last trial)."""
+    trials = batch.valid.shape[0]
+    parts = []
+    for start in range(0, trials, group):
+        idx = np.arange(start, start + group)
+        sub = jax.tree_util.tree_map(lambda x: x[np.minimum(idx, trials - 1)], batch)
+        sub = dataclasses.replace(sub, valid=sub.valid & jnp.asarray(idx < trials)[:, None])
+        parts.append(_estimate_batch(sub, calibration, params))
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:trials], *parts)
+
+
+def context_samples(params: Params, fs: float) -> int:
+    """Samples of context a piece needs at either end for its two-sided windows (:func:`estimate_long`).
+
+    The stationary rate condition (``still_rate_max`` finite, or ``correction="robust"``) and the
+    ``"windowed"`` correction each average over a two-sided exponential window of time constant
+    ``window_s``; the windows nest, so their reaches add. 0 for the paper's path, whose only
+    long-range dependence (Case 2) is carried exactly by :class:`~kneejax.correction.Case2State`.
+    """
+    windows = int(params.correction == "robust" or bool(np.isfinite(float(params.still_rate_max))))
+    windows += int(params.correction == "windowed")
+    return int(math.ceil(windows * _CONTEXT_TAUS * float(params.window_s) * fs))
+
+
+@eqx.filter_jit
+def _piece_updates(signals: Signals, calibration: Calibration, params: Params, context: int):
+    """First pass over a piece (with ``context`` samples either side): the criteria and Eqs. 6-8
+    on its own samples, and its Case 2 summary."""
+    u = _updates(signals, calibration, params).trim(context)
+    return (u.case1a, u.case1b, u.measured), case2_summary(u.measured, u.weight, u.valid)
+
+
+@eqx.filter_jit
+def _piece_result(signals: Signals, updates, calibration: Calibration, params: Params,
+                  before: Case2State, after: Case2State) -> Result:
+    """Second pass over a piece (no context): Case 2 with the border states, Eq. 9, angles."""
+    case1a, case1b, measured = updates
+    u = _Updates(case1a, case1b, measured, split(signals.thigh_quat), split(signals.shank_quat),
+                 signals.valid.astype(case1a.dtype))
+    return _result(u, calibration, params, signals.fs, before, after)
+
+
+def _take(fields: dict, idx: np.ndarray, valid: np.ndarray, fs) -> Signals:
+    """:class:`Signals` of the samples ``idx`` (any shape) of host arrays, with the given mask."""
+    out = {k: jnp.asarray(v[idx]) for k, v in fields.items()}
+    return Signals(valid=jnp.asarray(valid), fs=jnp.broadcast_to(jnp.asarray(fs, jnp.float32), idx.shape[:-1]), **out)
+
+
+def estimate_long(signals: Signals, calibration: Calibration, params: Params | None = None, piece: int = PIECE) -> Result:
+    """One long recording in pieces of ``piece`` samples: bounded memory, the result of one call.
+
+    Only Case 2 reaches across the whole recording (the correction between two updates may need
+    the next update, however far), and it is a pair of linear recurrences: a first pass runs the
+    criteria and Eqs. 6-8 on each piece (with :func:`context_samples` of context either side for
+    the variants' two-sided windows) and its :func:`~kneejax.correction.case2_summary` (a few
+    numbers); the summaries are chained on the host into the exact Case 2 states at every border
+    (:class:`~kneejax.correction.Case2State`); a second pass runs Case 2 with them, Eq. 9 and the
+    decomposition. Two compiled functions, one shape each (the last piece is padded); the memory
+    of a call is set by ``piece``; what is kept between the passes is the update weights and the
+    measured corrections (6 numbers per sample). The result equals the one-call result to float
+    rounding (tests/test_long.py).
+    """
+    params = Params() if params is None else params
+    if signals.thigh_gyr.ndim != 2:
+        raise ValueError("estimate_long takes one recording (Signals without a trial axis)")
+    fields = {k: np.asarray(getattr(signals, k)) for k in _SIGNAL_FIELDS}
+    valid = np.asarray(signals.valid)
+    n = len(valid)
+    fs = float(signals.fs)
+    ctx = context_samples(params, fs)
+
+    def piece_at(start, context):
+        raw = np.arange(start - context, start + piece + context)
+        idx = np.clip(raw, 0, n - 1)
+        return _take(fields, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
+
+    starts = range(0, n, piece)
+    first = [_piece_updates(piece_at(start, ctx), calibration, params, ctx) for start in starts]
+    empty = Case2State.empty(fields["thigh_acc"].dtype)
+    before = [empty]
+    for _, (fwd, _) in first[:-1]:
+        before.append(before[-1].then(fwd))
+    after = [empty]
+    for _, (_, bwd) in first[:0:-1]:
+        after.append(after[-1].then(bwd))
+    after.reverse()
+    # second pass, streamed into the outputs (each piece's intermediates are dropped as it is done)
+    per_sample: dict[str, np.ndarray] = {}
+    for i, (start, b, a) in enumerate(zip(starts, before, after)):
+        r = _piece_result(piece_at(start, 0), first[i][0], calibration, params, b, a)
+        first[i] = None
+        stop = min(start + piece, n)
+        for k in ("fe", "ie", "aa", "case1a", "case1b", "correction", "since_update"):
+            x = np.asarray(getattr(r, k))
+            if k not in per_sample:
+                per_sample[k] = np.empty((n,) + x.shape[1:], x.dtype)
+            per_sample[k][start:stop] = x[: stop - start]
+        del r
+
+    v = valid.astype(np.float64)
+    weight = per_sample["case1a"].astype(np.float64) + per_sample["case1b"]
+    share = float(np.sum(weight * v) / max(np.sum(v), 1.0))
+    longest = float(np.max(per_sample["since_update"] * v)) / fs
+    dtype = per_sample["fe"].dtype
+    return Result(
+        **{k: jnp.asarray(x) for k, x in per_sample.items()},
+        update_share=jnp.asarray(share, dtype),
+        longest_gap_s=jnp.asarray(longest, dtype),
+        calibration_residual=calibration.residual_rms,
+        result=RESULTS.where(jnp.asarray(np.sum(weight) > 0), RESULTS.successful, RESULTS.no_updates),
+    )
 
 
 def batch_windows(session: Session, windows: np.ndarray, length: int | None = None) -> tuple[Signals, np.ndarray]:
@@ -254,16 +436,7 @@ def batch_windows(session: Session, windows: np.ndarray, length: int | None = No
     if m < lengths.max():
         raise ValueError(f"length {m} is shorter than the longest window ({lengths.max()})")
     thigh_quat, shank_quat = _orientations(session)
-    fields = {
-        "thigh_gyr": session.thigh_gyr,
-        "shank_gyr": session.shank_gyr,
-        "thigh_acc": session.thigh_acc,
-        "shank_acc": session.shank_acc,
-        "thigh_quat": thigh_quat,
-        "shank_quat": shank_quat,
-    }
+    fields = {k: np.asarray(v, dtype=np.float32) for k, v in zip(_SIGNAL_FIELDS, (
+        session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc, thigh_quat, shank_quat))}
     idx = windows[:, :1] + np.minimum(np.arange(m)[None, :], lengths[:, None] - 1)
-    out = {k: jnp.asarray(np.asarray(v, dtype=np.float32)[idx]) for k, v in fields.items()}
-    valid = jnp.asarray(np.arange(m)[None, :] < lengths[:, None])
-    fs = jnp.full((len(windows),), session.fs, dtype=jnp.float32)
-    return Signals(valid=valid, fs=fs, **out), lengths
+    return _take(fields, idx, np.arange(m)[None, :] < lengths[:, None], session.fs), lengths

@@ -1,9 +1,9 @@
 """Simulated sessions for the correction's failure modes (issue 9) and for the paper's own conditions.
 
 Each scenario is a function ``(n_trials, seed) -> session dict`` built from
-:func:`kneejax.sim.simulate_session` options only (nothing is added to the simulator); one of them
-post-processes the vendor orientation (a change of the shank IMU's world frame, which the truth
-does not see):
+:func:`kneejax.sim.simulate_session` options only (nothing is added to the simulator); two of them
+change the orientation afterwards (``heading_180`` turns the shank IMU's world frame, which the
+truth does not see; ``noisy_filter`` replaces the vendor model by kneejax's own filter):
 
 * ``paper_fe``, ``paper_ie``, ``paper_combined``: the paper's experiment (Opal-like sensors,
   vendor heading offsets over the full circle, drift 0.07-0.14 deg/s), pure FE, pure IE and
@@ -18,8 +18,16 @@ does not see):
   rotation of Eqs. 6-8 (``correction="absolute"``) is ill-conditioned there and injects a turn about
   the (slightly tilted) hinge.
 * ``noisy`` (failure 4): combined 3D trials with :meth:`SensorProfile.consumer` sensors (5x the
-  gyro noise, 3x the accelerometer noise, 0.3-0.8 deg/s heading drift, 2 deg world tilt): per-sample
-  updates pass the noise into the correction.
+  gyro noise, 3x the accelerometer noise, 0.3-0.8 deg/s heading drift, 2 deg world tilt). The
+  vendor orientation model is the truth with smooth errors only, so the sensors' noise reaches the
+  hinge criteria and the calibration but not the quaternions the correction reads; its error is
+  dominated by the calibration (accelerometer bias tilts the still-period superior axes,
+  ``docs/corrections.md``).
+* ``noisy_filter`` (failure 4): ``noisy``'s session with the orientation of each IMU estimated from
+  its own noisy gyroscope, accelerometer and magnetometer by kneejax's filter
+  (:func:`kneejax.orientation.estimate_pair`, 9D) instead of the vendor model, as an on-board fusion
+  filter would: the sensors' noise and biases reach the quaternions, and so the hinge axes in the
+  world frames that every per-sample correction reads.
 
 ``SCENARIOS`` maps each name to ``(builder, description, failure mode)``.
 """
@@ -78,6 +86,22 @@ def noisy(n_trials=4, seed=0):
     return sim.simulate_session("combined", n_trials=n_trials, seed=seed, profile=sim.SensorProfile.consumer())
 
 
+def noisy_filter(n_trials=4, seed=0):
+    """``noisy``, with ``thigh_quat`` / ``shank_quat`` from kneejax's 9D filter on the raw signals.
+
+    The vendor model's quaternions are replaced (sensor -> each IMU's own world frame, as the
+    filter defines it); ``sim_true_*_quat`` and the truth are unchanged.
+    """
+    from .orientation import estimate_pair
+
+    out = noisy(n_trials=n_trials, seed=seed)
+    out["thigh_quat"], out["shank_quat"] = estimate_pair(
+        out["thigh_gyr"], out["shank_gyr"], out["thigh_acc"], out["shank_acc"], float(out["fs"]),
+        out["thigh_mag"], out["shank_mag"],
+    )
+    return out
+
+
 #: name -> (builder, what it is, failure mode of issue 9 or "paper")
 SCENARIOS = {
     "paper_fe": (paper_fe, "pure FE, Opal-like sensors", "paper"),
@@ -87,6 +111,7 @@ SCENARIOS = {
     "vertical_ie": (vertical_ie, "IE about the vertical, knee straight", "2"),
     "heading_180": (heading_180, "pure FE, vendor headings ~180 deg apart", "3"),
     "noisy": (noisy, "combined 3D, consumer-grade sensors", "4"),
+    "noisy_filter": (noisy_filter, "combined 3D, consumer-grade sensors, orientation from kneejax's filter", "4"),
 }
 
 

@@ -14,6 +14,7 @@ key                       shape   meaning
 ``hinge_cal``             (2,)    [start, stop) of the flexion-only calibration movement
 ``trials``                (K,2)   optional [start, stop) trial windows
 ``truth_deg``             (N,3)   optional true [FE, IE, AA] in degrees
+``t``                     (N,)    optional time stamps, s: checked (increasing, uniform, at ``fs``)
 ========================  ======  ==========================================================
 
 Unknown keys are ignored. :func:`validate_session` turns every problem into a :class:`SessionError`
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from typing import Any, Mapping
 
 import equinox as eqx
@@ -43,6 +45,10 @@ MIN_STILL_S = 0.5
 MIN_HINGE_S = 2.0
 #: largest accepted deviation of a quaternion's norm from 1 (smaller ones are renormalised)
 QUAT_NORM_TOL = 0.1
+
+#: an orientation step this much larger than the gyroscope's turn over the same sample is a jump
+#: (a filter reset or a glitch), deg
+QUAT_JUMP_DEG = 10.0
 
 _SEGMENTS = ("thigh", "shank")
 
@@ -104,6 +110,47 @@ def _array(d: Mapping[str, Any], key: str, source: str, shape_tail: tuple[int, .
     return a
 
 
+def sample_rate_from_time(t, source: str, field: str) -> float:
+    """The sample rate (Hz) of time stamps ``t`` (s), which must be increasing and uniform.
+
+    Raises :class:`SessionError` naming ``source`` and ``field`` for fewer than two stamps,
+    repeated or decreasing stamps (duplicated samples) and steps more than half a step off the
+    median (dropped samples or irregular sampling), each with the first sample where it happens.
+    """
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    if len(t) < 2:
+        raise _err(source, field, f"only {len(t)} time stamp(s)")
+    if not np.all(np.isfinite(t)):
+        raise _err(source, field, f"NaN or inf time stamp (first at sample {int(np.flatnonzero(~np.isfinite(t))[0])})")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0])
+        what = "repeated (duplicated sample?)" if dt[i] == 0 else "going backwards"
+        raise _err(source, field, f"time stamps not increasing: {what} at sample {i + 1}")
+    step = float(np.median(dt))
+    off = np.abs(dt - step) > 0.5 * step
+    if np.any(off):
+        i = int(np.flatnonzero(off)[0])
+        missing = int(round(dt[i] / step)) - 1
+        hint = f"about {missing} sample(s) missing" if missing >= 1 else "irregular sampling"
+        raise _err(source, field, f"step {dt[i]:.6g} s at sample {i + 1} (typical {step:.6g} s): {hint}")
+    return 1.0 / step
+
+
+def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples where the orientation turns by more than the gyroscope says, and by how much.
+
+    The step between consecutive unit quaternions (scalar-first, either sign) is the angle
+    ``2 acos |q_k . q_{k+1}|``; the gyroscope's turn over the sample is about ``|w_k| / fs``. A
+    step that exceeds it by more than :data:`QUAT_JUMP_DEG` is a jump (a vendor filter's reset,
+    a heading snap). Returns the sample indices ``k + 1`` and the excess in degrees.
+    """
+    dot = np.clip(np.abs(np.sum(quat[1:] * quat[:-1], axis=1)), 0.0, 1.0)
+    excess = np.degrees(2.0 * np.arccos(dot) - np.linalg.norm(gyr[:-1], axis=1) / fs)
+    k = np.flatnonzero(excess > QUAT_JUMP_DEG)
+    return k + 1, excess[k]
+
+
 def _window(d: Mapping[str, Any], key: str, source: str, n: int, fs: float, min_s: float) -> np.ndarray:
     if key not in d:
         raise _err(source, key, "missing (required): give [start, stop) sample indices")
@@ -126,7 +173,10 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     Raises :class:`SessionError` naming ``source``, the field and the problem for: missing or
     misshaped keys, lengths that disagree, NaN or inf samples, a gyro that looks like deg/s, an
     accelerometer that looks like g, quaternions far from unit norm, and calibration windows out of
-    range or too short. Quaternions near unit norm are renormalised; their sign is irrelevant.
+    range or too short, and (where the session has time stamps ``t``) duplicated or dropped samples
+    and a sample rate that disagrees with ``fs``. Quaternions near unit norm are renormalised;
+    their sign is irrelevant; jumps of the orientation that the gyroscope does not show
+    (:func:`orientation_jumps`) are used as given, with a warning.
     """
     if "fs" not in d:
         raise _err(source, "fs", "missing (required): the sample rate in Hz")
@@ -151,6 +201,13 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
             raise _err(source, k, f"{len(a)} samples, but thigh_gyr has {n}")
     if n < 2:
         raise _err(source, "thigh_gyr", f"only {n} sample(s)")
+    if d.get("t") is not None:
+        t = np.asarray(d["t"])
+        if t.shape != (n,):
+            raise _err(source, "t", f"shape {t.shape}, expected ({n},) like thigh_gyr")
+        fs_t = sample_rate_from_time(t, source, "t")
+        if abs(fs_t - fs) > 0.01 * fs:
+            raise _err(source, "t", f"time stamps step at {fs_t:.4g} Hz but fs is {fs:g} Hz")
 
     for seg in _SEGMENTS:
         k = f"{seg}_gyr"
@@ -173,6 +230,14 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
                 i = int(np.flatnonzero(off)[0])
                 raise _err(source, k, f"{int(off.sum())} quaternion(s) far from unit norm (first at sample {i}, norm {norm[i]:.3g})")
             arrays[k] = q / norm[:, None]
+            at, size = orientation_jumps(arrays[k], arrays[f"{seg}_gyr"], fs)
+            if len(at):
+                warnings.warn(
+                    f"{source}: field '{k}': the orientation jumps at {len(at)} sample(s) (first at sample {at[0]}, "
+                    f"up to {size.max():.0f} deg more than the gyroscope turns; a filter reset?): used as given, the "
+                    "correction re-aligns the world frames at the next hinge update, angles in between may be off",
+                    stacklevel=2,
+                )
 
     still = _window(d, "still", source, n, fs, MIN_STILL_S)
     hinge = _window(d, "hinge_cal", source, n, fs, MIN_HINGE_S)

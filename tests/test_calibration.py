@@ -1,13 +1,23 @@
-"""Calibration: Eqs. 1-4, the Seel et al. 2014 hinge fit, and the sign resolution."""
+"""Calibration: Eqs. 1-4, the hinge fits (Seel et al. 2014 gyro-only; gravity-aided robust), and the sign resolution."""
 
 import warnings
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.calibration import anatomical_frame, calibrate_windows, relative_sign
+from kneejax.calibration import (
+    GYRO_ONLY_MAX_VERTICAL_RMS,
+    _cauchy,
+    anatomical_frame,
+    calibrate_windows,
+    fit_hinge_axes,
+    lowpass,
+    rate_from_quaternions,
+    relative_sign,
+)
 
 
 def _angle(u, v):
@@ -59,7 +69,125 @@ def test_degenerate_movement_warns(fe_session):
     sl = s.window("hinge_cal")
     rng = np.random.default_rng(0)
     still_thigh = rng.normal(scale=1e-3, size=s.thigh_gyr[sl].shape)
+    still_quat = np.tile(s.thigh_quat[sl][:1], (len(still_thigh), 1))  # its orientation does not change either
     with pytest.warns(UserWarning, match="identif"):
         c = calibrate_windows(s.thigh_acc[s.window("still")], s.shank_acc[s.window("still")],
-                              still_thigh, s.shank_gyr[sl], s.thigh_quat[sl], s.shank_quat[sl])
+                              still_thigh, s.shank_gyr[sl], still_quat, s.shank_quat[sl])
     assert float(c.identifiability) < 0.02
+
+
+# --------------------------------------------------------------------------- wobbling thigh IMU
+def _rot(axis: int, a: np.ndarray) -> np.ndarray:
+    """Elementary rotations (N, 3, 3) about x / y / z by angles ``a`` (rad)."""
+    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
+    rows = {0: [[o, z, z], [z, c, -s], [z, s, c]], 1: [[c, z, s], [z, o, z], [-s, z, c]], 2: [[c, -s, z], [s, c, z], [z, z, o]]}[axis]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+def _about(k: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Rotations (N, 3, 3) about unit ``k`` by angles ``a`` (Rodrigues)."""
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = a[:, None, None]
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
+
+
+def walking_hinge(seed: int = 0, fs: float = 100.0, seconds: float = 30.0, wobble: float = 0.0, wobble_hz: float = 10.0):
+    """A hand-made walking-like hinge: hip flexion, abduction and rotation at 0.9 strides/s, a slow
+    change of heading, knee flexion 2-67 deg; random sensor mountings, the shank IMU in a world
+    frame turned by a random heading. ``wobble`` (rad/s amplitude, at ``wobble_hz``) rotates the
+    thigh IMU about the thigh's long axis relative to the bone (a loose strap). Rates are the exact
+    body rates of the sensor orientations (central differences) plus 0.01 rad/s noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * fs)) / fs
+    ph = 2 * np.pi * 0.9 * t
+    r_t = (_rot(2, np.radians(40 * np.sin(2 * np.pi * 0.03 * t))) @ _rot(2, np.radians(6 * np.sin(ph + 1.9)))
+           @ _rot(1, np.radians(4 * np.sin(ph + 0.7))) @ _rot(0, np.radians(10 + 22 * np.sin(ph))))  # thigh -> world, x = hinge
+    r_s = r_t @ _rot(0, -np.radians(32 - 30 * np.cos(2 * ph + 0.4) + 5 * np.sin(ph)))
+    m_t, m_s = (np.asarray(R.quat_to_matrix(jnp.asarray(q / np.linalg.norm(q))), np.float64) for q in rng.standard_normal((2, 4)))
+    long_t = m_t.T @ np.array([0.0, 0, 1])
+    wob = _about(long_t, wobble / (2 * np.pi * wobble_hz) * np.sin(2 * np.pi * wobble_hz * t))
+    s_t = r_t @ m_t @ wob  # sensor -> world
+    s_s = _rot(2, np.full_like(t, rng.uniform(-np.pi, np.pi))) @ r_s @ m_s
+
+    def rate(S):
+        W = np.einsum("nji,njk->nik", S, np.gradient(S, 1.0 / fs, axis=0))
+        return np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], -1) / 2 + 0.01 * rng.standard_normal((len(t), 3))
+
+    quat = [np.asarray(R.matrix_to_quat(jnp.asarray(S, jnp.float32)), np.float64) for S in (s_t, s_s)]
+    return dict(fs=fs, gyr_t=rate(s_t), gyr_s=rate(s_s), q_t=quat[0], q_s=quat[1],
+                still_t=np.tile(m_t.T @ [0, 0, 9.81], (100, 1)), still_s=np.tile(m_s.T @ [0, 0, 9.81], (100, 1)),
+                hinge_t=m_t.T @ [1.0, 0, 0], hinge_s=m_s.T @ [1.0, 0, 0])
+
+
+def _cal(w, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return calibrate_windows(w["still_t"], w["still_s"], w["gyr_t"], w["gyr_s"], w["q_t"], w["q_s"], **kw)
+
+
+@pytest.fixture(scope="module")
+def wobbly_walk():
+    return walking_hinge(seed=3, wobble=10.0)
+
+
+def test_clean_walking_hinge_keeps_the_gyro_fit():
+    w = walking_hinge(seed=4)
+    c = _cal(w, fs=w["fs"])
+    assert float(c.hinge_aided) == 0.0 and float(c.gyro_only_relative_residual) < 0.01
+    assert _angle(c.n_thigh, w["hinge_t"]) < 0.5 and _angle(c.n_shank, w["hinge_s"]) < 0.5
+
+
+def test_wobbling_thigh_imu_uses_the_aided_fit(wobbly_walk):
+    """A 10 Hz, +-10 rad/s wobble about the thigh's long axis: the gyro-only fit puts the thigh's
+    hinge on the wobble axis (vertical constraint badly broken); the automatic choice takes the
+    gravity-aided fit, which recovers both axes, signs included."""
+    w = wobbly_walk
+    g = _cal(w, fs=w["fs"], hinge_method="gyro")
+    assert _angle(g.n_thigh, w["hinge_t"]) > 45 and float(g.vertical_rms) > 0.3
+    c = _cal(w, fs=w["fs"])
+    assert float(c.hinge_aided) == 1.0
+    assert _angle(c.n_thigh, w["hinge_t"]) < 2.0 and _angle(c.n_shank, w["hinge_s"]) < 2.0
+    assert np.sign(np.dot(c.n_thigh, w["hinge_t"])) == np.sign(np.dot(c.n_shank, w["hinge_s"]))
+    assert float(c.sign_agreement) > 0.5 and c.warnings() == []  # the hinge stays near horizontal in walking
+    # without a sample rate it is inferred from the orientations: the same axes
+    c2 = _cal(w)
+    assert _angle(c2.n_thigh, c.n_thigh) < 0.2 and _angle(c2.n_shank, c.n_shank) < 0.2
+
+
+def test_fit_hinge_axes_without_orientations_is_the_gyro_fit(fe_session):
+    d, s, cal = fe_session
+    sl = s.window("hinge_cal")
+    fit = fit_hinge_axes(s.thigh_gyr[sl], s.shank_gyr[sl])
+    assert float(fit.aided) == 0.0 and float(fit.vertical_rms) == 0.0
+    assert _angle(fit.n_thigh, d["sim_hinge_thigh"]) < 1.0 and _angle(fit.n_shank, d["sim_hinge_shank"]) < 1.0
+    # the simulated session keeps the gyro fit by the automatic rule; the aided fit agrees with it
+    assert float(cal.hinge_aided) == 0.0 and float(cal.vertical_rms) < GYRO_ONLY_MAX_VERTICAL_RMS
+    a = fit_hinge_axes(s.thigh_gyr[sl], s.shank_gyr[sl], thigh_quat=s.thigh_quat[sl], shank_quat=s.shank_quat[sl], fs=s.fs, method="aided")
+    assert float(a.aided) == 1.0
+    assert _angle(a.n_thigh, d["sim_hinge_thigh"]) < 3.0 and _angle(a.n_shank, d["sim_hinge_shank"]) < 3.0
+    with pytest.raises(ValueError, match="method"):
+        fit_hinge_axes(s.thigh_gyr[sl], s.shank_gyr[sl], method="olsson")
+
+
+def test_lowpass_and_rate_inference():
+    fs = 100.0
+    t = np.arange(1000) / fs
+    slow, fast = np.sin(2 * np.pi * 1.0 * t), np.sin(2 * np.pi * 10.0 * t)
+    x = np.stack([slow + fast, slow, fast], axis=1)
+    y = lowpass(x, fs, 5.0)
+    np.testing.assert_allclose(y[:, 1], slow, atol=2e-2)  # 1 Hz passes, ends included (odd reflection)
+    assert np.max(np.abs(y[100:-100, 2])) < 1e-2  # 10 Hz is gone
+    np.testing.assert_allclose(y[:, 0], y[:, 1] + y[:, 2], atol=1e-9)  # linear
+    w = walking_hinge(seed=5, seconds=5.0)
+    assert abs(rate_from_quaternions(w["gyr_s"], w["q_s"]) - fs) < 2.0
+    assert rate_from_quaternions(np.zeros((50, 3)), np.tile([1.0, 0, 0, 0], (50, 1))) is None
+
+
+def test_cauchy_residuals():
+    r = jnp.array([0.0, 1e-4, 0.3, 5.0, -5.0])
+    out = np.asarray(_cauchy(r, jnp.asarray(0.5)))
+    np.testing.assert_allclose(out**2, 0.25 * np.log1p((np.asarray(r) / 0.5) ** 2), rtol=1e-4, atol=1e-12)
+    assert np.all(np.sign(out) == np.sign(np.asarray(r)))
+    np.testing.assert_allclose(np.asarray(_cauchy(r, jnp.asarray(0.0))), np.asarray(r))  # c = 0: plain least squares
+    g = jax.grad(lambda x: _cauchy(x, jnp.asarray(0.5))[0])(jnp.array([0.0, 1.0]))
+    assert np.all(np.isfinite(np.asarray(g)))

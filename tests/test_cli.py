@@ -113,3 +113,14 @@ def test_atomic_write_leaves_nothing_on_interruption(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         atomic_write(target, boom)
     assert target.read_text() == "old"
+
+
+def test_plot_command_writes_figure_and_csv(session_file, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    path, d = session_file
+    fig, csv = tmp_path / "fig.png", tmp_path / "angles.csv"
+    assert main(["plot", str(path), "--out", str(fig), "--csv", str(csv)]) == 0
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(csv.read_text().splitlines()) == len(d["thigh_gyr"]) + 1
+    text = capsys.readouterr().out
+    assert "from the session" in text and "hinge fit" in text

@@ -1,6 +1,7 @@
 """Fuzz: random malformed sessions give a clean error naming the field, or a finite result;
 never a crash, a hang or silent NaN angles."""
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -74,3 +75,83 @@ def test_malformed_sessions_fail_cleanly_or_give_finite_angles(base, kind, field
     out = kneejax.estimate(s, cal)
     assert out.fe.shape == (N,)
     assert np.all(np.isfinite(np.asarray(out.angles)))
+
+
+GRAD_N = 1024
+
+
+@pytest.fixture(scope="module")
+def soft_loss_grad():
+    """Mean RMS error of the soft path and its gradient in the thresholds, temperature and both hinge
+    axes (compiled once; every example below has the same shapes)."""
+    import jax
+    import jax.numpy as jnp
+
+    from kneejax.metrics import rms_error
+
+    def loss(params, n_t, n_s, signals, cal, truth, mask):
+        cal = dataclasses.replace(cal, n_thigh=n_t / jnp.linalg.norm(n_t), n_shank=n_s / jnp.linalg.norm(n_s))
+        r = kneejax.estimate_signals(signals, cal, params)
+        return jnp.mean(rms_error(r.angles, truth, mask))
+
+    return jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    start=st.integers(0, N - GRAD_N),
+    gyr_noise=st.floats(0.0, 0.5),
+    still=st.booleans(),
+    temperature=st.floats(1e-3, 2.0),
+    acc_tol=st.floats(0.0, 0.5),
+    tilt_deg=st.floats(0.0, 30.0),
+    rate_dps=st.floats(0.0, 200.0),
+    align=st.floats(0.0, 1.0),
+    still_rate_dps=st.one_of(st.just(float("inf")), st.floats(0.0, 50.0)),
+    axes=st.sampled_from(["fitted", "aligned", "opposite", "random"]),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_soft_gradient_finite_on_random_sessions_and_parameters(
+    base, soft_loss_grad, start, gyr_noise, still, temperature, acc_tol, tilt_deg, rate_dps, align, still_rate_dps, axes, seed
+):
+    """Gradient safety (issue 8): random stretches of a session, perturbed or frozen still (zero
+    rates), random thresholds and temperatures, hinge axes at the singular points."""
+    import jax
+    import jax.numpy as jnp
+
+    from kneejax.pipeline import Signals
+
+    rng = np.random.default_rng(seed)
+    s = kneejax.validate_session(base, source="fuzz.npz")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = _grad_calibration(s)
+    sig = Signals.from_session(s, start, start + GRAD_N)
+    gyr = np.asarray(sig.thigh_gyr) + rng.normal(scale=gyr_noise, size=(GRAD_N, 3)).astype(np.float32)
+    if still:
+        gyr[: GRAD_N // 2] = 0.0  # exactly zero angular rate
+    sig = dataclasses.replace(sig, thigh_gyr=jnp.asarray(gyr))
+    n_t, n_s = np.asarray(cal.n_thigh), np.asarray(cal.n_shank)
+    if axes == "aligned":  # both hinge axes along the superior axes (parallel to gravity at rest)
+        n_t, n_s = np.asarray(cal.a0_thigh), np.asarray(cal.a0_shank)
+    elif axes == "opposite":
+        n_s = -n_t
+    elif axes == "random":
+        n_t, n_s = rng.normal(size=3), rng.normal(size=3)
+    params = kneejax.Params(acc_tol=acc_tol, tilt_max=np.radians(tilt_deg), rate_min=np.radians(rate_dps), align_min=align,
+                            temperature=temperature, still_rate_max=np.radians(still_rate_dps))
+    truth = jnp.asarray(s.truth_deg[start:start + GRAD_N], jnp.float32)
+    mask = jnp.ones(GRAD_N, jnp.float32)
+    val, grads = soft_loss_grad(params, jnp.asarray(n_t, jnp.float32), jnp.asarray(n_s, jnp.float32), sig, cal, truth, mask)
+    assert np.isfinite(float(val))
+    leaves = jax.tree.leaves(grads)
+    assert leaves and all(np.all(np.isfinite(np.asarray(g))) for g in leaves), grads
+
+
+_CAL = {}
+
+
+def _grad_calibration(s):
+    if "cal" not in _CAL:
+        _CAL["cal"] = kneejax.calibrate(s)
+    return _CAL["cal"]

@@ -93,7 +93,7 @@ def test_csv_time_checks(tmp_path):
         cols += list(d[k].T)
     p = tmp_path / "gap.csv"
     _write_csv(p, header, cols)
-    with pytest.raises(kneejax.SessionError, match="irregular sampling"):
+    with pytest.raises(kneejax.SessionError, match=r"at sample 25 .*about 1 sample\(s\) missing"):
         io.read_csv(p)
     assert io.read_csv(p, fs=50.0)["fs"] == 50.0
     _write_csv(p, header[1:], cols[1:])

@@ -66,12 +66,46 @@ def test_quaternions_far_from_unit_norm(good):
     np.testing.assert_allclose(np.linalg.norm(s.thigh_quat, axis=1), 1.0, atol=1e-9)
 
 
+def test_orientation_jumps_warn(good):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a clean session: no warning
+        kneejax.validate_session(good, source="ok.npz")
+    q = good["shank_quat"].copy()
+    turn = np.array([np.cos(np.radians(15)), 0.0, 0.0, np.sin(np.radians(15))])  # 30 deg about the world z
+    w, v = turn[0], turn[1:]
+    qw, qv = q[700:, 0], q[700:, 1:]
+    q[700:, 0] = w * qw - qv @ v
+    q[700:, 1:] = w * qv + qw[:, None] * v + np.cross(v, qv)
+    with pytest.warns(UserWarning, match=r"jump\.npz: field 'shank_quat': the orientation jumps at 1 sample\(s\) \(first at sample 700"):
+        s = kneejax.validate_session(dict(good, shank_quat=q), source="jump.npz")
+    np.testing.assert_allclose(s.shank_quat, q / np.linalg.norm(q, axis=1, keepdims=True), atol=1e-9)  # used as given
+
+
 def test_windows(good):
     n = len(good["thigh_gyr"])
     _check(dict(good, still=np.array([0, n + 10])), "still", ["out of range"])
     _check(dict(good, hinge_cal=np.array([100, 110])), "hinge_cal", ["at least"])
     _check(dict(good, still=np.array([0.5, 100])), "still", ["integer"])
     _check(dict(good, trials=np.array([[10, 5]])), "trials", ["out of range"])
+
+
+def test_time_stamps(good):
+    n = len(good["thigh_gyr"])
+    t = np.arange(n) / 128.0
+    kneejax.validate_session(dict(good, t=t), source="ok.npz")
+    dup = t.copy()
+    dup[300] = dup[299]
+    _check(dict(good, t=dup), "t", ["not increasing", "repeated", "sample 300"])
+    back = t.copy()
+    back[40] = back[38]
+    _check(dict(good, t=back), "t", ["backwards", "sample 40"])
+    drop = t.copy()
+    drop[500:] += 3 / 128.0  # three samples dropped before sample 500
+    _check(dict(good, t=drop), "t", ["sample 500", "about 3 sample(s) missing"])
+    _check(dict(good, t=t * 2.0), "t", ["64 Hz", "fs is 128 Hz"])
+    _check(dict(good, t=t[:-1]), "t", ["shape"])
 
 
 def test_unreadable_files(tmp_path):

@@ -86,7 +86,8 @@ def test_hard_loss_matches_estimate(human, data):
     _, s, cal = human
     val, per = tuning.hard_rms(tuning.Tunable.paper(), data)
     w = trial_windows(s)
-    batch, lengths = kneejax.batch_windows(s, w, length=data.truth.shape[1])
+    assert len(data.groups) == 1 and data.n_windows == 4  # windows of similar length share a batch
+    batch, lengths = kneejax.batch_windows(s, w, length=data.groups[0].truth.shape[1])
     res = kneejax.estimate(batch, cal)
     idx = w[:, :1] + np.minimum(np.arange(batch.valid.shape[1])[None, :], lengths[:, None] - 1)
     in_trial = np.zeros(s.n, bool)
@@ -102,8 +103,9 @@ def test_gradients_finite_and_match_finite_differences(data):
     t = tuning.Tunable.paper(temperature=0.2)
     t = jax.tree.map(lambda x: x, t)
     T = jnp.float32(0.2)
-    # a point off the default, with non-zero axis offsets
-    t = tuning.Tunable.from_values(0.03, np.radians(4.0), np.radians(15.0), 0.97, temperature=0.2, hinge_offsets=[[1.0, -1.0], [0.5, 2.0]])
+    # a point off the default, with non-zero axis offsets and the rate condition on
+    t = tuning.Tunable.from_values(0.03, np.radians(4.0), np.radians(15.0), 0.97, temperature=0.2, hinge_offsets=[[1.0, -1.0], [0.5, 2.0]],
+                                   still_rate_max=np.radians(6.0), window_s=0.4)
     val, g = value_and_grad(t, data, T)
     leaves = jax.tree.leaves(g)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
@@ -111,12 +113,16 @@ def test_gradients_finite_and_match_finite_differences(data):
     rng = np.random.default_rng(0)
     d_u = rng.standard_normal(4).astype(np.float32)
     d_h = rng.standard_normal((2, 2)).astype(np.float32)
-    analytic = float(np.dot(np.asarray(g.thresholds), d_u) + np.sum(np.asarray(g.hinge_offsets) * d_h))
+    d_r, d_w = (float(x) for x in rng.standard_normal(2))
+    assert float(g.still_rate) != 0.0 and float(g.window) != 0.0  # the rate condition is in play
+    analytic = float(np.dot(np.asarray(g.thresholds), d_u) + np.sum(np.asarray(g.hinge_offsets) * d_h)
+                     + float(g.still_rate) * d_r + float(g.window) * d_w)
     h = 0.02
 
     def at(s):
         moved = tuning.Tunable(thresholds=t.thresholds + s * d_u, log_temperature=t.log_temperature,
-                               hinge_offsets=t.hinge_offsets + s * d_h, superior_offsets=t.superior_offsets)
+                               hinge_offsets=t.hinge_offsets + s * d_h, superior_offsets=t.superior_offsets,
+                               still_rate=t.still_rate + s * d_r, window=t.window + s * d_w, still_rate_on=t.still_rate_on)
         return float(evaluate(moved, data, T)[0])
 
     fd = (at(h) - at(-h)) / (2 * h)
@@ -124,16 +130,18 @@ def test_gradients_finite_and_match_finite_differences(data):
 
 
 def test_fit_steps_and_search(data):
-    res = tuning.fit(data, temperatures=(0.2,), steps=3, patience=3, verbose=False)
+    res = tuning.fit(data, temperatures=(0.2,), steps=3, patience=3, screen=2, verbose=False)
     assert res.hard_loss <= res.initial_hard_loss + 1e-6
-    assert 1 <= res.n_gradient_evaluations <= 3 and res.n_hard_evaluations == res.n_gradient_evaluations + 1
+    # + 4 hard evaluations: the paper's point, the rate condition switched on, 2 screened points
+    assert 1 <= res.n_gradient_evaluations <= 3 and res.n_hard_evaluations == res.n_gradient_evaluations + 4
     assert all(np.isfinite(h["soft"]) for h in res.history)
-    s = tuning.random_search(data, n=3, verbose=False)
+    s = tuning.random_search(data, n=3, axes_deg=2.0, still_rate=True, verbose=False)
     assert s.n_evaluations == 3 and s.hard_loss <= s.history[0] + 1e-9
 
 
 def test_params_json_round_trip(tmp_path):
-    t = tuning.Tunable.from_values(0.035, np.radians(5.0), np.radians(12.0), 0.95, hinge_offsets=[[1.5, -0.5], [0.0, 2.5]], superior_offsets=[0.3, -0.2])
+    t = tuning.Tunable.from_values(0.035, np.radians(5.0), np.radians(12.0), 0.95, hinge_offsets=[[1.5, -0.5], [0.0, 2.5]], superior_offsets=[0.3, -0.2],
+                                   still_rate_max=np.radians(11.0), window_s=0.3)
     path = tmp_path / "PARAMS.json"
     tuning.save_tuned(path, t, meta={"note": "test"})
     d = json.loads(path.read_text())
@@ -141,9 +149,28 @@ def test_params_json_round_trip(tmp_path):
     p = kneejax.load_params(path)  # the estimator's reader accepts the file
     assert abs(float(p.acc_tol) - 0.035) < 1e-6 and abs(float(p.align_min) - 0.95) < 1e-6
     assert abs(float(np.degrees(p.rate_min)) - 12.0) < 1e-4 and float(p.temperature) == 0.0
+    assert abs(float(np.degrees(p.still_rate_max)) - 11.0) < 1e-3 and abs(float(p.window_s) - 0.3) < 1e-5
     back = tuning.tunable_from_json(d)
     np.testing.assert_allclose(back.threshold_values(), t.threshold_values(), rtol=1e-5)
     np.testing.assert_allclose(back.hinge_offsets, t.hinge_offsets, atol=1e-6)
     np.testing.assert_allclose(back.superior_offsets, t.superior_offsets, atol=1e-6)
+    assert back.rate_condition_on and abs(float(back.still_rate_value()) - float(t.still_rate_value())) < 1e-6
+    assert not tuning.tunable_from_json(json.loads(json.dumps(tuning.tunable_to_json(tuning.Tunable.paper())))).rate_condition_on
     params, adjust = tuning.load_tuned(path)
     assert float(params.temperature) == 0.0 and callable(adjust)
+
+
+def test_paper_point_and_rate_condition():
+    # the paper's point: the rate condition off, the window the default
+    p = tuning.Tunable.paper().params(temperature=0.0)
+    assert np.isinf(float(p.still_rate_max)) and float(p.window_s) == float(kneejax.Params().window_s)
+    on = tuning.Tunable.paper().with_still_rate(np.radians(20.0))
+    assert abs(float(np.degrees(on.params().still_rate_max)) - 20.0) < 1e-3
+
+
+def test_population_mixes_movements(tmp_path):
+    from tuning.__main__ import population
+
+    assert population(["--out-dir", str(tmp_path), "--train", "1", "--holdout", "1", "0", "--trial-s", "7", "8", "--trials", "1"]) == 0
+    assert sorted(p.name for p in (tmp_path / "train").iterdir()) == ["gait_5000.npz", "vertical_ie_5100.npz"]
+    assert sorted(p.name for p in (tmp_path / "holdout").iterdir()) == ["gait_6000.npz"]

@@ -105,13 +105,19 @@ def test_rate_condition_off_by_default_changes_nothing(short):
 def test_rate_condition_rejects_a_turn_about_the_vertical():
     n = 256
     acc = jnp.tile(jnp.array([0.0, 0.0, 9.81]), (n, 1))  # accelerometers see nothing
+    still = jnp.zeros((n, 3))
     gyr = jnp.tile(jnp.array([0.0, 0.0, np.radians(30.0)]), (n, 1))  # turning at 30 deg/s about z
     up, x = jnp.array([0.0, 0.0, 9.81]), jnp.array([1.0, 0.0, 0.0])  # a(0): still-period specific force
-    off = hinge_criteria(acc, acc, gyr, gyr, up, up, x, x, kneejax.Params(), fs=jnp.float32(128.0))
-    on = hinge_criteria(acc, acc, gyr, gyr, up, up, x, x, kneejax.Params(still_rate_max=np.radians(8.0)), fs=jnp.float32(128.0))
-    robust = hinge_criteria(acc, acc, gyr, gyr, up, up, x, x, kneejax.Params(correction="robust"), fs=jnp.float32(128.0))
+    fs = jnp.float32(128.0)
+    # the shank turns about the vertical, the thigh does not (IE with a straight, vertical knee)
+    off = hinge_criteria(acc, acc, still, gyr, up, up, x, x, kneejax.Params(), fs=fs)
+    on = hinge_criteria(acc, acc, still, gyr, up, up, x, x, kneejax.Params(still_rate_max=np.radians(8.0)), fs=fs)
+    robust = hinge_criteria(acc, acc, still, gyr, up, up, x, x, kneejax.Params(correction="robust"), fs=fs)
     assert float(jnp.min(off.case1a)) == 1.0
     assert float(jnp.max(on.case1a)) == 0.0 and float(jnp.max(robust.case1a)) == 0.0
+    # both segments turning together (the body or the assembly turns; no knee rotation): kept
+    common = hinge_criteria(acc, acc, gyr, gyr, up, up, x, x, kneejax.Params(correction="robust"), fs=fs)
+    assert float(jnp.min(common.case1a)) == 1.0
 
 
 def test_params_json_round_trip_of_new_fields():

@@ -1,6 +1,8 @@
 """Gradient fit of a :class:`~tuning.loss.Tunable` on the soft path, kept on the hard path.
 
-BFGS (``optimistix.BFGS``), stepped one iteration at a time from Python so that progress is
+Optionally (``screen``, the command line's default 16) a Latin hypercube of hard-path points
+first, so that BFGS starts in the best basin seen. Then BFGS (``optimistix.BFGS``), stepped one
+iteration at a time from Python so that progress is
 shown and the fit stops early. The gate temperature is annealed over stages (default 0.2 then
 0.05): a warm soft loss first, whose gradients see thresholds far from the data, then one close
 to the hard path. After every BFGS step the accepted point is also scored on the hard path (the
@@ -24,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .loss import TrainingSet, Tunable, hard_rms, loss
+from .loss import STILL_RATE_START, TrainingSet, Tunable, hard_rms, loss
 
 
 @dataclasses.dataclass
@@ -47,12 +49,13 @@ def _fn(diff, args):
     return loss(eqx.combine(diff, static), data), None
 
 
-def _filter(tunable: Tunable, fit_axes: bool, fit_superior: bool):
+def _filter(tunable: Tunable, fit_axes: bool, fit_superior: bool, fit_still_rate: bool = False):
     spec = jax.tree.map(lambda _: False, tunable)
+    on = bool(fit_still_rate and tunable.rate_condition_on)
     return eqx.tree_at(
-        lambda t: (t.thresholds, t.log_temperature, t.hinge_offsets, t.superior_offsets),
+        lambda t: (t.thresholds, t.log_temperature, t.hinge_offsets, t.superior_offsets, t.still_rate, t.window, t.still_rate_on),
         spec,
-        (True, False, bool(fit_axes), bool(fit_superior)),
+        (True, False, bool(fit_axes), bool(fit_superior), on, on, False),
     )
 
 
@@ -82,6 +85,9 @@ def fit(
     patience: int = 8,
     fit_axes: bool = True,
     fit_superior: bool = False,
+    fit_still_rate: bool = True,
+    screen: int = 0,
+    screen_seed: int = 0,
     rtol: float = 1e-4,
     atol: float = 1e-4,
     verbose: bool = True,
@@ -92,10 +98,24 @@ def fit(
     Args:
         data: from :func:`tuning.prepare`.
         init: starting point (default: the paper's values, offsets zero).
-        temperatures: the annealing stages (relative gate temperatures, > 0).
+        temperatures: the annealing stages (relative gate temperatures). A stage at 0 fits the
+            calibration offsets alone on the exact hard-path loss (the gates are steps there, so
+            the thresholds have no gradient); not in the default (it overfits the offsets, see
+            docs/tuning.md).
         steps: BFGS iterations per stage at most.
         patience: stop a stage after this many iterations without a better hard-path loss.
         fit_axes: fit the hinge-axis offsets; ``fit_superior``: also the superior-axis offsets.
+        fit_still_rate: fit the stationary rate condition (``still_rate_max`` and its window
+            ``window_s``). Where ``init`` has it off (the paper's path), it is switched on at
+            :data:`~tuning.loss.STILL_RATE_START`, near the top of its range; both points are
+            scored, and the fit starts from the switched-on one (the soft gate needs it on to
+            move it) while the better of the two stays the fallback.
+        screen: before the first stage, score this many points of a Latin hypercube over the
+            thresholds (and the rate condition's limit) on the hard path, ``tanh(u)`` in
+            (-0.75, 0.75) (factors 1/5.6 to 5.6), offsets zero; BFGS starts from the best of them
+            and the starting point(s). The hard-path loss has more than one basin (Case 1b on with
+            a loose Case 1a, or Case 1a only at true rest); a local fit from the paper's point finds
+            the nearest. 0: no screen.
         rtol, atol: BFGS convergence tolerances.
     """
     t0 = time.perf_counter()
@@ -107,10 +127,51 @@ def fit(
     history = []
     if verbose:
         print_fn(f"  start: hard-path RMS {best_hard:.3f} deg (mean over sessions and FE/IE/AA)")
+    if fit_still_rate and not tunable.rate_condition_on:
+        on = tunable.with_still_rate(STILL_RATE_START)
+        hard_on, _ = hard_rms(on, data)
+        n_hard += 1
+        if verbose:
+            print_fn(f"  rate condition on at {np.degrees(STILL_RATE_START):.0f} deg/s: hard-path RMS {hard_on:.3f} deg")
+        # fitted from there even if it is not better yet (the soft gate needs it on to move it);
+        # the best hard-path point so far stays the fallback
+        tunable = on
+        if np.isfinite(hard_on) and hard_on < best_hard:
+            best, best_hard = on, hard_on
+    if screen > 0:
+        rng = np.random.default_rng(screen_seed)
+        dims = 5 if tunable.rate_condition_on else 4
+        # Latin hypercube: one point per stratum in every dimension
+        x = (np.stack([rng.permutation(screen) for _ in range(dims)], axis=1) + rng.uniform(size=(screen, dims))) / screen
+        u = np.arctanh(0.75 * (2.0 * x - 1.0))
+        s_best, s_hard = tunable, np.inf
+        for row in u:
+            cand = eqx.tree_at(lambda t: t.thresholds, tunable, jnp.asarray(row[:4], jnp.float32))
+            if dims == 5:
+                cand = eqx.tree_at(lambda t: t.still_rate, cand, jnp.float32(row[4]))
+            hard, _ = hard_rms(cand, data)
+            n_hard += 1
+            if np.isfinite(hard) and hard < s_hard:
+                s_best, s_hard = cand, hard
+        if verbose:
+            print_fn(f"  screen: {screen} points on the hard path, best {s_hard:.3f} deg")
+        if s_hard < best_hard:
+            best, best_hard = s_best, s_hard
+        # the fit starts from the best point seen (the screen's, or the starting point)
+        tunable = best if (best.rate_condition_on or not fit_still_rate) else tunable
     solver = optx.BFGS(rtol=rtol, atol=atol)
     for stage, T in enumerate(temperatures):
-        tunable = best.with_temperature(T)
-        diff, static = eqx.partition(tunable, _filter(tunable, fit_axes, fit_superior))
+        tunable = (tunable if stage == 0 else best).with_temperature(T)
+        if T > 0:
+            spec = _filter(tunable, fit_axes, fit_superior, fit_still_rate)
+        elif fit_axes or fit_superior:
+            # the hard path itself: the gates are steps (no gradient for the thresholds), but the
+            # angles are smooth in the axes, so the offsets are fitted on the exact loss
+            spec = _filter(tunable, fit_axes, fit_superior, False)
+            spec = eqx.tree_at(lambda t: t.thresholds, spec, False)
+        else:
+            continue
+        diff, static = eqx.partition(tunable, spec)
         state = _init(solver, diff, static, data)
         stale = 0
         for k in range(steps):

@@ -1,9 +1,10 @@
 """The tuning loss: RMS error of FE, IE, AA against ``truth_deg`` over the trial windows.
 
-Every trial window of every training session is cut into one padded batch
-(:func:`prepare`), each window carrying its own session's calibration, so the whole training set
-is estimated by one ``vmap`` of :func:`kneejax.estimate_signals` over (signals, calibration)
-pairs in one compiled call. The loss is the RMS error per axis pooled over the trial proper of a
+Every trial window of every training session is cut into padded batches of windows of similar
+length (:func:`prepare`; long walking bouts and short trials do not share one padding), each
+window carrying its own session's calibration, so the whole training set is estimated by one
+``vmap`` of :func:`kneejax.estimate_signals` over (signals, calibration) pairs per batch, all in
+one compiled call. The loss is the RMS error per axis pooled over the trial proper of a
 session's windows (as :func:`kneejax.reproduce.evaluate_session` scores), averaged over the three
 axes and over the sessions.
 
@@ -14,7 +15,11 @@ in range:
   log-scale range around the paper's values, ``value = paper * SPAN ** tanh(u)`` (``u = 0`` *is*
   the paper's value): ``acc_tol``, ``tilt_max`` and ``rate_min`` within a factor :data:`SPAN`
   either side, ``1 - align_min`` too (so ``align_min`` stays in (0.9, 0.999) for ``SPAN = 10``);
-* the gate temperature as ``log T`` (not fitted by default; annealed by :mod:`tuning.fit`);
+* the gate temperature as ``log T`` (not fitted by default; annealed by :mod:`tuning.fit`;
+  ``log T < -20`` is the hard path, temperature exactly 0);
+* the stationary rate condition (``Params.still_rate_max``, an extension off in the paper's
+  path) as ``u`` with ``value = 8 deg/s * SPAN ** tanh(u)`` and a 0/1 switch (a leaf, never fitted),
+  and its window as ``w`` with ``window_s = 0.5 s * 4 ** tanh(w)``;
 * calibration offsets shared by the population, in each session's anatomical frame (so they
   transfer between sessions whose IMUs are mounted differently): the hinge axis of each segment
   turned about the anatomical ``Y`` and ``Z`` axes (two angles per segment), and the superior axis
@@ -46,6 +51,14 @@ THRESHOLDS = ("acc_tol", "tilt_max", "rate_min", "align_min")
 _PAPER = kneejax.Params()
 #: the paper's values in the fitted coordinates (``1 - align_min`` for Eq. 13)
 _CENTRE = np.array([float(_PAPER.acc_tol), float(_PAPER.tilt_max), float(_PAPER.rate_min), 1.0 - float(_PAPER.align_min)])
+#: the rate condition of the stationary case (``Params.still_rate_max``, an extension that is off
+#: in the paper's path): ``value = STILL_RATE_CENTRE * SPAN ** tanh(u)``, 0.8-80 deg/s
+STILL_RATE_CENTRE = float(units.deg2rad(8.0))
+#: ``still_rate_max`` where the fit switches the rate condition on (near the top of its range, so
+#: that it starts close to "off" but where the soft gate still has a gradient)
+STILL_RATE_START = float(units.deg2rad(40.0))
+#: the window of the rate condition: ``window_s = WINDOW_CENTRE * WINDOW_SPAN ** tanh(w)``, 0.125-2 s
+WINDOW_CENTRE, WINDOW_SPAN = 0.5, 4.0
 #: window lengths are rounded up to a multiple of this many samples (fewer compilations)
 BUCKET = 1024
 
@@ -58,6 +71,10 @@ class Tunable(eqx.Module):
         log_temperature: log of the gate temperature used by the soft path.
         hinge_offsets: (2, 2) degrees; thigh / shank hinge axis turned about anatomical Y, then Z.
         superior_offsets: (2,) degrees; thigh / shank superior axis turned about the hinge.
+        still_rate: ``u`` of the stationary rate condition's limit (:data:`STILL_RATE_CENTRE`
+            ``* SPAN ** tanh(u)``); only used while ``still_rate_on`` is 1 (0, off, for the paper;
+            a leaf, never fitted, so that on and off share one compilation).
+        window: ``w`` of its window, ``window_s = WINDOW_CENTRE * WINDOW_SPAN ** tanh(w)``.
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
@@ -65,6 +82,9 @@ class Tunable(eqx.Module):
     log_temperature: Float[Array, ""]
     hinge_offsets: Float[Array, "2 2"]
     superior_offsets: Float[Array, "2"]
+    still_rate: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    window: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    still_rate_on: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
 
     @classmethod
     def paper(cls, temperature: float = 0.1) -> "Tunable":
@@ -79,6 +99,28 @@ class Tunable(eqx.Module):
     def with_temperature(self, temperature: float) -> "Tunable":
         return eqx.tree_at(lambda t: t.log_temperature, self, jnp.asarray(np.log(max(temperature, 1e-12)), jnp.float32))
 
+    def with_still_rate(self, value: float | None = STILL_RATE_START) -> "Tunable":
+        """The rate condition switched on at ``value`` rad/s (``None``: off, the paper's path)."""
+        if value is None:
+            return eqx.tree_at(lambda t: t.still_rate_on, self, jnp.zeros((), jnp.float32))
+        x = np.clip(np.log(value / STILL_RATE_CENTRE) / np.log(SPAN), -0.999, 0.999)
+        return eqx.tree_at(lambda t: (t.still_rate, t.still_rate_on), self,
+                           (jnp.asarray(np.arctanh(x), jnp.float32), jnp.ones((), jnp.float32)))
+
+    @property
+    def rate_condition_on(self) -> bool:
+        """Whether the stationary rate condition is on (host value)."""
+        return bool(np.asarray(self.still_rate_on) > 0.5)
+
+    def still_rate_value(self):
+        """``still_rate_max`` (rad/s; ``inf`` while the rate condition is off)."""
+        value = STILL_RATE_CENTRE * jnp.exp(jnp.log(SPAN) * jnp.tanh(self.still_rate))
+        return jnp.where(self.still_rate_on > 0.5, value, jnp.inf)
+
+    def window_value(self):
+        """``window_s`` of the rate condition, s."""
+        return WINDOW_CENTRE * jnp.exp(jnp.log(WINDOW_SPAN) * jnp.tanh(self.window))
+
     def threshold_values(self) -> Float[Array, "4"]:
         """``(acc_tol, tilt_max, rate_min, align_min)`` in SI units (align dimensionless)."""
         v = jnp.asarray(_CENTRE, jnp.float32) * jnp.exp(jnp.log(SPAN) * jnp.tanh(self.thresholds))
@@ -87,29 +129,36 @@ class Tunable(eqx.Module):
     def params(self, temperature=None, correction: str = "paper") -> kneejax.Params:
         """The :class:`kneejax.Params` these values give; ``temperature=0`` for the hard path."""
         acc, tilt, rate, align = self.threshold_values()
-        T = jnp.exp(self.log_temperature) if temperature is None else temperature
-        return kneejax.Params(acc_tol=acc, tilt_max=tilt, rate_min=rate, align_min=align, temperature=T, correction=correction)
+        # log T below -20 (``with_temperature(0)``) is the hard path itself: T exactly 0
+        T = jnp.where(self.log_temperature < -20.0, 0.0, jnp.exp(self.log_temperature)) if temperature is None else temperature
+        return kneejax.Params(acc_tol=acc, tilt_max=tilt, rate_min=rate, align_min=align, temperature=T, correction=correction,
+                              still_rate_max=self.still_rate_value(), window_s=self.window_value())
 
     def adjust(self, calibration: Calibration) -> Calibration:
         """A session's calibration with the population offsets applied (works batched too)."""
         return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets), units.deg2rad(self.superior_offsets))
 
     @classmethod
-    def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None) -> "Tunable":
-        """Inverse of :meth:`threshold_values` (SI units), clipped into the range."""
+    def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None,
+                    still_rate_max=float("inf"), window_s=WINDOW_CENTRE) -> "Tunable":
+        """Inverse of :meth:`threshold_values` (SI units), clipped into the range; an infinite
+        ``still_rate_max`` leaves the rate condition off."""
         v = np.array([acc_tol, tilt_max, rate_min, 1.0 - align_min], np.float64)
         with np.errstate(divide="ignore"):  # a zero threshold clips to the bottom of the range
             x = np.clip(np.log(v / _CENTRE) / np.log(SPAN), -0.999, 0.999)
         t = cls.paper(temperature)
-        return eqx.tree_at(
-            lambda t: (t.thresholds, t.hinge_offsets, t.superior_offsets),
+        w = np.clip(np.log(float(window_s) / WINDOW_CENTRE) / np.log(WINDOW_SPAN), -0.999, 0.999)
+        t = eqx.tree_at(
+            lambda t: (t.thresholds, t.hinge_offsets, t.superior_offsets, t.window),
             t,
             (
                 jnp.asarray(np.arctanh(x), jnp.float32),
                 jnp.zeros((2, 2), jnp.float32) if hinge_offsets is None else jnp.asarray(hinge_offsets, jnp.float32),
                 jnp.zeros(2, jnp.float32) if superior_offsets is None else jnp.asarray(superior_offsets, jnp.float32),
+                jnp.asarray(np.arctanh(w), jnp.float32),
             ),
         )
+        return t.with_still_rate(float(still_rate_max)) if np.isfinite(still_rate_max) else t
 
 
 def _rotate(v, axis, angle):
@@ -138,16 +187,15 @@ def adjust_calibration(calibration: Calibration, hinge_offsets, superior_offsets
     return eqx.tree_at(lambda c: (c.a0_thigh, c.n_thigh, c.a0_shank, c.n_shank), calibration, tuple(out))
 
 
-class TrainingSet(eqx.Module):
-    """All trial windows of a set of labelled sessions, padded into one batch.
+class WindowGroup(eqx.Module):
+    """Trial windows of one padded length (see :class:`TrainingSet`).
 
     Attributes:
         signals: (B, L) :class:`kneejax.Signals`; padding is invalid.
         calibration: (B,) each window's session calibration (leaves with a leading axis).
         truth: (B, L, 3) ``truth_deg`` in the same layout.
         mask: (B, L) 1 inside a trial proper (the scored samples), else 0.
-        session: (S, B) one-hot membership of each window in its session.
-        names: static; the session sources.
+        session: (S, B) one-hot membership of each window in its session (all sessions of the set).
     """
 
     signals: Signals
@@ -155,6 +203,23 @@ class TrainingSet(eqx.Module):
     truth: Float[Array, "B L 3"]
     mask: Float[Array, "B L"]
     session: Float[Array, "S B"]
+
+
+class TrainingSet(eqx.Module):
+    """All trial windows of a set of labelled sessions, in padded batches.
+
+    Windows of similar length share one batch (a :class:`WindowGroup`), so a set that mixes long
+    walking bouts with short trials does not pad every window to the longest: a window joins the
+    group of the longest window if its length is more than half of it, else it starts a new group
+    (two groups for the population of docs/tuning.md). Each group is one ``vmap``; a session's
+    squared errors are pooled over all groups.
+
+    Attributes:
+        groups: the :class:`WindowGroup` batches, longest first.
+        names: static; the session sources.
+    """
+
+    groups: tuple
     names: tuple = eqx.field(static=True)
 
     @property
@@ -162,8 +227,12 @@ class TrainingSet(eqx.Module):
         return len(self.names)
 
     @property
+    def n_windows(self) -> int:
+        return sum(int(g.mask.shape[0]) for g in self.groups)
+
+    @property
     def n_samples(self) -> int:
-        return int(np.asarray(self.signals.valid).sum())
+        return sum(int(np.asarray(g.signals.valid).sum()) for g in self.groups)
 
 
 def _calibrate_quietly(session):
@@ -173,12 +242,13 @@ def _calibrate_quietly(session):
 
 
 def prepare(sessions, calibrations=None, length: int | None = None, margin_s: float | None = None) -> TrainingSet:
-    """Cut labelled sessions into one :class:`TrainingSet`.
+    """Cut labelled sessions into one :class:`TrainingSet` (batches of windows of similar length).
 
     Args:
         sessions: :class:`kneejax.Session` objects (or NPZ paths) with ``trials`` and ``truth_deg``.
         calibrations: one per session, or ``None`` to calibrate each from its own windows.
-        length: common window length (default: the longest, rounded up to :data:`BUCKET`).
+        length: one common window length for all windows (default: groups by length, each padded
+            to its longest window rounded up to :data:`BUCKET`).
         margin_s: rest kept around each trial (default that of :func:`kneejax.reproduce.trial_windows`).
     """
     sessions = [kneejax.load_session(s) if not isinstance(s, kneejax.Session) else s for s in sessions]
@@ -191,32 +261,44 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         calibrations = [_calibrate_quietly(s) for s in sessions]
     kw = {} if margin_s is None else {"margin_s": margin_s}
     windows = [trial_windows(s, **kw) for s in sessions]
-    longest = max(int((w[:, 1] - w[:, 0]).max()) for w in windows)
-    length = -(-longest // BUCKET) * BUCKET if length is None else int(length)
-    parts, cals, truths, masks, member = [], [], [], [], []
-    for k, (s, w, cal) in enumerate(zip(sessions, windows, calibrations)):
-        batch, lengths = kneejax.batch_windows(s, w, length=length)
-        idx = w[:, :1] + np.minimum(np.arange(length)[None, :], lengths[:, None] - 1)
-        in_trial = np.zeros(s.n, bool)
+    # (session, window) pairs, each with its padded length
+    items = [(k, j, int(w[j, 1] - w[j, 0])) for k, w in enumerate(windows) for j in range(len(w))]
+    bucket = lambda n: -(-n // BUCKET) * BUCKET  # noqa: E731
+    if length is not None:
+        plan = [(int(length), items)]
+    else:
+        plan, rest = [], sorted(items, key=lambda it: -it[2])
+        while rest:
+            top = bucket(rest[0][2])
+            plan.append((top, [it for it in rest if 2 * it[2] > top]))
+            rest = [it for it in rest if 2 * it[2] <= top]
+    in_trial = []
+    for s in sessions:
+        m = np.zeros(s.n, bool)
         for a, b in s.trials:
-            in_trial[a:b] = True
-        parts.append(batch)
-        cals += [cal] * len(w)
-        truths.append(np.asarray(s.truth_deg, np.float32)[idx])
-        masks.append((in_trial[idx] & np.asarray(batch.valid)).astype(np.float32))
-        member += [k] * len(w)
-    cat = lambda *xs: jnp.concatenate(xs, axis=0)  # noqa: E731
-    signals = jax.tree.map(cat, *parts)
-    calibration = jax.tree.map(lambda *xs: jnp.stack(xs), *cals)
-    onehot = np.eye(len(sessions), dtype=np.float32)[np.asarray(member)].T
-    return TrainingSet(
-        signals=signals,
-        calibration=calibration,
-        truth=jnp.asarray(np.concatenate(truths)),
-        mask=jnp.asarray(np.concatenate(masks)),
-        session=jnp.asarray(onehot),
-        names=tuple(s.source for s in sessions),
-    )
+            m[a:b] = True
+        in_trial.append(m)
+    groups = []
+    for L, members in plan:
+        parts, cals, truths, masks, member = [], [], [], [], []
+        for k in sorted({it[0] for it in members}):
+            s, w = sessions[k], windows[k][[j for kk, j, _ in members if kk == k]]
+            batch, lengths = kneejax.batch_windows(s, w, length=L)
+            idx = w[:, :1] + np.minimum(np.arange(L)[None, :], lengths[:, None] - 1)
+            parts.append(batch)
+            cals += [calibrations[k]] * len(w)
+            truths.append(np.asarray(s.truth_deg, np.float32)[idx])
+            masks.append((in_trial[k][idx] & np.asarray(batch.valid)).astype(np.float32))
+            member += [k] * len(w)
+        cat = lambda *xs: jnp.concatenate(xs, axis=0)  # noqa: E731
+        groups.append(WindowGroup(
+            signals=jax.tree.map(cat, *parts),
+            calibration=jax.tree.map(lambda *xs: jnp.stack(xs), *cals),
+            truth=jnp.asarray(np.concatenate(truths)),
+            mask=jnp.asarray(np.concatenate(masks)),
+            session=jnp.asarray(np.eye(len(sessions), dtype=np.float32)[np.asarray(member)].T),
+        ))
+    return TrainingSet(groups=tuple(groups), names=tuple(s.source for s in sessions))
 
 
 def _wrap(e):
@@ -229,14 +311,15 @@ def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correctio
     ``temperature=None`` uses the tunable's own (soft path); ``0.0`` the paper's hard path.
     """
     params = tunable.params(temperature, correction)
-    cal = tunable.adjust(data.calibration)
-    res = jax.vmap(estimate_signals, in_axes=(0, 0, None))(data.signals, cal, params)
-    err = _wrap(jnp.stack([res.fe, res.ie, res.aa], axis=-1) - data.truth)
-    se = jnp.sum(data.mask[..., None] * err**2, axis=1)  # (B, 3)
-    n = jnp.sum(data.mask, axis=1)  # (B,)
-    se_s = data.session @ se
-    n_s = jnp.maximum(data.session @ n, 1.0)
-    return jnp.sqrt(se_s / n_s[:, None] + 1e-12)
+    se_s, n_s = 0.0, 0.0
+    for g in data.groups:
+        cal = tunable.adjust(g.calibration)
+        res = jax.vmap(estimate_signals, in_axes=(0, 0, None))(g.signals, cal, params)
+        err = _wrap(jnp.stack([res.fe, res.ie, res.aa], axis=-1) - g.truth)
+        se = jnp.sum(g.mask[..., None] * err**2, axis=1)  # (B, 3)
+        se_s = se_s + g.session @ se
+        n_s = n_s + g.session @ jnp.sum(g.mask, axis=1)
+    return jnp.sqrt(se_s / jnp.maximum(n_s, 1.0)[:, None] + 1e-12)
 
 
 def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str = "paper") -> Float[Array, ""]:
@@ -293,7 +376,8 @@ def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     if hinge.shape != (2, 2) or not np.all(np.isfinite(hinge)) or not np.all(np.isfinite(sup)):
         raise ValueError(f"{source}: calibration offsets must be finite numbers ([Y, Z] per segment)")
     return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
-                               hinge_offsets=hinge, superior_offsets=sup)
+                               hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
+                               window_s=float(params.window_s))
 
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
