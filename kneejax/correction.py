@@ -41,7 +41,11 @@ With 0/1 weights these are exactly "previous update", "next update" and the samp
 them, and ``C_t = slerp(P_t, N_t, tau_p / (tau_p + tau_n))`` is the paper's interpolation. All
 recurrences run in one two-level scan (:func:`_linear_recurrences`: a sequential ``lax.scan`` over
 the position within chunks of ``_CHUNK`` = 16 samples, vectorised over the chunks, then an associative scan over
-the chunks), and the whole stage is differentiable in the weights.
+the chunks), and the whole stage is differentiable in the weights. A long recording can be
+processed in pieces with the same result: :func:`case2_summary` gives a piece's effect on the
+recurrences, :class:`Case2State` chains the summaries into the exact states at the borders, and
+:func:`interpolate_corrections_c` takes them as ``before`` / ``after``
+(:func:`kneejax.pipeline.estimate_long`).
 """
 
 from __future__ import annotations

@@ -140,11 +140,11 @@ class _Updates(NamedTuple):
     def weight(self) -> Float[Array, " N"]:
         return self.case1a + self.case1b
 
-    def trim(self, halo: int) -> "_Updates":
-        """Without ``halo`` samples at either end (the context of a piece, see :func:`estimate_long`)."""
-        if not halo:
+    def trim(self, context: int) -> "_Updates":
+        """Without ``context`` samples at either end (the context of a piece, :func:`estimate_long`)."""
+        if not context:
             return self
-        cut = lambda x: x[halo:-halo]  # noqa: E731
+        cut = lambda x: x[context:-context]  # noqa: E731
         return _Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
 
 

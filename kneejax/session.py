@@ -141,12 +141,14 @@ def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.
     """Samples where the orientation turns by more than the gyroscope says, and by how much.
 
     The step between consecutive unit quaternions (scalar-first, either sign) is the angle
-    ``2 acos |q_k . q_{k+1}|``; the gyroscope's turn over the sample is about ``|w_k| / fs``. A
-    step that exceeds it by more than :data:`QUAT_JUMP_DEG` is a jump (a vendor filter's reset,
-    a heading snap). Returns the sample indices ``k + 1`` and the excess in degrees.
+    ``2 acos |q_k . q_{k+1}|``; the gyroscope's turn over the sample is at most about
+    ``max(|w_k|, |w_{k+1}|) / fs``. A step that exceeds it by more than :data:`QUAT_JUMP_DEG` is a
+    jump (a vendor filter's reset, a heading snap). Returns the sample indices ``k + 1`` and the
+    excess in degrees.
     """
     dot = np.clip(np.abs(np.sum(quat[1:] * quat[:-1], axis=1)), 0.0, 1.0)
-    excess = np.degrees(2.0 * np.arccos(dot) - np.linalg.norm(gyr[:-1], axis=1) / fs)
+    rate = np.linalg.norm(gyr, axis=1)
+    excess = np.degrees(2.0 * np.arccos(dot) - np.maximum(rate[:-1], rate[1:]) / fs)
     k = np.flatnonzero(excess > QUAT_JUMP_DEG)
     return k + 1, excess[k]
 
