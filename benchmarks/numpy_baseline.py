@@ -124,7 +124,8 @@ def estimate_trial(tg, sg, ta, sa, tq, sq, cal, tol=0.02, tilt_max=np.radians(3.
     """FE, IE, AA (degrees, (n, 3)) of one trial; ``cal`` is a dict of float64 arrays."""
     a0t, a0s, nt, ns = cal["a0_thigh"], cal["a0_shank"], cal["n_thigh"], cal["n_shank"]
     # Eqs. 10-13
-    dev = np.maximum(np.abs(np.linalg.norm(ta, axis=-1) - G), np.abs(np.linalg.norm(sa, axis=-1) - G))
+    # Eq. 10 against gravity as each accelerometer measured it in the still period, |a(0)| (kneejax.criteria)
+    dev = np.maximum(np.abs(np.linalg.norm(ta, axis=-1) - np.linalg.norm(a0t)), np.abs(np.linalg.norm(sa, axis=-1) - np.linalg.norm(a0s)))
     tilt = 0.5 * (angle(ta, a0t) + angle(sa, a0s))
     case1a = (dev <= tol * G) & (tilt <= tilt_max)
     rt, rs = np.linalg.norm(tg, axis=-1), np.linalg.norm(sg, axis=-1)
