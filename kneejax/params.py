@@ -40,8 +40,8 @@ class Params(eqx.Module):
             comparison ``value <= threshold`` by ``sigmoid((threshold - value) / (temperature * scale))``
             with ``scale`` the threshold itself, so the temperature is relative and dimensionless.
         still_rate_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
-            larger of the two segments' angular rates, averaged over about ``2 * window_s``,
-            at most this, rad/s. ``correction="robust"`` uses ``ROBUST_STILL_RATE`` while it is
+            relative turn of the segments about the vertical (their superior axes),
+            ``|w_T . z_T - w_S . z_S|``, averaged over about ``2 * window_s``, at most this, rad/s. ``correction="robust"`` uses ``ROBUST_STILL_RATE`` while it is
             ``inf``.
         window_s: time constant of the exponential window (each side) of the ``"windowed"`` and
             ``"robust"`` corrections and of the rate condition, s.
