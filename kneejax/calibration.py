@@ -31,6 +31,7 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from .rotations import cross, matrix_to_quat, normalize, quat_conj, quat_normalize, quat_rotate
+from .session import quat_step_angles
 
 #: the hinge fit works on a fixed number of samples (stride-subsampled or zero-padded; zero rates
 #: add nothing to the cost), so it compiles once per process whatever the window length
@@ -168,11 +169,9 @@ def _hinge_residuals(x: Float[Array, "6"], args) -> Float[Array, " M2"]:
     ``c > 0`` turns both into Cauchy residuals (:func:`_cauchy`). ``w_v = 0, c = 0`` is the plain
     gyro-only fit (the vertical rows are zero).
     """
-    gyr_t, gyr_s, v_t, v_s, w_g, w_v, c = args
-    j_t = normalize(x[:3])
-    j_s = normalize(x[3:])
-    r_g = w_g * (_smooth_norm(cross(gyr_t, j_t)) - _smooth_norm(cross(gyr_s, j_s)))
-    r_v = w_v * (v_t @ j_t - v_s @ j_s)
+    _, _, v_t, v_s, w_g, w_v, c = args
+    r_g = w_g * _seel_residuals(x, args)
+    r_v = w_v * (v_t @ normalize(x[:3]) - v_s @ normalize(x[3:]))
     return _cauchy(jnp.concatenate([r_g, r_v]), c)
 
 
@@ -329,10 +328,7 @@ def rate_from_quaternions(gyr: Float[np.ndarray, "N 3"], quat: Float[np.ndarray,
     The median over moving samples of ``|w| / angle(q_k^* q_(k+1))`` (rad/s over rad per sample).
     ``None`` when the segment hardly turns. Used only where the caller gives no sample rate.
     """
-    q = np.asarray(quat, np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
-    w = np.sum(q[:-1] * q[1:], axis=1)  # scalar part of q_k^* q_(k+1)
-    ang = 2 * np.arccos(np.clip(np.abs(w), 0.0, 1.0))
+    ang = quat_step_angles(quat)
     g = 0.5 * (np.linalg.norm(gyr[:-1], axis=1) + np.linalg.norm(gyr[1:], axis=1))
     ok = (g > 0.3) & (ang > 1e-5)
     if ok.sum() < 20:

@@ -73,20 +73,8 @@ class Signals(eqx.Module):
     @classmethod
     def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> "Signals":
         """The samples ``[start, stop)`` of a session, as float32 JAX arrays."""
-        s = slice(start, stop)
-        f = lambda a: jnp.asarray(np.asarray(a[s], dtype=np.float32))  # noqa: E731
-        thigh_quat, shank_quat = _orientations(session)
-        n = len(session.thigh_gyr[s])
-        return cls(
-            thigh_gyr=f(session.thigh_gyr),
-            shank_gyr=f(session.shank_gyr),
-            thigh_acc=f(session.thigh_acc),
-            shank_acc=f(session.shank_acc),
-            thigh_quat=f(thigh_quat),
-            shank_quat=f(shank_quat),
-            valid=jnp.ones((n,), dtype=bool),
-            fs=jnp.asarray(session.fs, dtype=jnp.float32),
-        )
+        idx = np.arange(session.n)[start:stop]
+        return _take(_session_fields(session), idx, np.ones(len(idx), bool), session.fs)
 
 
 class Result(eqx.Module):
@@ -353,6 +341,14 @@ def _piece_result(signals: Signals, updates, calibration: Calibration, params: P
     return _result(u, calibration, params, signals.fs, before, after)
 
 
+def _session_fields(session: Session) -> dict[str, np.ndarray]:
+    """The six signal arrays of a session as float32 host arrays (orientation from kneejax's
+    filter where the session has none)."""
+    thigh_quat, shank_quat = _orientations(session)
+    arrays = (session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc, thigh_quat, shank_quat)
+    return {k: np.asarray(v, dtype=np.float32) for k, v in zip(_SIGNAL_FIELDS, arrays)}
+
+
 def _take(fields: dict, idx: np.ndarray, valid: np.ndarray, fs) -> Signals:
     """:class:`Signals` of the samples ``idx`` (any shape) of host arrays, with the given mask."""
     out = {k: jnp.asarray(v[idx]) for k, v in fields.items()}
@@ -435,8 +431,6 @@ def batch_windows(session: Session, windows: np.ndarray, length: int | None = No
     m = int(lengths.max()) if length is None else int(length)
     if m < lengths.max():
         raise ValueError(f"length {m} is shorter than the longest window ({lengths.max()})")
-    thigh_quat, shank_quat = _orientations(session)
-    fields = {k: np.asarray(v, dtype=np.float32) for k, v in zip(_SIGNAL_FIELDS, (
-        session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc, thigh_quat, shank_quat))}
+    fields = _session_fields(session)
     idx = windows[:, :1] + np.minimum(np.arange(m)[None, :], lengths[:, None] - 1)
     return _take(fields, idx, np.arange(m)[None, :] < lengths[:, None], session.fs), lengths

@@ -137,18 +137,23 @@ def sample_rate_from_time(t, source: str, field: str) -> float:
     return 1.0 / step
 
 
+def quat_step_angles(quat: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) between consecutive unit quaternions, ``2 acos |q_k . q_{k+1}|`` (either sign), (N-1,)."""
+    q = np.asarray(quat, np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+    return 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0))
+
+
 def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples where the orientation turns by more than the gyroscope says, and by how much.
 
-    The step between consecutive unit quaternions (scalar-first, either sign) is the angle
-    ``2 acos |q_k . q_{k+1}|``; the gyroscope's turn over the sample is at most about
+    The step between consecutive unit quaternions (scalar-first) is :func:`quat_step_angles`; the gyroscope's turn over the sample is at most about
     ``max(|w_k|, |w_{k+1}|) / fs``. A step that exceeds it by more than :data:`QUAT_JUMP_DEG` is a
     jump (a vendor filter's reset, a heading snap). Returns the sample indices ``k + 1`` and the
     excess in degrees.
     """
-    dot = np.clip(np.abs(np.sum(quat[1:] * quat[:-1], axis=1)), 0.0, 1.0)
     rate = np.linalg.norm(gyr, axis=1)
-    excess = np.degrees(2.0 * np.arccos(dot) - np.maximum(rate[:-1], rate[1:]) / fs)
+    excess = np.degrees(quat_step_angles(quat) - np.maximum(rate[:-1], rate[1:]) / fs)
     k = np.flatnonzero(excess > QUAT_JUMP_DEG)
     return k + 1, excess[k]
 

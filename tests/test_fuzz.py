@@ -81,6 +81,13 @@ GRAD_N = 1024
 
 
 @pytest.fixture(scope="module")
+def base_calibration(base):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return kneejax.calibrate(kneejax.validate_session(base, source="fuzz.npz"))
+
+
+@pytest.fixture(scope="module")
 def soft_loss_grad():
     """Mean RMS error of the soft path and its gradient in the thresholds, temperature and both hinge
     axes (compiled once; every example below has the same shapes)."""
@@ -112,7 +119,7 @@ def soft_loss_grad():
     seed=st.integers(0, 2**31 - 1),
 )
 def test_soft_gradient_finite_on_random_sessions_and_parameters(
-    base, soft_loss_grad, start, gyr_noise, still, temperature, acc_tol, tilt_deg, rate_dps, align, still_rate_dps, axes, seed
+    base, base_calibration, soft_loss_grad, start, gyr_noise, still, temperature, acc_tol, tilt_deg, rate_dps, align, still_rate_dps, axes, seed
 ):
     """Gradient safety (issue 8): random stretches of a session, perturbed or frozen still (zero
     rates), random thresholds and temperatures, hinge axes at the singular points."""
@@ -123,9 +130,7 @@ def test_soft_gradient_finite_on_random_sessions_and_parameters(
 
     rng = np.random.default_rng(seed)
     s = kneejax.validate_session(base, source="fuzz.npz")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cal = _grad_calibration(s)
+    cal = base_calibration
     sig = Signals.from_session(s, start, start + GRAD_N)
     gyr = np.asarray(sig.thigh_gyr) + rng.normal(scale=gyr_noise, size=(GRAD_N, 3)).astype(np.float32)
     if still:
@@ -146,12 +151,3 @@ def test_soft_gradient_finite_on_random_sessions_and_parameters(
     assert np.isfinite(float(val))
     leaves = jax.tree.leaves(grads)
     assert leaves and all(np.all(np.isfinite(np.asarray(g))) for g in leaves), grads
-
-
-_CAL = {}
-
-
-def _grad_calibration(s):
-    if "cal" not in _CAL:
-        _CAL["cal"] = kneejax.calibrate(s)
-    return _CAL["cal"]
