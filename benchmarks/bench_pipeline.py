@@ -212,6 +212,9 @@ def main(argv=None) -> int:
 
     print(f"machine: {info['machine']}")
     session, cal, cal_s, windows, batch, lengths, truth, mask = workload(50)
+    # the calibration is computed with x64 on (this script enables it for the float64 rows): cast
+    # to float32, or every float32 row below would be promoted to float64 by the hinge axes
+    cal = cast(cal, jnp.float32)
     B, L = batch.valid.shape
     n50 = B * L
     info["workload"] = {"trials": B, "padded_length": L, "valid_samples": int(lengths.sum()), "calibration_s": cal_s}

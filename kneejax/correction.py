@@ -57,6 +57,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._xla import stage
 from .rotations import (
     c_quat_from_rotvec,
     c_quat_from_two_vectors,
@@ -263,12 +264,13 @@ def case2_summary(measured, weight, valid=None) -> tuple[Case2State, Case2State]
 
 
 def interpolate_corrections_c(measured, weight, before: Case2State | None = None, after: Case2State | None = None,
-                              valid=None):
+                              valid=None, token=None):
     """:func:`interpolate_corrections` on a component tuple; returns ``(correction, tau_p, tau_n)``.
 
     ``before`` / ``after``: Case 2 states at the borders when these samples are one piece of a
     longer recording (:class:`Case2State`); the result then equals that of the whole recording.
-    ``valid``: 0 on padding, which then does not count towards the distances.
+    ``valid``: 0 on padding, which then does not count towards the distances. ``token``: computes
+    the normalisation and the slerp as stages (:func:`kneejax._xla.stage`; the same values).
     """
     (fwd, prod_f), (bwd, prod_b) = _case2_recurrences(measured, weight, before, after, valid)
     p, tau_p, h_p = fwd[:4], fwd[4], 1.0 - prod_f
@@ -277,7 +279,8 @@ def interpolate_corrections_c(measured, weight, before: Case2State | None = None
     num = h_n * tau_p
     den = num + h_p * tau_n
     frac = jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)
-    c = c_quat_slerp(c_quat_normalize(p), c_quat_normalize(n), frac)
+    p, n = stage(lambda p, n: (c_quat_normalize(p), c_quat_normalize(n)), p, n, token=token)
+    c = stage(c_quat_slerp, p, n, frac, token=token)
     return c, tau_p, tau_n
 
 

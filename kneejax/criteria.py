@@ -153,9 +153,15 @@ def still_rate_gate(turn, params: Params, fs=None, valid=None):
         limit = jnp.where(jnp.isinf(limit), ROBUST_STILL_RATE, limit)
     on = jnp.isfinite(limit)
     safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
-    if fs is not None and turn.shape[-1] > 1:
-        from .correction import ew_two_sided_mean
 
-        weight = jnp.ones_like(turn) if valid is None else valid.astype(turn.dtype)
-        turn = ew_two_sided_mean((turn,), weight, params.window_s * fs)[0]
-    return jnp.where(on, gate(turn, safe_limit, params.temperature, upper=True), 1.0)
+    def condition(turn):
+        if fs is not None and turn.shape[-1] > 1:
+            from .correction import ew_two_sided_mean
+
+            weight = jnp.ones_like(turn) if valid is None else valid.astype(turn.dtype)
+            turn = ew_two_sided_mean((turn,), weight, params.window_s * fs)[0]
+        return gate(turn, safe_limit, params.temperature, upper=True)
+
+    # a branch, not a select: while the limit is off (and not batched) the window's two scans
+    # are skipped, and on/off still share one compiled function (tuning switches it)
+    return jax.lax.cond(on, condition, jnp.ones_like, turn)

@@ -28,6 +28,7 @@ from jaxtyping import Array, Bool, Float
 
 from . import units
 from .angles import decompose_xzy_c, knee_rotation_c
+from ._xla import stage, stage_token
 from .calibration import Calibration, calibrate_windows
 from .correction import (
     Case2State,
@@ -83,7 +84,8 @@ class Result(eqx.Module):
     Attributes:
         fe, ie, aa: knee angles in degrees (``R_AT/AS = Rx(FE) Rz(IE) Ry(AA)``).
         case1a, case1b: Case 1a / 1b weights per sample (0/1 on the hard path).
-        correction: ``C_WT/WS`` per sample (unit quaternions, shank world -> thigh world).
+        correction_wxyz: ``C_WT/WS`` per sample (unit quaternions, shank world -> thigh world)
+            as its four components ``(w, x, y, z)``; :attr:`correction` stacks them.
         since_update: samples since the previous update (before the first: since the start).
         update_share: share of valid samples that are updates.
         longest_gap_s: longest stretch without an update, s.
@@ -96,7 +98,7 @@ class Result(eqx.Module):
     aa: Float[Array, "*B N"]
     case1a: Float[Array, "*B N"]
     case1b: Float[Array, "*B N"]
-    correction: Float[Array, "*B N 4"]
+    correction_wxyz: tuple[Float[Array, "*B N"], Float[Array, "*B N"], Float[Array, "*B N"], Float[Array, "*B N"]]
     since_update: Float[Array, "*B N"]
     update_share: Float[Array, "*B"]
     longest_gap_s: Float[Array, "*B"]
@@ -107,6 +109,13 @@ class Result(eqx.Module):
     def angles(self) -> Float[Array, "*B N 3"]:
         """``[FE, IE, AA]`` in degrees, stacked (outside the compiled function, see PERFORMANCE)."""
         return jnp.stack([self.fe, self.ie, self.aa], axis=-1)
+
+    @property
+    def correction(self) -> Float[Array, "*B N 4"]:
+        """``C_WT/WS`` per sample as unit quaternions ``(w, x, y, z)``, stacked outside the compiled
+        function: a stacked output inside it makes XLA recompute the Case 2 slerp once per
+        component and again for Eq. 9 (0.35 of the hard path's time, docs/performance.md)."""
+        return jnp.stack(self.correction_wxyz, axis=-1)
 
     @property
     def update(self) -> Float[Array, "*B N"]:
@@ -156,17 +165,21 @@ def _updates(signals: Signals, calibration: Calibration, params: Params) -> _Upd
     case1b = crit.case1b * valid
     # the per-sample chain on component tuples (w, x, y, z): nothing is stacked until the outputs
     # (stacking inside the chain makes XLA recompute it per column; see docs/performance.md)
+    # (each multi-component step is a stage: computed once, not per consumer; kneejax._xla)
     thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
-    a, b = hinge_axes_in_world_c(thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank))
+    token = stage_token(params)
+    a, b = stage(hinge_axes_in_world_c, thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank),
+                 token=token)
     if params.correction == "absolute":
-        measured = c_quat_from_two_vectors(a, b)  # Eqs. 6-8 literally
+        measured = stage(c_quat_from_two_vectors, a, b, token=token)  # Eqs. 6-8 literally
     elif params.correction == "heading":
-        measured = heading_correction_c(a, b)  # about the shared vertical only
+        measured = stage(heading_correction_c, a, b, token=token)  # about the shared vertical only
     elif params.correction == "windowed":
         # heading and tilt fitted over a window of updates (docs/corrections.md)
-        measured = smoothed_correction_c(aligned_correction_c(a, b), case1a + case1b, params.window_s * signals.fs)
+        measured = smoothed_correction_c(stage(aligned_correction_c, a, b, token=token), case1a + case1b,
+                                         params.window_s * signals.fs)
     else:  # "paper", and "robust" (the paper's correction with the stationary rate condition)
-        measured = aligned_correction_c(a, b)  # heading first, then Eqs. 6-8 on the rest
+        measured = stage(aligned_correction_c, a, b, token=token)  # heading first, then Eqs. 6-8 on the rest
     return _Updates(case1a, case1b, measured, thigh_quat, shank_quat, valid)
 
 
@@ -174,9 +187,10 @@ def _result(u: _Updates, calibration: Calibration, params: Params, fs, before=No
     """Case 2 between the updates, Eq. 9 and the decomposition; ``before`` / ``after``: the Case 2
     states at the borders of a piece of a longer recording (:class:`~kneejax.correction.Case2State`)."""
     weight = u.weight
-    corr, tau_p, _ = interpolate_corrections_c(u.measured, weight, before, after, u.valid)
-    q = knee_rotation_c(u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
-                        None if params.correction == "none" else corr)
+    token = stage_token(params)
+    corr, tau_p, _ = interpolate_corrections_c(u.measured, weight, before, after, u.valid, token=token)
+    q = stage(knee_rotation_c, u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
+              None if params.correction == "none" else corr, token=token)
     fe, ie, aa = decompose_xzy_c(q)
     n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
     share = jnp.sum(weight) / n_valid
@@ -187,7 +201,7 @@ def _result(u: _Updates, calibration: Calibration, params: Params, fs, before=No
         aa=units.rad2deg(aa),
         case1a=u.case1a,
         case1b=u.case1b,
-        correction=jnp.stack(corr, axis=-1),
+        correction_wxyz=tuple(corr),
         since_update=tau_p,
         update_share=share,
         longest_gap_s=longest,
@@ -411,8 +425,10 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     share = float(np.sum(weight * v) / max(np.sum(v), 1.0))
     longest = float(np.max(per_sample["since_update"] * v)) / fs
     dtype = per_sample["fe"].dtype
+    corr = per_sample.pop("correction")
     return Result(
         **{k: jnp.asarray(x) for k, x in per_sample.items()},
+        correction_wxyz=tuple(jnp.asarray(corr[:, i]) for i in range(4)),
         update_share=jnp.asarray(share, dtype),
         longest_gap_s=jnp.asarray(longest, dtype),
         calibration_residual=calibration.residual_rms,
