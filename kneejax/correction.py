@@ -40,7 +40,7 @@ coefficient ``1 - w``:
 With 0/1 weights these are exactly "previous update", "next update" and the sample distances to
 them, and ``C_t = slerp(P_t, N_t, tau_p / (tau_p + tau_n))`` is the paper's interpolation. All
 recurrences run in one two-level scan (:func:`_linear_recurrences`: a sequential ``lax.scan`` over
-the position within chunks of ``_CHUNK`` = 16 samples, vectorised over the chunks, then an associative scan over
+the position within chunks of about ``sqrt(N)`` samples, vectorised over the chunks, then one over
 the chunks), and the whole stage is differentiable in the weights. A long recording can be
 processed in pieces with the same result: :func:`case2_summary` gives a piece's effect on the
 recurrences, :class:`Case2State` chains the summaries into the exact states at the borders, and
@@ -50,6 +50,7 @@ recurrences, :class:`Case2State` chains the summaries into the exact states at t
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import equinox as eqx
@@ -154,14 +155,11 @@ def aligned_correction_c(a, b):
     return (rw * cw - rz * cz, rx * cw + ry * cz, ry * cw - rx * cz, rw * cz + rz * cw)
 
 
-#: chunk length of the two-level scan in :func:`_linear_recurrences`
-_CHUNK = 16
-
-
-def _combine(left, right):
-    a_l, b_l = left
-    a_r, b_r = right
-    return a_l * a_r, tuple(a_r * x + y for x, y in zip(b_l, b_r))
+def _chunk_length(n: int) -> int:
+    """Chunk length of the two-level scan of :func:`_linear_recurrences` for ``n`` samples: about
+    ``sqrt(n)`` (a multiple of 16, at least 16), so that the scan over the positions and the scan
+    over the chunks both take about ``sqrt(n)`` sequential steps."""
+    return max(16, 16 * round(math.sqrt(n) / 16))
 
 
 def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...], reverse: bool = False, init=None):
@@ -170,15 +168,16 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
     ``init`` (one scalar per channel, default 0) is the value carried in from the samples before
     (after, when ``reverse``): a recording processed in pieces gives the same result as in one.
     Returns ``(x, P)`` with ``P_t = a_0 ... a_t`` (or ``a_t ... a_{N-1}``) the running product. Two
-    levels, O(N) work: the series is cut into chunks of ``_CHUNK`` samples; one sequential
-    ``lax.scan`` over the position in the chunk runs every chunk and channel at once as a vector
-    operation, an associative scan over the chunks' end values gives each chunk its incoming
-    value, and a last element-wise pass adds it, scaled by the running product. The same
-    recurrence as a single associative scan in a different order of association (exact for 0/1
-    coefficients). Nothing is reversed in memory: both directions read the samples in place.
+    levels, O(N) work, about ``2 sqrt(N)`` sequential steps: the series is cut into chunks of
+    :func:`_chunk_length` samples; one sequential ``lax.scan`` over the position in the chunk runs
+    every chunk and channel at once as a vector operation, a second one over the chunks' end
+    values gives each chunk its incoming value, and a last element-wise pass adds it, scaled by the
+    running product. The same recurrence as a single scan in a different order of association
+    (exact for 0/1 coefficients). Nothing is reversed in memory: both directions read the samples
+    in place.
     """
     n = a.shape[-1]
-    k = min(_CHUNK, n)
+    k = min(_chunk_length(n), n)
     c = -(-n // k)
     pad = c * k - n
 
@@ -200,10 +199,13 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
     _, (P, X) = jax.lax.scan(step, start, (A, B), reverse=reverse)
     # value carried into each chunk: the recurrence over the chunks' end values, shifted by one
     last = 0 if reverse else -1
-    ends_p, ends_x = jax.lax.associative_scan(_combine, (P[last], tuple(x[last] for x in X)), reverse=reverse)
-    shift = (lambda e, v: jnp.pad(e[1:], (0, 1), constant_values=v)) if reverse else (lambda e, v: jnp.pad(e[:-1], (1, 0), constant_values=v))
-    into_p = shift(ends_p, 1.0)
-    into_x = tuple(shift(e, 0.0) for e in ends_x)
+    def carry(state, ends):
+        pe, xe = ends
+        p, xv = state
+        return (pe * p, tuple(pe * x + y for x, y in zip(xv, xe))), state  # emit the value into the chunk
+
+    state0 = (jnp.ones((), A.dtype), tuple(jnp.zeros((), x.dtype) for x in B))
+    _, (into_p, into_x) = jax.lax.scan(carry, state0, (P[last], tuple(x[last] for x in X)), reverse=reverse)
     back = lambda x: x.T.reshape(c * k)[:n]  # noqa: E731
     prod = back(P * into_p)
     x = tuple(back(x + P * i) for x, i in zip(X, into_x))
