@@ -312,14 +312,23 @@ def estimate(
 
 
 def _estimate_groups(batch: Signals, calibration: Calibration, params: Params, group: int) -> Result:
-    """A batch of trials in groups of ``group`` (one compiled shape: the last group is padded with
-    invalid copies of the last trial)."""
+    """A batch of trials in groups of at most ``group``, one compiled call per group.
+
+    The groups are balanced (500 trials at most 52 each: 10 groups of 50) and cut by slicing; only
+    a last, shorter group is padded, with invalid copies of the last trial, so every call has one
+    shape. Faster than one call of the whole batch on a CPU (each call's arrays stay in the
+    caches), and faster than a ``lax.map`` over the groups (docs/performance.md).
+    """
     trials = batch.valid.shape[0]
+    n_groups = -(-trials // group)
+    size = -(-trials // n_groups)
     parts = []
-    for start in range(0, trials, group):
-        idx = np.arange(start, start + group)
-        sub = jax.tree_util.tree_map(lambda x: x[np.minimum(idx, trials - 1)], batch)
-        sub = dataclasses.replace(sub, valid=sub.valid & jnp.asarray(idx < trials)[:, None])
+    for start in range(0, trials, size):
+        sub = jax.tree_util.tree_map(lambda x: x[start:start + size], batch)
+        short = size - sub.valid.shape[0]
+        if short:
+            sub = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], short, axis=0)]), sub)
+            sub = dataclasses.replace(sub, valid=sub.valid & (jnp.arange(size) < size - short)[:, None])
         parts.append(_estimate_batch(sub, calibration, params))
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:trials], *parts)
 
