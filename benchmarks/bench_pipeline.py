@@ -238,10 +238,10 @@ def main(argv=None) -> int:
 
     # -- no recompilation across calls with the same shapes (the library's batch entry point)
     kneejax.estimate(batch, cal)
-    before = _estimate_batch._cached._cache_size()
+    before = _estimate_batch._cache_size()
     kneejax.estimate(batch, cal)
     kneejax.estimate(batch, cal, kneejax.Params(rate_min=1.0, temperature=0.05))
-    info["recompiled"] = _estimate_batch._cached._cache_size() != before
+    info["recompiled"] = _estimate_batch._cache_size() != before
     t = timed(lambda: kneejax.estimate(batch, cal).fe, reps)
     row("kneejax.estimate (library), 50 trials", "float32", n50, None, t)
 

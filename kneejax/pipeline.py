@@ -215,8 +215,10 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
     return _result(_updates(signals, calibration, params), calibration, params, signals.fs)
 
 
-_estimate_one = eqx.filter_jit(estimate_signals)
-_estimate_batch = eqx.filter_jit(eqx.filter_vmap(estimate_signals, in_axes=(0, None, None)))
+# plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
+# static field), and its dispatch costs ~2 ms less per call than eqx.filter_jit's
+_estimate_one = jax.jit(estimate_signals)
+_estimate_batch = jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None)))
 
 
 def _orientations(session: Session):
