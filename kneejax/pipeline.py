@@ -404,13 +404,18 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     ctx = context_samples(params, fs)
 
     def piece_at(start, context):
-        raw = np.arange(start - context, start + piece + context)
+        lo, hi = start - context, start + piece + context
+        if lo >= 0 and hi <= n:  # inside the recording: a slice of the arrays as they are
+            return jax.tree_util.tree_map(lambda x: x if x.ndim == 0 else x[lo:hi], signals)
+        raw = np.arange(lo, hi)  # at an end: clipped indices, marked invalid outside
         idx = np.clip(raw, 0, n - 1)
         return _take(fields, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
 
     starts = range(0, n, piece)
     first = [_piece_updates(piece_at(start, ctx), calibration, params, ctx) for start in starts]
-    empty = Case2State.empty(fields["thigh_acc"].dtype)
+    # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
+    first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
+    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(fields["thigh_acc"].dtype))
     before = [empty]
     for _, (fwd, _) in first[:-1]:
         before.append(before[-1].then(fwd))
