@@ -148,26 +148,18 @@ class _Updates(NamedTuple):
 def _updates(signals: Signals, calibration: Calibration, params: Params) -> _Updates:
     """Hinge criteria (Eqs. 10-13) and the correction measured at every sample (Eqs. 6-8)."""
     valid = signals.valid.astype(signals.thigh_acc.dtype)
-    crit = hinge_criteria(
-        signals.thigh_acc,
-        signals.shank_acc,
-        signals.thigh_gyr,
-        signals.shank_gyr,
-        calibration.a0_thigh,
-        calibration.a0_shank,
-        calibration.n_thigh,
-        calibration.n_shank,
-        params,
-        fs=signals.fs,
-        valid=valid,
-    )
-    case1a = crit.case1a * valid
-    case1b = crit.case1b * valid
-    # the per-sample chain on component tuples (w, x, y, z): nothing is stacked until the outputs
-    # (stacking inside the chain makes XLA recompute it per column; see docs/performance.md)
-    # (each multi-component step is a stage: computed once, not per consumer; kneejax._xla)
-    thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
     token = stage_token(params)
+
+    def criteria(s, c, params, valid):
+        crit = hinge_criteria(s.thigh_acc, s.shank_acc, s.thigh_gyr, s.shank_gyr, c.a0_thigh, c.a0_shank,
+                              c.n_thigh, c.n_shank, params, fs=s.fs, valid=valid)
+        return crit.case1a * valid, crit.case1b * valid
+
+    # every step with several consumers is a stage: computed once, not in each consumer
+    # (kneejax._xla); the per-sample chain runs on component tuples (w, x, y, z): nothing is
+    # stacked until the outputs (stacking inside the chain makes XLA recompute it per column)
+    case1a, case1b = stage(criteria, signals, calibration, params, valid, token=token)
+    thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
     a, b = stage(hinge_axes_in_world_c, thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank),
                  token=token)
     if params.correction == "absolute":

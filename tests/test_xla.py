@@ -1,0 +1,38 @@
+"""kneejax._xla.stage: the same values and gradients as the plain function, batched token or not."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kneejax._xla import stage
+from kneejax.rotations import c_quat_slerp, c_quat_normalize
+
+
+def _inputs(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    p = c_quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
+    q = c_quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
+    t = jnp.asarray(rng.uniform(size=n), jnp.float32)
+    return p, q, t
+
+
+def test_stage_matches_plain_call_in_value_and_gradient():
+    p, q, t = _inputs()
+
+    def loss(t, token):
+        return jnp.sum(jnp.stack(stage(c_quat_slerp, p, q, t, token=token)) ** 3)
+
+    plain = jax.jit(lambda t: loss(t, None))
+    staged = jax.jit(lambda t, tok: loss(t, tok))
+    for token in (jnp.asarray(True), jnp.asarray(False)):  # the value of the token does not matter
+        np.testing.assert_allclose(staged(t, token), plain(t), rtol=1e-6)
+        np.testing.assert_allclose(jax.grad(staged)(t, token), jax.grad(plain)(t), rtol=1e-5, atol=1e-6)
+
+
+def test_stage_under_vmap_with_a_batched_token():
+    p, q, t = _inputs()
+    tokens = jnp.asarray([True, False, True])
+    out = jax.vmap(lambda tok: jnp.stack(stage(c_quat_slerp, p, q, t, token=tok)))(tokens)
+    ref = jnp.stack(c_quat_slerp(p, q, t))
+    for k in range(3):
+        np.testing.assert_allclose(out[k], ref, rtol=1e-6)
