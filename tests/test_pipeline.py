@@ -119,11 +119,20 @@ def _tiny_signals(thigh_quat, shank_quat, gyr_scale):
                            valid=jnp.ones(n, bool), fs=jnp.asarray(100.0))
 
 
-@pytest.mark.parametrize("case", ["aligned", "opposite", "gimbal_lock", "zero_rate"])
-def test_gradients_finite_at_singular_points(case):
+def _singular_loss(tq, sq, gyr_scale, p):
     x = jnp.array([1.0, 0.0, 0.0])
     cal = kneejax.Calibration(a0_thigh=jnp.array([0.0, 0, 9.81]), a0_shank=jnp.array([0.0, 0, 9.81]),
                               n_thigh=x, n_shank=x)
+    out = kneejax.estimate_signals(_tiny_signals(tq, sq, gyr_scale), cal, p)
+    return jnp.sum(out.fe) + jnp.sum(out.ie) + jnp.sum(out.aa)
+
+
+#: one compilation for every case and both paths (same shapes)
+_singular_grad = jax.jit(jax.grad(_singular_loss, argnums=(0, 1, 3)))
+
+
+@pytest.mark.parametrize("case", ["aligned", "opposite", "gimbal_lock", "zero_rate"])
+def test_gradients_finite_at_singular_points(case):
     n = 8
     ident = jnp.tile(jnp.array([1.0, 0, 0, 0]), (n, 1))
     shank = ident
@@ -135,12 +144,8 @@ def test_gradients_finite_at_singular_points(case):
     if case == "zero_rate":
         gyr_scale = 0.0
 
-    def loss(tq, sq, p):
-        out = kneejax.estimate_signals(_tiny_signals(tq, sq, gyr_scale), cal, p)
-        return jnp.sum(out.fe) + jnp.sum(out.ie) + jnp.sum(out.aa)
-
     for p in (kneejax.Params(), kneejax.Params(temperature=0.1)):
-        g = jax.grad(loss, argnums=(0, 1, 2))(ident, shank, p)
+        g = _singular_grad(ident, shank, jnp.asarray(gyr_scale), p)
         assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree.leaves(g)), case
 
 
