@@ -50,6 +50,7 @@ recurrences, :class:`Case2State` chains the summaries into the exact states at t
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -174,8 +175,22 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
     values gives each chunk its incoming value, and a last element-wise pass adds it, scaled by the
     running product. The same recurrence as a single scan in a different order of association
     (exact for 0/1 coefficients). Nothing is reversed in memory: both directions read the samples
-    in place.
+    in place. Differentiated by its adjoint, the same recurrence run the other way
+    (:func:`_recurrences_bwd`), not by JAX's transposition of the scans: a smaller program (the
+    soft path's compile time) and no per-step residuals.
     """
+    b = tuple(b)
+    init = tuple(jnp.zeros((), a.dtype) for _ in b) if init is None else tuple(jnp.asarray(v, a.dtype) for v in init)
+    return _recurrences(a, b, init, reverse)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _recurrences(a, b, init, reverse):
+    return _recurrences_scan(a, b, init, reverse)
+
+
+def _recurrences_scan(a, b, init, reverse):
+    """The two-level scan of :func:`_linear_recurrences` (``init``: one scalar per channel)."""
     n = a.shape[-1]
     k = min(_chunk_length(n), n)
     c = -(-n // k)
@@ -209,9 +224,44 @@ def _linear_recurrences(a: Float[Array, " N"], b: tuple[Float[Array, " N"], ...]
     back = lambda x: x.T.reshape(c * k)[:n]  # noqa: E731
     prod = back(P * into_p)
     x = tuple(back(x + P * i) for x, i in zip(X, into_x))
-    if init is not None:
-        x = tuple(v + prod * v0 for v, v0 in zip(x, init))
+    x = tuple(v + prod * v0 for v, v0 in zip(x, init))
     return x, prod
+
+
+def _recurrences_fwd(a, b, init, reverse):
+    x, prod = _recurrences_scan(a, b, init, reverse)
+    return (x, prod), (a, x, prod, init)
+
+
+def _recurrences_bwd(reverse, res, cts):
+    """The adjoint of ``x_t = a_t x_{t-1} + b_t``: ``g_t = xbar_t + a_{t+1} g_{t+1}``, run the other
+    way (one more channel for the running product); then ``bbar = g``, ``abar_t = sum g_t x_{t-1}``
+    (over the channels, the product's included, with ``x_{-1} = init`` and ``P_{-1} = 1``) and
+    ``initbar = a_0 g_0`` (mirrored when ``reverse``)."""
+    a, x, prod, init = res
+    xbar, prodbar = cts
+    one = jnp.ones((1,), a.dtype)
+    zero = jnp.zeros((1,), a.dtype)
+    if reverse:  # x_t = a_t x_{t+1} + b_t: the adjoint runs forward with a_{t-1}
+        a_adj = jnp.concatenate([zero, a[:-1]])
+        before = lambda v, v0: jnp.concatenate([v[1:], jnp.reshape(v0, (1,))])  # noqa: E731
+        first = -1
+    else:
+        a_adj = jnp.concatenate([a[1:], zero])
+        before = lambda v, v0: jnp.concatenate([jnp.reshape(v0, (1,)), v[:-1]])  # noqa: E731
+        first = 0
+    zeros = tuple(jnp.zeros((), a.dtype) for _ in range(len(xbar) + 1))
+    g, _ = _recurrences_scan(a_adj, tuple(xbar) + (prodbar,), zeros, not reverse)
+    abar = g[-1] * before(prod, one[0])
+    for gc, xc, x0 in zip(g[:-1], x, init):
+        abar = abar + gc * before(xc, x0)
+    initbar = tuple(a[first] * gc[first] for gc in g[:-1])
+    return abar, tuple(g[:-1]), initbar
+
+
+_recurrences.defvjp(_recurrences_fwd, _recurrences_bwd)
+
+
 
 
 class Case2State(NamedTuple):

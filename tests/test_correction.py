@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from kneejax import rotations as R
 from kneejax.correction import (
@@ -92,3 +93,28 @@ def test_paper_correction_gradients_finite():
     for b in (a, -a, R.quat_rotate(_qz(30.0), a), jnp.tile(jnp.array([0.0, 0, 1.0]), (3, 1))):
         g = jax.grad(lambda a, b: jnp.sum(aligned_correction(a, b) * jnp.arange(4.0)), argnums=(0, 1))(a, b)
         assert all(np.all(np.isfinite(x)) for x in g)
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_recurrence_adjoint_matches_autodiff_of_the_scan(reverse):
+    """The hand-written adjoint of the linear recurrences equals JAX's differentiation of the scan."""
+    from kneejax.correction import _recurrences, _recurrences_scan
+
+    rng = np.random.default_rng(7)
+    n = 77  # not a multiple of the chunk length
+    a = jnp.asarray(rng.uniform(0.0, 1.0, n), jnp.float32).at[5].set(0.0).at[40].set(1.0)
+    b = tuple(jnp.asarray(rng.normal(size=n), jnp.float32) for _ in range(3))
+    init = tuple(jnp.asarray(v, jnp.float32) for v in rng.normal(size=3))
+    w = [jnp.asarray(rng.normal(size=n), jnp.float32) for _ in range(4)]
+
+    def loss(fn):
+        def f(a, b, init):
+            x, prod = fn(a, b, init, reverse)
+            return sum(jnp.sum(wi * xi) for wi, xi in zip(w, x)) + jnp.sum(w[3] * prod)
+        return f
+
+    v1, g1 = jax.value_and_grad(loss(_recurrences), argnums=(0, 1, 2))(a, b, init)
+    v2, g2 = jax.value_and_grad(loss(_recurrences_scan), argnums=(0, 1, 2))(a, b, init)
+    np.testing.assert_allclose(v1, v2, rtol=1e-6)
+    for x, y in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5)
