@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 
 def stage(fn, *args, token=None):
@@ -12,20 +13,25 @@ def stage(fn, *args, token=None):
     tuples (``(w, x, y, z)`` as four arrays), so a stage with four outputs read by several later
     stages is otherwise recomputed per output component and per consumer (the Case 2 slerp, for
     example, once per component of Eq. 9's product). A branch is a fusion boundary, which
-    ``lax.optimization_barrier`` is not on CPU: both branches are ``fn``, so the result does not
-    depend on ``token``, which only has to be a traced boolean that is not batched (the pipeline's
-    comes from :class:`~kneejax.params.Params`, which its ``vmap`` leaves unbatched; where it is
-    batched, ``vmap`` makes the branch a select between two identical results). Differentiated,
-    ``fn`` is rematerialised (``jax.checkpoint``): the backward pass keeps only the stage's
-    inputs and recomputes its maths, so the residuals of the branch stay small. ``token=None``:
-    plain ``fn(*args)``. The values are the same either way.
+    ``lax.optimization_barrier`` is not on CPU: ``fn`` runs as the taken branch of a ``lax.cond``
+    on ``token``, a traced boolean that is always true (:func:`stage_token`) and not batched (the
+    pipeline's comes from :class:`~kneejax.params.Params`, which its ``vmap`` leaves unbatched;
+    where it is batched, ``vmap`` makes the branch a select, with the same values). The other
+    branch, never taken, returns zeros and costs nothing to compile. Differentiated, ``fn`` is
+    rematerialised (``jax.checkpoint``): the backward pass keeps only the stage's inputs and
+    recomputes its maths, so the branch's residuals stay small. ``token=None``: plain
+    ``fn(*args)``.
     """
     if token is None:
         return fn(*args)
     f = jax.checkpoint(fn)
-    return jax.lax.cond(token, f, f, *args)
+    shapes = jax.eval_shape(fn, *args)
+    never = lambda *_: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+    return jax.lax.cond(token, f, never, *args)
 
 
 def stage_token(params) -> jax.Array:
-    """The pipeline's :func:`stage` token: a traced boolean from ``params`` (its value does not matter)."""
-    return params.temperature >= 0
+    """The pipeline's :func:`stage` token: a traced boolean from ``params`` that is true for every
+    value, NaN included (``t == t`` or ``t != t``), which XLA does not fold to a constant."""
+    t = params.temperature
+    return (t == t) | (t != t)

@@ -1,10 +1,12 @@
 """kneejax._xla.stage: the same values and gradients as the plain function, batched token or not."""
 
+import kneejax
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kneejax._xla import stage
+from kneejax._xla import stage, stage_token
 from kneejax.rotations import c_quat_slerp, c_quat_normalize
 
 
@@ -24,14 +26,16 @@ def test_stage_matches_plain_call_in_value_and_gradient():
 
     plain = jax.jit(lambda t: loss(t, None))
     staged = jax.jit(lambda t, tok: loss(t, tok))
-    for token in (jnp.asarray(True), jnp.asarray(False)):  # the value of the token does not matter
+    tokens = [stage_token(kneejax.Params(temperature=t)) for t in (0.0, 0.1, float("nan"), float("inf"))]
+    assert all(bool(t) for t in tokens)  # true for every temperature
+    for token in tokens[:2]:
         np.testing.assert_allclose(staged(t, token), plain(t), rtol=1e-6)
         np.testing.assert_allclose(jax.grad(staged)(t, token), jax.grad(plain)(t), rtol=1e-5, atol=1e-6)
 
 
 def test_stage_under_vmap_with_a_batched_token():
     p, q, t = _inputs()
-    tokens = jnp.asarray([True, False, True])
+    tokens = jnp.asarray([True, True, True])
     out = jax.vmap(lambda tok: jnp.stack(stage(c_quat_slerp, p, q, t, token=tok)))(tokens)
     ref = jnp.stack(c_quat_slerp(p, q, t))
     for k in range(3):
