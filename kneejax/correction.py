@@ -214,6 +214,7 @@ def _recurrences_scan(a, b, init, reverse):
     _, (P, X) = jax.lax.scan(step, start, (A, B), reverse=reverse)
     # value carried into each chunk: the recurrence over the chunks' end values, shifted by one
     last = 0 if reverse else -1
+
     def carry(state, ends):
         pe, xe = ends
         p, xv = state
@@ -240,7 +241,6 @@ def _recurrences_bwd(reverse, res, cts):
     ``initbar = a_0 g_0`` (mirrored when ``reverse``)."""
     a, x, prod, init = res
     xbar, prodbar = cts
-    one = jnp.ones((1,), a.dtype)
     zero = jnp.zeros((1,), a.dtype)
     if reverse:  # x_t = a_t x_{t+1} + b_t: the adjoint runs forward with a_{t-1}
         a_adj = jnp.concatenate([zero, a[:-1]])
@@ -252,7 +252,7 @@ def _recurrences_bwd(reverse, res, cts):
         first = 0
     zeros = tuple(jnp.zeros((), a.dtype) for _ in range(len(xbar) + 1))
     g, _ = _recurrences_scan(a_adj, tuple(xbar) + (prodbar,), zeros, not reverse)
-    abar = g[-1] * before(prod, one[0])
+    abar = g[-1] * before(prod, jnp.ones((), a.dtype))
     for gc, xc, x0 in zip(g[:-1], x, init):
         abar = abar + gc * before(xc, x0)
     initbar = tuple(a[first] * gc[first] for gc in g[:-1])
@@ -260,8 +260,6 @@ def _recurrences_bwd(reverse, res, cts):
 
 
 _recurrences.defvjp(_recurrences_fwd, _recurrences_bwd)
-
-
 
 
 class Case2State(NamedTuple):

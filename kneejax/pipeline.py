@@ -114,7 +114,7 @@ class Result(eqx.Module):
     def correction(self) -> Float[Array, "*B N 4"]:
         """``C_WT/WS`` per sample as unit quaternions ``(w, x, y, z)``, stacked outside the compiled
         function: a stacked output inside it makes XLA recompute the Case 2 slerp once per
-        component and again for Eq. 9 (0.35 of the hard path's time, docs/performance.md)."""
+        component and again for Eq. 9 (about a third of the hard path's time, docs/performance.md)."""
         return jnp.stack(self.correction_wxyz, axis=-1)
 
     @property
@@ -310,8 +310,8 @@ def _estimate_groups(batch: Signals, calibration: Calibration, params: Params, g
 
     The groups are balanced (500 trials at most 52 each: 10 groups of 50) and cut by slicing; only
     a last, shorter group is padded, with invalid copies of the last trial, so every call has one
-    shape. Faster than one call of the whole batch on a CPU (each call's arrays stay in the
-    caches), and faster than a ``lax.map`` over the groups (docs/performance.md).
+    shape. As fast as one call of the whole batch (within the benchmark's noise) with memory
+    bounded by the group, and twice as fast as a ``lax.map`` over the groups (docs/performance.md).
     """
     trials = batch.valid.shape[0]
     n_groups = -(-trials // group)
@@ -389,7 +389,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     params = Params() if params is None else params
     if signals.thigh_gyr.ndim != 2:
         raise ValueError("estimate_long takes one recording (Signals without a trial axis)")
-    fields = {k: np.asarray(getattr(signals, k)) for k in _SIGNAL_FIELDS}
+    host = {}  # host copies of the signals, made only if a piece reaches past an end
     valid = np.asarray(signals.valid)
     n = len(valid)
     fs = float(signals.fs)
@@ -399,15 +399,17 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
         lo, hi = start - context, start + piece + context
         if lo >= 0 and hi <= n:  # inside the recording: a slice of the arrays as they are
             return jax.tree_util.tree_map(lambda x: x if x.ndim == 0 else x[lo:hi], signals)
+        if not host:
+            host.update({k: np.asarray(getattr(signals, k)) for k in _SIGNAL_FIELDS})
         raw = np.arange(lo, hi)  # at an end: clipped indices, marked invalid outside
         idx = np.clip(raw, 0, n - 1)
-        return _take(fields, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
+        return _take(host, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
 
     starts = range(0, n, piece)
     first = [_piece_updates(piece_at(start, ctx), calibration, params, ctx) for start in starts]
     # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
     first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
-    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(fields["thigh_acc"].dtype))
+    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))
     before = [empty]
     for _, (fwd, _) in first[:-1]:
         before.append(before[-1].then(fwd))
