@@ -63,6 +63,19 @@ WINDOW_CENTRE, WINDOW_SPAN = 0.5, 4.0
 BUCKET = 1024
 
 
+def _from_box(u, centre, span):
+    """The fitted coordinate ``u`` as a value: ``centre * span ** tanh(u)`` (JAX; any shape)."""
+    return centre * jnp.exp(jnp.log(span) * jnp.tanh(u))
+
+
+def _to_box(value, centre, span) -> np.ndarray:
+    """Inverse of :func:`_from_box` (NumPy), clipped into the open range (a zero value clips to
+    the bottom), as float32."""
+    with np.errstate(divide="ignore"):
+        x = np.clip(np.log(np.asarray(value, np.float64) / centre) / np.log(span), -0.999, 0.999)
+    return np.arctanh(x).astype(np.float32)
+
+
 class Tunable(eqx.Module):
     """The differentiable parameters, unconstrained (see the module docstring).
 
@@ -103,9 +116,8 @@ class Tunable(eqx.Module):
         """The rate condition switched on at ``value`` rad/s (``None``: off, the paper's path)."""
         if value is None:
             return eqx.tree_at(lambda t: t.still_rate_on, self, jnp.zeros((), jnp.float32))
-        x = np.clip(np.log(value / STILL_RATE_CENTRE) / np.log(SPAN), -0.999, 0.999)
         return eqx.tree_at(lambda t: (t.still_rate, t.still_rate_on), self,
-                           (jnp.asarray(np.arctanh(x), jnp.float32), jnp.ones((), jnp.float32)))
+                           (jnp.asarray(_to_box(value, STILL_RATE_CENTRE, SPAN)), jnp.ones((), jnp.float32)))
 
     @property
     def rate_condition_on(self) -> bool:
@@ -114,16 +126,16 @@ class Tunable(eqx.Module):
 
     def still_rate_value(self):
         """``still_rate_max`` (rad/s; ``inf`` while the rate condition is off)."""
-        value = STILL_RATE_CENTRE * jnp.exp(jnp.log(SPAN) * jnp.tanh(self.still_rate))
+        value = _from_box(self.still_rate, STILL_RATE_CENTRE, SPAN)
         return jnp.where(self.still_rate_on > 0.5, value, jnp.inf)
 
     def window_value(self):
         """``window_s`` of the rate condition, s."""
-        return WINDOW_CENTRE * jnp.exp(jnp.log(WINDOW_SPAN) * jnp.tanh(self.window))
+        return _from_box(self.window, WINDOW_CENTRE, WINDOW_SPAN)
 
     def threshold_values(self) -> Float[Array, "4"]:
         """``(acc_tol, tilt_max, rate_min, align_min)`` in SI units (align dimensionless)."""
-        v = jnp.asarray(_CENTRE, jnp.float32) * jnp.exp(jnp.log(SPAN) * jnp.tanh(self.thresholds))
+        v = _from_box(self.thresholds, jnp.asarray(_CENTRE, jnp.float32), SPAN)
         return v.at[3].set(1.0 - v[3])
 
     def params(self, temperature=None, correction: str = "paper") -> kneejax.Params:
@@ -144,18 +156,14 @@ class Tunable(eqx.Module):
         """Inverse of :meth:`threshold_values` (SI units), clipped into the range; an infinite
         ``still_rate_max`` leaves the rate condition off."""
         v = np.array([acc_tol, tilt_max, rate_min, 1.0 - align_min], np.float64)
-        with np.errstate(divide="ignore"):  # a zero threshold clips to the bottom of the range
-            x = np.clip(np.log(v / _CENTRE) / np.log(SPAN), -0.999, 0.999)
-        t = cls.paper(temperature)
-        w = np.clip(np.log(float(window_s) / WINDOW_CENTRE) / np.log(WINDOW_SPAN), -0.999, 0.999)
         t = eqx.tree_at(
             lambda t: (t.thresholds, t.hinge_offsets, t.superior_offsets, t.window),
-            t,
+            cls.paper(temperature),
             (
-                jnp.asarray(np.arctanh(x), jnp.float32),
+                jnp.asarray(_to_box(v, _CENTRE, SPAN)),
                 jnp.zeros((2, 2), jnp.float32) if hinge_offsets is None else jnp.asarray(hinge_offsets, jnp.float32),
                 jnp.zeros(2, jnp.float32) if superior_offsets is None else jnp.asarray(superior_offsets, jnp.float32),
-                jnp.asarray(np.arctanh(w), jnp.float32),
+                jnp.asarray(_to_box(float(window_s), WINDOW_CENTRE, WINDOW_SPAN)),
             ),
         )
         return t.with_still_rate(float(still_rate_max)) if np.isfinite(still_rate_max) else t
