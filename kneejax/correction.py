@@ -108,7 +108,15 @@ def heading_alignment(a: Float[Array, "... 3"], b: Float[Array, "... 3"]) -> Flo
 
 
 def _heading_c(a, b):
-    """:func:`heading_alignment` as ``(w, z)`` of the quaternion ``(w, 0, 0, z)``, component tuples."""
+    """:func:`heading_alignment` as ``(w, z)`` of the quaternion ``(w, 0, 0, z)``, component tuples.
+
+    With ``d`` and ``x`` the dot and cross products of the horizontal projections (lengths
+    ``n_a``, ``n_b``; heading ``psi`` between them), ``(n_a n_b + d, x)`` and ``(x, n_a n_b - d)``
+    both point along ``(cos psi/2, sin psi/2)`` (the second up to its sign, the same rotation); the
+    first loses every digit to cancellation near ``psi = 180`` deg (in float32, 0.6 deg of heading
+    noise 1e-5 rad from it), the second near 0, so each is used where it is exact (``d >= 0`` /
+    ``d < 0``): at least ``n_a n_b`` long, no degenerate case at 180 deg.
+    """
     ax, ay, _ = a
     bx, by, _ = b
     na = c_safe_norm((ax, ay))
@@ -116,13 +124,14 @@ def _heading_c(a, b):
     ok = (na > 1e-3) & (nb > 1e-3)
     sx, sy, ns = jnp.where(ok, ax, bx), jnp.where(ok, ay, by), jnp.where(ok, na, nb)
     nab = ns * nb
-    hw = nab + (sx * bx + sy * by)
-    hz = sx * by - sy * bx
-    hn = c_safe_norm((hw, hz))
-    degenerate = hn < 1e-6 * jnp.maximum(nab, 1e-12)  # opposite: the half-turn about z, (0, 0, 0, 1)
-    inv = 1.0 / jnp.where(degenerate | ~(hn > 0), 1.0, hn)
-    cw = jnp.where(ok, jnp.where(degenerate, 0.0, hw * inv), 1.0)
-    cz = jnp.where(ok, jnp.where(degenerate, 1.0, hz * inv), 0.0)
+    d = sx * bx + sy * by
+    x = sx * by - sy * bx
+    near = d >= 0
+    hw = jnp.where(near, nab + d, x)
+    hz = jnp.where(near, x, nab - d)
+    inv = 1.0 / jnp.where(ok, c_safe_norm((hw, hz)), 1.0)
+    cw = jnp.where(ok, hw * inv, 1.0)
+    cz = jnp.where(ok, hz * inv, 0.0)
     return cw, cz
 
 
@@ -154,6 +163,27 @@ def aligned_correction_c(a, b):
     ha = ((c2 - s2) * ax - 2.0 * cs * ay, 2.0 * cs * ax + (c2 - s2) * ay, az)
     rw, rx, ry, rz = c_quat_from_two_vectors(ha, b)
     return (rw * cw - rz * cz, rx * cw + ry * cz, ry * cw - rx * cz, rw * cz + rz * cw)
+
+
+def continuous_signs_c(measured, ref=None):
+    """The per-sample corrections with their signs chained: each ``c_t`` in ``c_{t-1}``'s hemisphere.
+
+    ``q`` and ``-q`` are one rotation, and a measured correction comes with the sign of its
+    construction: the heading alignment's ``w >= 0`` (:func:`_heading_c`) flips the sign of ``z``
+    as the heading offset between the world frames crosses 180 deg. Case 2's soft path averages
+    the quaternions of neighbouring updates (its recurrences are linear), where opposite signs
+    cancel; chained, neighbouring samples lie in one hemisphere. ``c_t`` is negated where
+    ``c_t . c_{t-1} < 0`` (``c_{t-1}`` as chained), ``c_0`` where ``c_0 . ref < 0`` (``ref``: the
+    last corrected sample before these, when they are one piece of a longer recording,
+    :func:`kneejax.pipeline.estimate_long`; none: kept). The rotations, and the hard path's
+    angles, are unchanged (the slerp takes the shorter arc); the signs are piecewise constant (no
+    gradient), their running product one more :func:`_linear_recurrences`.
+    """
+    ref = tuple(jnp.zeros((), m.dtype) for m in measured) if ref is None else ref
+    prev = tuple(jnp.concatenate([jnp.reshape(r, (1,)).astype(m.dtype), m[:-1]]) for m, r in zip(measured, ref))
+    step = jax.lax.stop_gradient(jnp.where(sum(m * p for m, p in zip(measured, prev)) < 0, -1.0, 1.0))
+    _, sign = _linear_recurrences(step.astype(measured[0].dtype), ())
+    return tuple(sign * m for m in measured)
 
 
 def _chunk_length(n: int) -> int:

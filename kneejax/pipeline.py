@@ -34,6 +34,7 @@ from .correction import (
     Case2State,
     aligned_correction_c,
     case2_summary,
+    continuous_signs_c,
     heading_correction_c,
     hinge_axes_in_world_c,
     interpolate_corrections_c,
@@ -144,6 +145,11 @@ class _Updates(NamedTuple):
         cut = lambda x: x[context:-context]  # noqa: E731
         return _Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
 
+    def chained(self, ref=None) -> "_Updates":
+        """With the measured corrections' signs chained, each in its predecessor's hemisphere
+        (:func:`~kneejax.correction.continuous_signs_c`; ``ref``: the last one before a piece)."""
+        return self._replace(measured=continuous_signs_c(self.measured, ref))
+
 
 def _updates(signals: Signals, calibration: Calibration, params: Params) -> _Updates:
     """Hinge criteria (Eqs. 10-13) and the correction measured at every sample (Eqs. 6-8)."""
@@ -204,7 +210,7 @@ def _result(u: _Updates, calibration: Calibration, params: Params, fs, before=No
 
 def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
     """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
-    return _result(_updates(signals, calibration, params), calibration, params, signals.fs)
+    return _result(_updates(signals, calibration, params).chained(), calibration, params, signals.fs)
 
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
@@ -341,11 +347,13 @@ def context_samples(params: Params, fs: float) -> int:
 
 
 @eqx.filter_jit
-def _piece_updates(signals: Signals, calibration: Calibration, params: Params, context: int):
+def _piece_updates(signals: Signals, calibration: Calibration, params: Params, context: int, ref: tuple):
     """First pass over a piece (with ``context`` samples either side): the criteria and Eqs. 6-8
-    on its own samples, and its Case 2 summary."""
-    u = _updates(signals, calibration, params).trim(context)
-    return (u.case1a, u.case1b, u.measured), case2_summary(u.measured, u.weight, u.valid)
+    on its own samples, their signs chained from ``ref`` (the previous piece's last measured
+    correction; zeros for the first piece), its Case 2 summary, and its own last correction."""
+    u = _updates(signals, calibration, params).trim(context).chained(ref)
+    last = tuple(m[-1] for m in u.measured)
+    return (u.case1a, u.case1b, u.measured), case2_summary(u.measured, u.weight, u.valid), last
 
 
 @eqx.filter_jit
@@ -377,9 +385,10 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
 
     Only Case 2 reaches across the whole recording (the correction between two updates may need
     the next update, however far), and it is a pair of linear recurrences: a first pass runs the
-    criteria and Eqs. 6-8 on each piece (with :func:`context_samples` of context either side for
-    the variants' two-sided windows) and its :func:`~kneejax.correction.case2_summary` (a few
-    numbers); the summaries are chained on the host into the exact Case 2 states at every border
+    criteria and Eqs. 6-8 on each piece in order (with :func:`context_samples` of context either side for
+    the variants' two-sided windows; the corrections' signs chained on from the previous piece's
+    last, :func:`~kneejax.correction.continuous_signs_c`) and its
+    :func:`~kneejax.correction.case2_summary` (a few numbers); the summaries are chained on the host into the exact Case 2 states at every border
     (:class:`~kneejax.correction.Case2State`); a second pass runs Case 2 with them, Eq. 9 and the
     decomposition. Two compiled functions, one shape each (the last piece is padded); the memory
     of a call is set by ``piece``; what is kept between the passes is the update weights and the
@@ -406,7 +415,11 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
         return _take(host, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
 
     starts = range(0, n, piece)
-    first = [_piece_updates(piece_at(start, ctx), calibration, params, ctx) for start in starts]
+    first = []
+    ref = tuple(jnp.zeros((), signals.thigh_quat.dtype) for _ in range(4))  # no correction before the first piece
+    for start in starts:  # in order: each piece's signs are chained from the previous piece's last correction
+        updates, summary, ref = _piece_updates(piece_at(start, ctx), calibration, params, ctx, ref)
+        first.append((updates, summary))
     # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
     first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
     empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))

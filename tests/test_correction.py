@@ -8,8 +8,10 @@ import pytest
 from kneejax import rotations as R
 from kneejax.correction import (
     aligned_correction,
+    continuous_signs_c,
     heading_alignment,
     interpolate_corrections,
+    interpolate_corrections_c,
 )
 
 Z = jnp.array([0.0, 0.0, 1.0])
@@ -55,6 +57,43 @@ def test_heading_alignment_any_offset():
         b = R.quat_rotate(_qz(psi), a)
         q = heading_alignment(a, b)
         assert abs(_deg(R.quat_mul(q, R.quat_conj(_qz(psi))))) < 1e-3
+
+
+def test_heading_alignment_is_exact_near_the_half_turn_in_float32():
+    """Within 1e-5 rad of 180 deg the half-angle form ``(|a||b| + a.b, a x b)`` cancels to rounding
+    noise (0.6 deg of heading error in float32); the alignment must stay exact there."""
+    rng = np.random.default_rng(3)
+    a = jnp.asarray(rng.normal(size=(64, 3)), jnp.float32)
+    for psi in (180.0 - 1e-4, 180.0 - 1e-3, -180.0 + 3e-4, 180.0, 90.0, -90.0, 1e-4):
+        true = _qz(psi)
+        q = heading_alignment(a, R.quat_rotate(true, a))
+        assert np.max(_deg(R.quat_mul(q, R.quat_conj(true)))) < 1e-3, psi
+
+
+def test_continuous_signs_chain_each_correction_into_its_predecessors_hemisphere():
+    rng = np.random.default_rng(4)
+    yaw = np.cumsum(rng.normal(0, 20, 40))  # turns through +-180 deg several times
+    q = np.stack([np.cos(np.radians(yaw) / 2), 0 * yaw, 0 * yaw, np.sin(np.radians(yaw) / 2)], 1)
+    flipped = q * rng.choice([-1.0, 1.0], (40, 1))
+    out = np.stack(continuous_signs_c(tuple(jnp.asarray(flipped.T, jnp.float32))), 1)
+    np.testing.assert_allclose(np.abs(np.sum(out * q, 1)), 1.0, atol=1e-6)  # the same rotations
+    assert np.all(np.sum(out[1:] * out[:-1], 1) >= 0)
+    assert np.sum(out[0] * flipped[0]) > 0  # the first is kept without a reference
+    ref = tuple(jnp.asarray(-flipped[0], jnp.float32))
+    np.testing.assert_allclose(np.stack(continuous_signs_c(tuple(jnp.asarray(flipped.T, jnp.float32)), ref), 1), -out)
+
+
+def test_soft_interpolation_does_not_depend_on_the_measured_signs():
+    """Soft weights average neighbouring corrections: once chained, ``q`` and ``-q`` give one result."""
+    rng = np.random.default_rng(5)
+    yaw = np.radians(178.0 + np.cumsum(rng.normal(0, 0.5, 60)))  # about the half-turn
+    q = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
+    w = jnp.asarray(rng.uniform(0, 1, 60), jnp.float32)
+    results = []
+    for signs in (np.ones((60, 1)), rng.choice([-1.0, 1.0], (60, 1))):
+        c, _, _ = interpolate_corrections_c(continuous_signs_c(tuple(jnp.asarray((q * signs).T, jnp.float32))), w)
+        results.append(np.degrees(np.asarray(R.quat_to_rotvec(jnp.stack(c, 1)))))
+    np.testing.assert_allclose(results[0], results[1], atol=1e-4)
 
 
 def test_paper_correction_recovers_heading_offset_where_the_minimal_rotation_fails():
