@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from . import units
-from .session import Session, SessionError, read_npz, sample_rate_from_time, validate_session
+from .session import Session, SessionError, check_signals, numeric_array, read_npz, sample_rate, sample_rate_from_time, validate_session
 
 __all__ = [
     "CSV_DEFAULT_COLUMNS",
@@ -243,10 +243,15 @@ def read_csv(
     header = [h.strip() for h in rows[0]]
     index = {h: i for i, h in enumerate(header)}
     mapping = dict(CSV_DEFAULT_COLUMNS)
+    if not isinstance(columns or {}, Mapping):
+        raise _err(path, "columns", f"a mapping {{session field: column name(s)}} is needed, got {type(columns).__name__}")
     for k, v in (columns or {}).items():
         if k not in mapping:
             raise _err(path, k, f"not a session field a CSV column can map to; choose from {', '.join(mapping)}")
-        mapping[k] = [v] if isinstance(v, str) else list(v)
+        names = [v] if isinstance(v, str) else v
+        if not isinstance(names, (list, tuple)) or not all(isinstance(c, str) for c in names):
+            raise _err(path, k, f"column names must be a string or a list of strings, got {v!r}")
+        mapping[k] = list(names)
     for k, names in mapping.items():
         want = 1 if k == "t" else (4 if k.endswith("quat") else 3)
         if len(names) != want:
@@ -282,7 +287,7 @@ def read_csv(
             d[k] = _reorder_quat(a, order)
         else:
             d[k] = a
-    t = d.pop("t", None)
+    t = d.get("t")  # kept: with fs given, validate_session checks the stamps against it
     if fs is not None:
         if not (np.isfinite(fs) and fs > 0):
             raise _err(path, "fs", f"sample rate must be positive, got {fs}")
@@ -331,7 +336,7 @@ def read_qmt_mat(
             raise _err(path, name, f"no such segment ({role}); the file has: {', '.join(segments)}")
         for key, need in (("gyr", True), ("acc", True), ("quat", False), ("mag", False)):
             if key in m[name]:
-                out[f"{role}_{key}"] = np.asarray(m[name][key], dtype=np.float64)
+                out[f"{role}_{key}"] = numeric_array(m[name][key], path, f"{name}.{key}")
             elif need:
                 raise _err(path, f"{name}.{key}", "missing")
     return out
@@ -393,7 +398,7 @@ def with_estimated_orientation(d: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(d)
     out["thigh_quat"], out["shank_quat"] = estimate_pair(
         np.asarray(d["thigh_gyr"]), np.asarray(d["shank_gyr"]), np.asarray(d["thigh_acc"]), np.asarray(d["shank_acc"]),
-        float(np.asarray(d["fs"])),
+        sample_rate(d, "<recording>"),
     )
     return out
 
@@ -420,6 +425,7 @@ def load_recording_dict(
 
     source = os.fspath(source)
     _choice(source, "orientation", orientation, ("file", "estimate"))
+    check_signals(d, source)  # before the orientation filter or the window detection compute with the arrays
     if orientation == "estimate" or (require_quat and ("thigh_quat" not in d or "shank_quat" not in d)):
         d = with_estimated_orientation(d)
     report = None
@@ -473,23 +479,39 @@ def add_reader_arguments(p) -> None:
 
 
 def _seconds_window(text, fs, source, name):
+    """``START:STOP`` in seconds -> ``(start, stop)`` samples at ``fs`` (already checked)."""
     if text is None:
         return None
     try:
         a, b = (float(x) for x in str(text).split(":"))
     except ValueError:
         raise _err(source, name, f"expected START:STOP in seconds, got {text!r}") from None
+    if not (np.isfinite(a) and np.isfinite(b)):
+        raise _err(source, name, f"expected START:STOP in seconds (finite numbers), got {text!r}")
     return int(round(a * fs)), int(round(b * fs))
+
+
+def _read_columns(path: str) -> dict:
+    """The ``--columns`` JSON file: an object mapping session fields to column name(s)."""
+    import json
+
+    try:
+        with open(path) as f:
+            columns = json.load(f)
+    except (OSError, ValueError) as e:
+        raise SessionError(f"{path}: not a readable JSON column mapping ({e})") from None
+    if not isinstance(columns, dict):
+        raise SessionError(f"{path}: the column mapping must be a JSON object {{\"thigh_gyr\": [...], ...}}, got a {type(columns).__name__}")
+    return columns
 
 
 def session_from_args(path: str, args):
     """``(Session, WindowReport or None)`` for ``path`` with the options of :func:`add_reader_arguments`.
 
     Quaternions are not required here: the command line then applies
-    :func:`kneejax.with_orientation` (``--orientation vendor|recompute``).
+    :func:`kneejax.with_orientation` (``--orientation vendor|recompute``); with ``recompute`` the
+    file's quaternions are dropped before validation (they are replaced, so they are not checked).
     """
-    import json
-
     fmt = detect_format(path) if getattr(args, "format", "auto") == "auto" else args.format
     opts: dict[str, Any] = {}
     if fmt in ("apdm", "qmt"):
@@ -499,13 +521,11 @@ def session_from_args(path: str, args):
     if fmt == "csv":
         opts.update(fs=args.fs, gyr_unit=args.gyr_unit, acc_unit=args.acc_unit, quat_order=args.quat_order, time_unit=args.time_unit)
         if args.columns:
-            try:
-                with open(args.columns) as f:
-                    opts["columns"] = json.load(f)
-            except (OSError, ValueError) as e:
-                raise SessionError(f"{args.columns}: not a readable JSON column mapping ({e})") from None
+            opts["columns"] = _read_columns(args.columns)
     d = read_recording(path, fmt, **opts)
-    fs = float(np.asarray(d["fs"]))
+    if getattr(args, "orientation", None) == "recompute":
+        d = {k: v for k, v in d.items() if k not in ("thigh_quat", "shank_quat")}
+    fs = sample_rate(d, path)
     still = _seconds_window(getattr(args, "still", None), fs, path, "still")
     hinge = _seconds_window(getattr(args, "hinge", None), fs, path, "hinge_cal")
     return load_recording_dict(d, path, still=still, hinge_cal=hinge, require_quat=False)

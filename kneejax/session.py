@@ -46,6 +46,24 @@ MIN_HINGE_S = 2.0
 #: largest accepted deviation of a quaternion's norm from 1 (smaller ones are renormalised)
 QUAT_NORM_TOL = 0.1
 
+#: at rest: the still window's median gyro norm (rad/s) stays below this, and the standard deviation of
+#: its accelerometer norm (m/s^2) below the next; :func:`kneejax.windows.detect_still` finds still
+#: stretches with the same limits (the simulator's consumer-grade sensors at rest: 0.05 rad/s and
+#: 0.05 m/s^2, the qmt recording standing: 0.03 rad/s and 0.03 m/s^2)
+STILL_GYR_MAX = 0.1
+STILL_ACC_STD_MAX = 0.15
+#: least RMS angular rate (rad/s) of each segment in the hinge_cal window. The slowest calibration
+#: movement we know, the simulator's thigh (data/*.npz, all movements and sensor profiles), turns at
+#: 0.56 rad/s RMS, the qmt recording's walking at 5.3-5.9 rad/s; consumer-grade gyros at rest show
+#: about 0.05 rad/s. Below 0.2 rad/s the window is essentially rest and the hinge fit fits noise.
+#: (:func:`kneejax.windows.detect_hinge` asks 0.5 rad/s of every 4 s window it picks.)
+HINGE_MIN_RATE = 0.2
+#: the still window's mean specific force, rotated into each IMU's world frame by its quaternion,
+#: lies within this angle (deg) of the world's +z (up). Sound sessions: below 4 deg (simulated,
+#: consumer-grade included), 0.6 deg (qmt recording, kneejax's filter); quaternions read with the
+#: wrong component order land at 70-170 deg.
+GRAVITY_TILT_MAX_DEG = 30.0
+
 #: an orientation step this much larger than the gyroscope's turn over the same sample is a jump
 #: (a filter reset or a glitch), deg
 QUAT_JUMP_DEG = 10.0
@@ -91,15 +109,40 @@ def _err(source: str, field: str, problem: str) -> SessionError:
     return SessionError(f"{source}: field '{field}': {problem}")
 
 
+def numeric_array(value, source: str, field: str) -> np.ndarray:
+    """``value`` as a float64 array; :class:`SessionError` naming ``source`` and ``field`` unless
+    it holds numbers (strings, booleans and objects other than numbers are refused)."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "iuf":
+        if a.dtype.kind != "O":
+            raise _err(source, field, f"not numeric (values of type {a.dtype})")
+        try:
+            a = a.astype(np.float64)
+        except (TypeError, ValueError) as e:
+            raise _err(source, field, f"not numeric ({e})") from None
+    return a.astype(np.float64)
+
+
+def sample_rate(d: Mapping[str, Any], source: str) -> float:
+    """The session's ``fs`` (Hz) as a float: :class:`SessionError` when it is missing, not one
+    number, or not positive and finite."""
+    if "fs" not in d or d["fs"] is None:
+        raise _err(source, "fs", "missing (required): the sample rate in Hz")
+    fs = numeric_array(d["fs"], source, "fs")
+    if fs.shape not in ((), (1,)):
+        raise _err(source, "fs", f"shape {fs.shape}: must be a scalar sample rate in Hz")
+    fs = float(fs.reshape(()))
+    if not np.isfinite(fs) or fs <= 0:
+        raise _err(source, "fs", f"sample rate must be positive and finite, got {fs}")
+    return fs
+
+
 def _array(d: Mapping[str, Any], key: str, source: str, shape_tail: tuple[int, ...], required: bool) -> np.ndarray | None:
     if key not in d or d[key] is None:
         if required:
             raise _err(source, key, "missing (required)")
         return None
-    try:
-        a = np.asarray(d[key], dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise _err(source, key, f"not numeric ({e})") from e
+    a = numeric_array(d[key], source, key)
     if a.ndim != 1 + len(shape_tail) or a.shape[1:] != shape_tail:
         want = "(N," + ",".join(map(str, shape_tail)) + ")"
         raise _err(source, key, f"shape {a.shape}, expected {want}")
@@ -117,7 +160,7 @@ def sample_rate_from_time(t, source: str, field: str) -> float:
     repeated or decreasing stamps (duplicated samples) and steps more than half a step off the
     median (dropped samples or irregular sampling), each with the first sample where it happens.
     """
-    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    t = numeric_array(t, source, field).reshape(-1)
     if len(t) < 2:
         raise _err(source, field, f"only {len(t)} time stamp(s)")
     if not np.all(np.isfinite(t)):
@@ -159,41 +202,33 @@ def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.
 
 
 def _window(d: Mapping[str, Any], key: str, source: str, n: int, fs: float, min_s: float) -> np.ndarray:
-    if key not in d:
+    """``d[key]`` as ``[start, stop)`` sample indices, checked as given (before any conversion)."""
+    if key not in d or d[key] is None:
         raise _err(source, key, "missing (required): give [start, stop) sample indices")
-    w = np.asarray(d[key])
+    w = numeric_array(d[key], source, key)
     if w.shape != (2,):
         raise _err(source, key, f"shape {w.shape}, expected (2,) [start, stop)")
-    if not np.all(np.isfinite(w.astype(float))) or np.any(w != np.round(w)):
+    if not np.all(np.isfinite(w)) or np.any(w != np.round(w)):
         raise _err(source, key, f"{w.tolist()} are not integer sample indices")
     w = w.astype(np.int64)
-    if not (0 <= w[0] < w[1] <= n):
+    if w[1] <= w[0]:
+        raise _err(source, key, f"window {w.tolist()}: stop must exceed start")
+    if not (0 <= w[0] and w[1] <= n):
         raise _err(source, key, f"window {w.tolist()} out of range for {n} samples")
     if (w[1] - w[0]) < min_s * fs:
         raise _err(source, key, f"window {w.tolist()} is {(w[1] - w[0]) / fs:.2f} s long; at least {min_s} s needed")
     return w
 
 
-def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False) -> Session:
-    """Check a session dictionary against the contract and return a :class:`Session`.
+def check_signals(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False) -> tuple[float, dict[str, np.ndarray | None]]:
+    """The checks of :func:`validate_session` that need no calibration window: ``(fs, arrays)``.
 
-    Raises :class:`SessionError` naming ``source``, the field and the problem for: missing or
-    misshaped keys, lengths that disagree, NaN or inf samples, a gyro that looks like deg/s, an
-    accelerometer that looks like g, quaternions far from unit norm, and calibration windows out of
-    range or too short, and (where the session has time stamps ``t``) duplicated or dropped samples
-    and a sample rate that disagrees with ``fs``. Quaternions near unit norm are renormalised;
-    their sign is irrelevant; jumps of the orientation that the gyroscope does not show
-    (:func:`orientation_jumps`) are used as given, with a warning.
+    ``fs`` (:func:`sample_rate`), the sensor arrays, ``truth_deg`` and ``t``: missing or misshaped
+    keys, non-numeric values, lengths that disagree, NaN or inf samples, units that look wrong and
+    quaternions far from unit norm (those near it come back renormalised). Run before anything
+    (window detection, an orientation filter) computes with the arrays.
     """
-    if "fs" not in d:
-        raise _err(source, "fs", "missing (required): the sample rate in Hz")
-    try:
-        fs = float(np.asarray(d["fs"]).reshape(()))
-    except (TypeError, ValueError) as e:
-        raise _err(source, "fs", f"must be a scalar sample rate in Hz ({e})") from e
-    if not np.isfinite(fs) or fs <= 0:
-        raise _err(source, "fs", f"sample rate must be positive and finite, got {fs}")
-
+    fs = sample_rate(d, source)
     arrays: dict[str, np.ndarray | None] = {}
     for seg in _SEGMENTS:
         arrays[f"{seg}_gyr"] = _array(d, f"{seg}_gyr", source, (3,), True)
@@ -209,7 +244,7 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     if n < 2:
         raise _err(source, "thigh_gyr", f"only {n} sample(s)")
     if d.get("t") is not None:
-        t = np.asarray(d["t"])
+        t = numeric_array(d["t"], source, "t")
         if t.shape != (n,):
             raise _err(source, "t", f"shape {t.shape}, expected ({n},) like thigh_gyr")
         fs_t = sample_rate_from_time(t, source, "t")
@@ -237,41 +272,121 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
                 i = int(np.flatnonzero(off)[0])
                 raise _err(source, k, f"{int(off.sum())} quaternion(s) far from unit norm (first at sample {i}, norm {norm[i]:.3g})")
             arrays[k] = q / norm[:, None]
-            at, size = orientation_jumps(arrays[k], arrays[f"{seg}_gyr"], fs)
-            if len(at):
-                warnings.warn(
-                    f"{source}: field '{k}': the orientation jumps at {len(at)} sample(s) (first at sample {at[0]}, "
-                    f"up to {size.max():.0f} deg more than the gyroscope turns; a filter reset?): used as given, the "
-                    "correction re-aligns the world frames at the next hinge update, angles in between may be off",
-                    stacklevel=2,
-                )
+    return fs, arrays
 
-    still = _window(d, "still", source, n, fs, MIN_STILL_S)
-    hinge = _window(d, "hinge_cal", source, n, fs, MIN_HINGE_S)
+
+def _warn_jumps(arrays: Mapping[str, np.ndarray | None], fs: float, source: str) -> None:
+    for seg in _SEGMENTS:
+        k = f"{seg}_quat"
+        if arrays[k] is None:
+            continue
+        at, size = orientation_jumps(arrays[k], arrays[f"{seg}_gyr"], fs)
+        if len(at):
+            warnings.warn(
+                f"{source}: field '{k}': the orientation jumps at {len(at)} sample(s) (first at sample {at[0]}, "
+                f"up to {size.max():.0f} deg more than the gyroscope turns; a filter reset?): used as given, the "
+                "correction re-aligns the world frames at the next hinge update, angles in between may be off",
+                stacklevel=3,
+            )
+
+
+def _check_still(arrays: Mapping[str, np.ndarray | None], still: np.ndarray, source: str) -> None:
+    """The still window must show both IMUs at rest: gravity only, no turning, a steady accelerometer."""
+    w = slice(int(still[0]), int(still[1]))
     for seg in _SEGMENTS:
         k = f"{seg}_acc"
-        a_still = np.linalg.norm(arrays[k][still[0] : still[1]], axis=1)
-        if abs(np.mean(a_still) - units.G) > 0.15 * units.G:
-            raise _err(source, "still", f"{k} averages {np.mean(a_still):.2f} m/s^2 in the still window, not about 9.81: the window is not a still period")
+        a = np.linalg.norm(arrays[k][w], axis=1)
+        if abs(np.mean(a) - units.G) > 0.15 * units.G:
+            raise _err(source, "still", f"{k} averages {np.mean(a):.2f} m/s^2 in the still window, not about 9.81: the window is not a still period")
+        rate = float(np.median(np.linalg.norm(arrays[f"{seg}_gyr"][w], axis=1)))
+        if rate > STILL_GYR_MAX:
+            raise _err(source, "still", f"{seg}_gyr turns at {rate:.2f} rad/s (median) in the still window (at rest: below {STILL_GYR_MAX:g}): "
+                       "the window is not a still period")
+        if float(np.std(a)) > STILL_ACC_STD_MAX:
+            raise _err(source, "still", f"{k} magnitude varies by {np.std(a):.2f} m/s^2 (std) in the still window (at rest: below "
+                       f"{STILL_ACC_STD_MAX:g}): the window is not a still period")
 
-    trials = None
-    if "trials" in d and d["trials"] is not None:
-        trials = np.asarray(d["trials"])
-        if trials.ndim != 2 or trials.shape[1] != 2:
-            raise _err(source, "trials", f"shape {trials.shape}, expected (K,2)")
-        if np.any(trials != np.round(trials)):
-            raise _err(source, "trials", "not integer sample indices")
-        trials = trials.astype(np.int64)
-        bad = ~((trials[:, 0] >= 0) & (trials[:, 0] < trials[:, 1]) & (trials[:, 1] <= n))
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise _err(source, "trials", f"window {i} {trials[i].tolist()} out of range for {n} samples")
 
+def _check_hinge(arrays: Mapping[str, np.ndarray | None], hinge: np.ndarray, source: str) -> None:
+    """Both segments must move in the hinge_cal window, else the hinge-axis fit fits noise."""
+    w = slice(int(hinge[0]), int(hinge[1]))
+    for seg in _SEGMENTS:
+        g = arrays[f"{seg}_gyr"][w]
+        rms = float(np.sqrt(np.mean(np.sum(g * g, axis=1))))
+        if rms < HINGE_MIN_RATE:
+            raise _err(source, "hinge_cal", f"{seg}_gyr turns at only {rms:.3f} rad/s RMS in the window (at least {HINGE_MIN_RATE:g} needed): "
+                       "no calibration movement there")
+
+
+def gravity_tilt_deg(quat: np.ndarray, acc: np.ndarray) -> float:
+    """Angle (deg) between the world's +z and the mean specific force rotated by ``quat`` (sensor ->
+    world, scalar-first) into the world frame; near 0 at rest when the quaternions follow the contract."""
+    from .rotations import c_quat_rotate
+
+    up = np.stack(c_quat_rotate(tuple(np.asarray(quat, np.float64).T), tuple(np.asarray(acc, np.float64).T)), axis=-1).mean(axis=0)
+    return float(np.degrees(np.arccos(np.clip(up[2] / max(float(np.linalg.norm(up)), 1e-12), -1.0, 1.0))))
+
+
+def _check_gravity(arrays: Mapping[str, np.ndarray | None], still: np.ndarray, source: str) -> None:
+    """At rest, each IMU's quaternions must turn the measured specific force to the world's +z (up)."""
+    w = slice(int(still[0]), int(still[1]))
+    for seg in _SEGMENTS:
+        k = f"{seg}_quat"
+        if arrays[k] is None:
+            continue
+        tilt = gravity_tilt_deg(arrays[k][w], arrays[f"{seg}_acc"][w])
+        if tilt > GRAVITY_TILT_MAX_DEG:
+            raise _err(source, k, f"in the still window the quaternions turn the measured gravity {tilt:.0f} deg away from the world's +z "
+                       f"(at most {GRAVITY_TILT_MAX_DEG:g}): scalar-last (x, y, z, w) order read as scalar-first? a z-down (NED) "
+                       "world frame? quaternions of another frame than the IMU's? (kneejax expects scalar-first, sensor -> world, "
+                       "z up; the command line's --orientation recompute, or load_recording(..., orientation='estimate'), replaces them)")
+
+
+def _trials(d: Mapping[str, Any], n: int, source: str) -> np.ndarray | None:
+    if d.get("trials") is None:
+        return None
+    trials = numeric_array(d["trials"], source, "trials")
+    if trials.ndim != 2 or trials.shape[1] != 2:
+        raise _err(source, "trials", f"shape {trials.shape}, expected (K,2)")
+    if not np.all(np.isfinite(trials)) or np.any(trials != np.round(trials)):
+        raise _err(source, "trials", "not integer sample indices")
+    trials = trials.astype(np.int64)
+    bad = ~((trials[:, 0] >= 0) & (trials[:, 0] < trials[:, 1]) & (trials[:, 1] <= n))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        what = "stop must exceed start" if trials[i, 1] <= trials[i, 0] else f"out of range for {n} samples"
+        raise _err(source, "trials", f"window {i} {trials[i].tolist()}: {what}")
+    return trials
+
+
+def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False) -> Session:
+    """Check a session dictionary against the contract and return a :class:`Session`.
+
+    Raises :class:`SessionError` naming ``source``, the field and the problem for: everything
+    :func:`check_signals` checks (missing, misshaped or non-numeric keys, lengths that disagree,
+    NaN or inf samples, a gyro that looks like deg/s, an accelerometer that looks like g,
+    quaternions far from unit norm, and, where the session has time stamps ``t``, duplicated or
+    dropped samples and a sample rate that disagrees with ``fs``); calibration windows that are
+    not integer ``[start, stop)`` pairs, out of range or too short; a still window where the IMUs
+    are not at rest (:data:`STILL_GYR_MAX`, :data:`STILL_ACC_STD_MAX`); a hinge_cal window without
+    movement (:data:`HINGE_MIN_RATE`); quaternions that do not turn the still window's gravity to
+    the world's +z (:data:`GRAVITY_TILT_MAX_DEG`: wrong component order, a z-down world). Quaternions
+    near unit norm are renormalised; their sign is irrelevant; jumps of the orientation that the
+    gyroscope does not show (:func:`orientation_jumps`) are used as given, with a warning.
+    """
+    fs, arrays = check_signals(d, source, require_quat)
+    n = len(arrays["thigh_gyr"])
+    _warn_jumps(arrays, fs, source)
+    still = _window(d, "still", source, n, fs, MIN_STILL_S)
+    hinge = _window(d, "hinge_cal", source, n, fs, MIN_HINGE_S)
+    _check_still(arrays, still, source)
+    _check_hinge(arrays, hinge, source)
+    _check_gravity(arrays, still, source)
     return Session(
         fs=fs,
         still=still,
         hinge_cal=hinge,
-        trials=trials,
+        trials=_trials(d, n, source),
         source=source,
         **arrays,
     )

@@ -37,7 +37,7 @@ import numpy as np
 
 from . import units
 from .rotations import angle_between, normalize
-from .session import MIN_HINGE_S, MIN_STILL_S, SessionError
+from .session import MIN_HINGE_S, MIN_STILL_S, STILL_ACC_STD_MAX, STILL_GYR_MAX, SessionError, _window, check_signals
 
 __all__ = ["WindowReport", "detect_hinge", "detect_still", "fill_windows", "hinge_scores"]
 
@@ -107,19 +107,10 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _arrays(d: Mapping[str, Any], source: str) -> tuple[float, dict[str, np.ndarray]]:
-    try:
-        fs = float(np.asarray(d["fs"]).reshape(()))
-    except KeyError:
-        raise SessionError(f"{source}: field 'fs': missing (required): the sample rate in Hz") from None
-    out = {}
-    for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc"):
-        if k not in d:
-            raise SessionError(f"{source}: field '{k}': missing (required to find the calibration windows)")
-        a = np.asarray(d[k], dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != 3:
-            raise SessionError(f"{source}: field '{k}': shape {a.shape}, expected (N,3)")
-        out[k] = a
-    return fs, out
+    """``fs`` and the gyro and accelerometer arrays, after the session's own checks
+    (:func:`kneejax.session.check_signals`: fs, shapes, lengths, NaN, units)."""
+    fs, arrays = check_signals(d, source)
+    return fs, {k: arrays[k] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc")}
 
 
 # --------------------------------------------------------------------------- hinge
@@ -235,8 +226,8 @@ def detect_still(
     *,
     min_s: float = 1.5,
     smooth_s: float = 0.25,
-    gyr_max: float = 0.1,
-    acc_std_max: float = 0.15,
+    gyr_max: float = STILL_GYR_MAX,
+    acc_std_max: float = STILL_ACC_STD_MAX,
     acc_tol: float = 0.15 * units.G,
     trim_s: float = 0.1,
     pose_tol: float = 15.0,
@@ -276,14 +267,13 @@ def detect_still(
 
 
 # --------------------------------------------------------------------------- filling a session
-def _given(d: Mapping[str, Any], key: str, override) -> tuple[int, int] | None:
-    if override is not None:
-        w = np.asarray(override).reshape(-1)
-        return int(w[0]), int(w[1])
-    if key in d and d[key] is not None:
-        w = np.asarray(d[key]).reshape(-1)
-        return int(w[0]), int(w[1])
-    return None
+def _given(d: Mapping[str, Any], key: str, override, source: str, n: int, fs: float, min_s: float) -> tuple[int, int] | None:
+    """The window ``key`` passed by hand (``override``) or in ``d``, checked as given; ``None`` if neither."""
+    src = {key: override} if override is not None else d
+    if src.get(key) is None:
+        return None
+    w = _window(src, key, source, n, fs, min_s)
+    return int(w[0]), int(w[1])
 
 
 def fill_windows(
@@ -304,7 +294,8 @@ def fill_windows(
     fs, arr = _arrays(d, source)
     out = dict(d)
     notes: list[str] = []
-    h = _given(d, "hinge_cal", hinge_cal)
+    n = len(arr["thigh_gyr"])
+    h = _given(d, "hinge_cal", hinge_cal, source, n, fs, MIN_HINGE_S)
     hinge_source, score = "given", None
     if h is None:
         try:
@@ -315,7 +306,7 @@ def fill_windows(
             raise SessionError(f"{source}: field 'hinge_cal': the detected hinge movement is only {(h[1] - h[0]) / fs:.1f} s; give hinge_cal by hand")
         hinge_source = "detected"
         notes += n
-    s = _given(d, "still", still)
+    s = _given(d, "still", still, source, n, fs, MIN_STILL_S)
     still_source, pose = "given", None
     if s is None:
         s, pose, n = detect_still(d, h, source=source, **dict(still_options or {}))

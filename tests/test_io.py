@@ -169,3 +169,70 @@ def test_detect_format_and_unknown(tmp_path):
         io.detect_format(p)
     with pytest.raises(kneejax.SessionError, match="unknown format"):
         io.read_recording(p, format="xlsx")
+
+
+def test_csv_time_column_kept_with_fs(tmp_path):
+    d = _signals(n=50)
+    header, cols = ["t"], [np.arange(50) / 100.0]
+    for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc"):
+        header += io.CSV_DEFAULT_COLUMNS[k]
+        cols += list(d[k].T)
+    p = tmp_path / "rec.csv"
+    _write_csv(p, header, cols)
+    r = io.read_csv(p, fs=100.0)
+    assert r["fs"] == 100.0 and kneejax.session.check_signals(r, str(p))[0] == 100.0
+    with pytest.raises(kneejax.SessionError, match=r"rec\.csv: field 't': .*100 Hz but fs is 50 Hz"):
+        kneejax.session.check_signals(io.read_csv(p, fs=50.0), str(p))
+    cols[0] = np.r_[cols[0][:20], cols[0][19], cols[0][21:]]  # a duplicated stamp
+    _write_csv(p, header, cols)
+    with pytest.raises(kneejax.SessionError, match=r"field 't': .*repeated"):
+        kneejax.session.check_signals(io.read_csv(p, fs=100.0), str(p))
+
+
+def _args(**kw):
+    import types
+
+    base = dict(format="auto", thigh=None, shank=None, side=None, columns=None, fs=None, gyr_unit=None, acc_unit=None,
+                quat_order=None, time_unit=None, still=None, hinge=None, orientation="vendor")
+    return types.SimpleNamespace(**{**base, **kw})
+
+
+@pytest.mark.parametrize("mapping, match", [("[1, 2]", r"cols\.json: the column mapping must be a JSON object.*got a list"),
+                                            ('{"thigh_gyr": 5}', r"rec\.csv: field 'thigh_gyr': column names must be")])
+def test_columns_json_must_map_fields_to_names(tmp_path, mapping, match):
+    p = tmp_path / "rec.csv"
+    p.write_text("t\n0\n")
+    (tmp_path / "cols.json").write_text(mapping)
+    with pytest.raises(kneejax.SessionError, match=match):
+        io.session_from_args(str(p), _args(columns=str(tmp_path / "cols.json")))
+    with pytest.raises(kneejax.SessionError, match=r"rec\.csv: field 'columns': a mapping"):
+        io.read_csv(p, [1, 2])
+
+
+@pytest.mark.parametrize("fs, still, match", [(None, None, "field 'fs': missing"), (np.array([100.0, 100.0]), "0:1", "field 'fs': shape"),
+                                              (np.array("abc"), None, "field 'fs': not numeric"), (np.nan, "0:1", "field 'fs': .*positive"),
+                                              (100.0, "nan:1", "field 'still': expected START:STOP")])
+def test_command_line_reads_fs_once_checked(tmp_path, fs, still, match):
+    d = _signals()
+    d.pop("fs") if fs is None else d.__setitem__("fs", fs)
+    p = tmp_path / "rec.npz"
+    np.savez(p, **d)
+    with pytest.raises(kneejax.SessionError, match=r"rec\.npz: " + match):
+        io.session_from_args(str(p), _args(still=still))
+
+
+def test_qmt_mat_non_numeric_names_segment_and_key(tmp_path):
+    scipy_io = pytest.importorskip("scipy.io")
+    d = _signals(n=300)
+    m = {"t": np.arange(300) / 100.0}
+    for seg, name in (("thigh", "upper_leg_left"), ("shank", "lower_leg_left")):
+        m[name] = {"acc": d[f"{seg}_acc"], "gyr": d[f"{seg}_gyr"]}
+    m["lower_leg_left"]["gyr"] = np.array(["abc"] * 300)
+    p = tmp_path / "fb.mat"
+    scipy_io.savemat(p, m)
+    with pytest.raises(kneejax.SessionError, match=r"fb\.mat: field 'lower_leg_left\.gyr': not numeric"):
+        io.read_qmt_mat(p, side="left")
+    m["t"] = np.array(["x"] * 300)
+    scipy_io.savemat(p, m)
+    with pytest.raises(kneejax.SessionError, match=r"fb\.mat: field 't': not numeric"):
+        io.read_qmt_mat(p, side="left")

@@ -88,7 +88,8 @@ def test_windows(good):
     _check(dict(good, still=np.array([0, n + 10])), "still", ["out of range"])
     _check(dict(good, hinge_cal=np.array([100, 110])), "hinge_cal", ["at least"])
     _check(dict(good, still=np.array([0.5, 100])), "still", ["integer"])
-    _check(dict(good, trials=np.array([[10, 5]])), "trials", ["out of range"])
+    _check(dict(good, trials=np.array([[10, 5]])), "trials", ["stop must exceed start"])
+    _check(dict(good, trials=np.array([[10, n + 5]])), "trials", ["out of range"])
 
 
 def test_time_stamps(good):
@@ -115,3 +116,45 @@ def test_unreadable_files(tmp_path):
         kneejax.load_session(p)
     with pytest.raises(SessionError, match="file not found"):
         kneejax.load_session(tmp_path / "absent.npz")
+
+
+@pytest.mark.parametrize(
+    "fs, words",
+    [(None, ["missing"]), (np.array([128.0, 128.0]), ["shape (2,)", "scalar"]), (np.array("abc"), ["not numeric"]),
+     ("128", ["not numeric"]), (np.nan, ["positive and finite"]), (True, ["not numeric"])],
+)
+def test_bad_sample_rate(good, fs, words):
+    d = dict(good)
+    d.pop("fs") if fs is None else d.__setitem__("fs", fs)
+    _check(d, "fs", words)
+
+
+@pytest.mark.parametrize("field", ["t", "trials", "still", "hinge_cal", "thigh_gyr"])
+def test_string_arrays_are_not_numeric(good, field):
+    shape = np.shape(good[field]) if field in good else (len(good["thigh_gyr"]),)
+    _check(dict(good, **{field: np.full(shape, "a")}), field, ["not numeric"])
+
+
+@pytest.mark.parametrize(
+    "still, words",
+    [(np.array([], np.int64), ["shape (0,)"]), (np.array([np.nan, 100.0]), ["not integer"]), (np.array([0, 128, 5, 6]), ["shape (4,)"]),
+     (np.array([0.5, 127.7]), ["not integer"]), (np.array([200, 100]), ["stop must exceed start"]), (np.array([100, 100]), ["stop must exceed start"])],
+)
+def test_window_arrays_checked_as_given(good, still, words):
+    _check(dict(good, still=still), "still", words)
+
+
+def test_still_window_must_be_at_rest(good):
+    a, b = good["hinge_cal"]
+    _check(dict(good, still=np.array([a + 640, a + 1280])), "still", ["rad/s (median)", "not a still period"])
+
+
+def test_hinge_window_must_move(good):
+    _check(dict(good, hinge_cal=good["still"]), "hinge_cal", ["RMS", "no calibration movement"])
+
+
+@pytest.mark.parametrize("order", [[1, 2, 3, 0], [3, 0, 1, 2]])
+def test_quaternions_must_put_gravity_up(good, order):
+    q = good["shank_quat"][:, order]
+    _check(dict(good, shank_quat=q), "shank_quat", ["deg away from the world's +z", "scalar-last", "z-down"])
+    kneejax.validate_session(dict(good, shank_quat=-good["shank_quat"]), source="ok.npz")  # the sign is irrelevant

@@ -74,3 +74,29 @@ def test_no_movement_or_rest_is_a_clear_error():
     moving = dict(still, thigh_gyr=rng.standard_normal((n, 3)), shank_gyr=rng.standard_normal((n, 3)))
     with pytest.raises(kneejax.SessionError, match="rec.csv: field 'still': no stretch"):
         windows.fill_windows(moving, hinge_cal=(0, 500), source="rec.csv")
+
+
+def _no_windows(d):
+    return {k: v for k, v in d.items() if k not in ("still", "hinge_cal") and not k.startswith("sim_")}
+
+
+@pytest.mark.parametrize(
+    "change, field, words",
+    [
+        (lambda d: dict(d, shank_gyr=d["shank_gyr"][:-10]), "shank_gyr", ["samples, but thigh_gyr has"]),
+        (lambda d: dict(d, fs=-128.0), "fs", ["positive"]),
+        (lambda d: dict(d, thigh_gyr=np.where(np.arange(len(d["thigh_gyr"]))[:, None] == 10, np.nan, d["thigh_gyr"])), "thigh_gyr", ["NaN", "sample 10"]),
+        (lambda d: dict(d, thigh_acc=d["thigh_acc"] / 9.81), "thigh_acc", ["units of g"]),
+        (lambda d: dict(d, shank_gyr=np.degrees(d["shank_gyr"])), "shank_gyr", ["deg/s"]),
+        (lambda d: dict(d, still=np.array([0.5, 300.2])), "still", ["not integer"]),
+        (lambda d: dict(d, still=np.array([0, 300, 5, 6])), "still", ["shape (4,)"]),
+        (lambda d: dict(d, hinge_cal=np.array([], np.int64)), "hinge_cal", ["shape (0,)"]),
+    ],
+)
+def test_session_checks_run_before_detection(sim_session, change, field, words):
+    d = change(_no_windows(sim_session))
+    with pytest.raises(kneejax.SessionError) as e:
+        windows.fill_windows(d, source="rec.npz")
+    msg = str(e.value)
+    assert msg.startswith(f"rec.npz: field '{field}'"), msg
+    assert all(w in msg for w in words), msg
