@@ -9,6 +9,7 @@ variant. Every numeric field is a JAX leaf, so ``jit``, ``vmap`` and ``grad`` se
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import equinox as eqx
@@ -81,27 +82,54 @@ class Params(eqx.Module):
 
     @classmethod
     def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
+        """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
                  "still_rate_max_dps", "window_s"}
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: parameters must be a JSON object, got {type(d).__name__}")
         unknown = set(d) - known - {"calibration", "meta"}
         if unknown:
-            raise ValueError(f"{source}: unknown parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+            raise ValueError(f"{source}: unknown parameter(s) {sorted(map(str, unknown))}; known: {sorted(known)}")
+        correction = d.get("correction", "paper")
+        if correction not in CORRECTIONS:
+            raise ValueError(f"{source}: parameter correction must be one of {', '.join(CORRECTIONS)}, got {correction!r}")
         p = cls()
-        kw = dict(
-            acc_tol=d.get("acc_tol_g", float(p.acc_tol)),
-            tilt_max=units.deg2rad(d.get("tilt_max_deg", float(units.rad2deg(p.tilt_max)))),
-            rate_min=units.deg2rad(d.get("rate_min_dps", float(units.rad2deg(p.rate_min)))),
-            align_min=d.get("align_min", float(p.align_min)),
-            temperature=d.get("temperature", 0.0),
-            correction=d.get("correction", "paper"),
-            still_rate_max=units.deg2rad(d.get("still_rate_max_dps", float("inf"))),
-            window_s=d.get("window_s", float(p.window_s)),
+
+        def num(key, default, allow_inf=False):
+            return json_number(d.get(key, default), source, key, allow_inf=allow_inf, minimum=0.0)
+
+        return cls(
+            acc_tol=num("acc_tol_g", float(p.acc_tol)),
+            tilt_max=units.deg2rad(num("tilt_max_deg", float(units.rad2deg(p.tilt_max)))),
+            rate_min=units.deg2rad(num("rate_min_dps", float(units.rad2deg(p.rate_min)))),
+            align_min=num("align_min", float(p.align_min)),
+            temperature=num("temperature", 0.0),
+            correction=correction,
+            still_rate_max=units.deg2rad(num("still_rate_max_dps", float("inf"), allow_inf=True)),
+            window_s=num("window_s", float(p.window_s)),
         )
-        for k in ("acc_tol", "tilt_max", "rate_min", "align_min", "temperature", "still_rate_max", "window_s"):
-            v = float(kw[k])
-            if not (v == v) or v < 0:
-                raise ValueError(f"{source}: parameter {k} must be a finite non-negative number, got {v}")
-        return cls(**kw)
+
+
+def json_number(value, source: str, key: str, allow_inf: bool = False, minimum: float | None = None) -> float:
+    """``value`` of ``key`` in a JSON file as a float: ``ValueError`` naming ``source`` and ``key``
+    unless it is a real number (not a string, ``null``, list or boolean), finite unless
+    ``allow_inf`` (``Infinity``; never NaN), and at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{source}: parameter {key} must be a number, got {json.dumps(value) if _jsonable(value) else repr(value)}")
+    v = float(value)
+    if v != v or (not allow_inf and not math.isfinite(v)):
+        raise ValueError(f"{source}: parameter {key} must be a finite number, got {v}")
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{source}: parameter {key} must be at least {minimum:g}, got {v}")
+    return v
+
+
+def _jsonable(value) -> bool:
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def load_params(path: str | os.PathLike) -> Params:

@@ -174,3 +174,33 @@ def test_population_mixes_movements(tmp_path):
     assert population(["--out-dir", str(tmp_path), "--train", "1", "--holdout", "1", "0", "--trial-s", "7", "8", "--trials", "1"]) == 0
     assert sorted(p.name for p in (tmp_path / "train").iterdir()) == ["gait_5000.npz", "vertical_ie_5100.npz"]
     assert sorted(p.name for p in (tmp_path / "holdout").iterdir()) == ["gait_6000.npz"]
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [('{"tilt_max_deg": "3"}', "tilt_max_deg must be a number"), ('{"rate_min_dps": null}', "rate_min_dps must be a number"),
+     ('{"acc_tol_g": [0.02]}', "acc_tol_g must be a number"), ('{"align_min": true}', "align_min must be a number"),
+     ('{"window_s": Infinity}', "window_s must be a finite number"), ('{"temperature": NaN}', "temperature must be a finite"),
+     ('{"tilt_max_deg": -1}', "tilt_max_deg must be at least 0"), ('{"correction": "magic"}', "correction must be one of"),
+     ('{"params": [1]}', "parameters must be a JSON object")],
+)
+def test_params_json_bad_values_name_file_and_key(tmp_path, text, match):
+    path = tmp_path / "P.json"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=r"P\.json: (parameter )?" + match):
+        kneejax.load_params(path)
+
+
+@pytest.mark.parametrize(
+    "cal, match",
+    [('"oops"', "calibration must be a JSON object"), ('{"hinge_offsets_deg": [1, 2]}', "calibration.hinge_offsets_deg must be"),
+     ('{"hinge_offsets_deg": {"thigh": [1]}}', r"calibration.hinge_offsets_deg.thigh must be \[Y, Z\]"),
+     ('{"hinge_offsets_deg": {"shank": ["a", 1]}}', "calibration.hinge_offsets_deg.shank must be a number"),
+     ('{"superior_offsets_deg": {"thigh": Infinity}}', "calibration.superior_offsets_deg.thigh must be a finite")],
+)
+def test_params_json_bad_calibration_block(tmp_path, cal, match):
+    path = tmp_path / "P.json"
+    path.write_text('{"params": {"still_rate_max_dps": Infinity}, "calibration": ' + cal + "}")
+    assert float(kneejax.load_params(path).still_rate_max) == float("inf")  # Infinity is allowed there
+    with pytest.raises(ValueError, match=r"P\.json: (parameter )?" + match):
+        tuning.load_tuned(path)

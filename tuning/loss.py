@@ -376,16 +376,32 @@ def tunable_to_json(tunable: Tunable, meta: dict | None = None) -> dict:
 def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     """Inverse of :func:`tunable_to_json` (a file without ``calibration`` gives zero offsets)."""
     params = kneejax.Params.from_json_dict(d.get("params", d), source=source)
-    cal = d.get("calibration") or {}
-    h = cal.get("hinge_offsets_deg", {})
-    s = cal.get("superior_offsets_deg", {})
-    hinge = np.array([h.get("thigh", [0.0, 0.0]), h.get("shank", [0.0, 0.0])], np.float64)
-    sup = np.array([s.get("thigh", 0.0), s.get("shank", 0.0)], np.float64)
-    if hinge.shape != (2, 2) or not np.all(np.isfinite(hinge)) or not np.all(np.isfinite(sup)):
-        raise ValueError(f"{source}: calibration offsets must be finite numbers ([Y, Z] per segment)")
+    hinge, sup = _offsets_from_json(d.get("calibration") or {}, source)
     return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
                                hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
                                window_s=float(params.window_s))
+
+
+def _offsets_from_json(cal, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """The ``calibration`` block: ``hinge_offsets_deg`` ``{thigh, shank: [Y, Z]}`` and
+    ``superior_offsets_deg`` ``{thigh, shank: number}`` (absent: zero), checked as numbers."""
+    from kneejax.params import json_number
+
+    if not isinstance(cal, dict):
+        raise ValueError(f"{source}: calibration must be a JSON object of offsets, got {type(cal).__name__}")
+    h, s = cal.get("hinge_offsets_deg", {}), cal.get("superior_offsets_deg", {})
+    for key, block in (("hinge_offsets_deg", h), ("superior_offsets_deg", s)):
+        if not isinstance(block, dict):
+            raise ValueError(f"{source}: calibration.{key} must be a JSON object {{thigh: ..., shank: ...}}, got {type(block).__name__}")
+    hinge = []
+    for seg in ("thigh", "shank"):
+        yz = h.get(seg, [0.0, 0.0])
+        key = f"calibration.hinge_offsets_deg.{seg}"
+        if not isinstance(yz, list) or len(yz) != 2:
+            raise ValueError(f"{source}: {key} must be [Y, Z] in degrees, got {yz!r}")
+        hinge.append([json_number(v, source, key) for v in yz])
+    sup = [json_number(s.get(seg, 0.0), source, f"calibration.superior_offsets_deg.{seg}") for seg in ("thigh", "shank")]
+    return np.array(hinge, np.float64), np.array(sup, np.float64)
 
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
