@@ -65,17 +65,56 @@ def _summary_lines(session, calibration, result, correction, args, angles) -> li
     return lines
 
 
-def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str], list[str]]:
-    """Estimate one session file and write its CSV atomically; returns (summary lines, warnings).
+def _check_writable(path: str) -> None:
+    """:class:`CliError` when ``path`` cannot be written: a folder, below a file, or in a folder without write permission."""
+    if os.path.isdir(path):
+        raise CliError(f"{path}: is a directory; give a file name")
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise CliError(f"{path}: cannot write: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise CliError(f"{path}: cannot write: permission denied in {parent}")
 
-    Raises :class:`SessionError` / :class:`CliError` (nothing written) when the input is unusable
-    or, with ``--strict``, the result is unreliable.
+
+def _check_outputs(outputs, inputs) -> None:
+    """Before any computation: :class:`CliError` when an output would replace an input (or another
+    output) or cannot be written."""
+    seen = {os.path.realpath(p) for p in inputs if p}
+    for out in outputs:
+        if os.path.realpath(out) in seen:
+            raise CliError(f"{out}: is an input (or another output) of this run; refusing to overwrite it")
+        seen.add(os.path.realpath(out))
+        _check_writable(out)
+
+
+def _figure_format(path: str, source: str) -> str:
+    from .plots import figure_format
+
+    try:
+        return figure_format(path)
+    except RuntimeError as e:  # matplotlib missing
+        raise CliError(f"{source}: {e}") from None
+
+
+def estimate_file(path: str, out: str, args, calibration=None, inputs=()) -> tuple[list[str], list[str]]:
+    """Estimate one session file and write its CSV (and ``--plot`` figure) atomically; returns (summary lines, warnings).
+
+    Raises :class:`SessionError` / :class:`CliError` (nothing written) when the input is unusable,
+    an output would replace an input (``path``, ``inputs``, ``--calibration``, ``--params``,
+    ``--columns``) or cannot be written, or, with ``--strict``, the result is unreliable. The CSV
+    and the figure are written only once both are ready.
     """
     import kneejax
-    from .session import atomic_write
+    from .session import atomic_write_all
 
     from .io import session_from_args
 
+    plot = getattr(args, "plot", None)
+    deps = [getattr(args, k, None) for k in ("calibration", "params", "columns")]
+    _check_outputs([p for p in (out, plot) if p], [path, *inputs, *deps])
+    fmt = _figure_format(plot, path) if plot else None
     with warnings.catch_warnings(record=True) as caught:  # the input's and the calibration's warnings
         warnings.simplefilter("always")
         session, windows = session_from_args(path, args)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
@@ -105,26 +144,38 @@ def estimate_file(path: str, out: str, args, calibration=None) -> tuple[list[str
         )
     if args.strict and problems and correction != "none":
         raise CliError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
+    files = []
     if out:
         text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
-        atomic_write(out, lambda f: f.write(text))
-    if getattr(args, "plot", None):
-        from .plots import plot_result
+        files.append((out, lambda f: f.write(text), False))
+    if plot:
+        from .plots import render_figure
 
-        try:
-            plot_result(session, result, calibration, args.plot)
-        except RuntimeError as e:  # matplotlib missing
-            raise CliError(f"{path}: {e}") from None
+        figure = render_figure(session, result, calibration, fmt)
+        files.append((plot, lambda f: f.write(figure), True))
+    try:
+        atomic_write_all(files)
+    except OSError as e:
+        raise CliError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
     lines = _summary_lines(session, calibration, result, correction, args, angles)
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
     return lines, problems
 
 
+def _left_out(paths) -> list[str]:
+    """Recordings in the folders among ``paths`` that batch mode leaves out (not ``*.npz``)."""
+    from .io import EXTENSIONS
+
+    other = tuple(e for fmt, ext in EXTENSIONS.items() if fmt != "npz" for e in ext)
+    return [os.path.join(p, f) for p in paths if os.path.isdir(p) for f in sorted(os.listdir(p)) if f.lower().endswith(other)]
+
+
 def run_estimate(args) -> int:
     import kneejax
 
     files = session_files(args.sessions)
+    left_out = _left_out(args.sessions)
     if args.plot and (len(files) != 1 or args.out_dir):
         raise CliError("--plot takes exactly one session")
     if args.out and (len(files) != 1 or args.out_dir):
@@ -132,7 +183,18 @@ def run_estimate(args) -> int:
     if not args.out and not args.out_dir:
         raise CliError("give --out ANGLES.csv (one session) or --out-dir DIR (several)")
     if not files:
-        raise CliError(f"no session files (*.npz) in {' '.join(args.sessions)}")
+        hint = (f"; it has {len(left_out)} other recording(s) ({', '.join(left_out[:3])}{', ...' if len(left_out) > 3 else ''}): "
+                "folders give only *.npz, name other recordings as files (with their reader options)") if left_out else ""
+        raise CliError(f"no session files (*.npz) in {' '.join(args.sessions)}{hint}")
+    if left_out:
+        print(f"kneejax estimate: note: {len(left_out)} non-NPZ recording(s) in the folder(s) left out (folders give only *.npz; "
+              f"name them as files): {', '.join(left_out[:3])}{', ...' if len(left_out) > 3 else ''}", file=sys.stderr)
+    if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
+        raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
+    if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
+        _check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns])
+        if args.plot:
+            _figure_format(args.plot, files[0])
     calibration = None
     if args.calibration:
         with warnings.catch_warnings():
@@ -143,7 +205,7 @@ def run_estimate(args) -> int:
             calibration = kneejax.calibrate(kneejax.with_orientation(cal_session, recompute=args.orientation == "recompute"))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
-        lines, problems = estimate_file(files[0], args.out, args, calibration)
+        lines, problems = estimate_file(files[0], args.out, args, calibration, files)
         print(f"kneejax estimate: {files[0]} -> {args.out}")
         print("\n".join(lines))
         for p in problems:
@@ -160,12 +222,13 @@ def run_estimate(args) -> int:
             continue
         print(f"[{k + 1}/{len(files)}] {path}", flush=True)
         try:
-            lines, problems = estimate_file(path, out, args, calibration)
+            lines, problems = estimate_file(path, out, args, calibration, files)
             print("\n".join(lines))
             rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
         except (SessionError, CliError, ValueError) as e:
-            rows.append((path, "FAILED", str(e)))
-            print(f"  error: {e}", flush=True)
+            _failed(rows, path, str(e))
+        except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+            _failed(rows, path, f"{path}: unexpected {type(e).__name__}: {e}")
     width = max(len(r[0]) for r in rows)
     print("\nsummary:")
     for path, status, detail in rows:
@@ -174,6 +237,13 @@ def run_estimate(args) -> int:
     print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed")
     failed = count["FAILED"]
     return 1 if failed else 0
+
+
+def _failed(rows: list, path: str, message: str) -> None:
+    """Batch mode: record a failed file, and say so on stdout (the progress) and stderr."""
+    rows.append((path, "FAILED", message))
+    print(f"  error: {message}", flush=True)
+    print(f"kneejax estimate: error: {message}", file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------- main

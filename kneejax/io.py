@@ -47,6 +47,8 @@ GYR_UNITS = {"rad/s": 1.0, "deg/s": units.DEG}
 ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "g": units.G}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 QUAT_ORDERS = ("wxyz", "xyzw")
+#: file name endings of each format (:func:`detect_format`)
+EXTENSIONS = {"npz": (".npz",), "apdm": (".h5", ".hdf5", ".hdf"), "csv": (".csv", ".tsv", ".txt"), "qmt": (".mat",)}
 _XYZ = ("x", "y", "z")
 
 #: the CSV columns :func:`read_csv` looks for when no mapping is given: ``t`` (or ``fs=``),
@@ -346,14 +348,9 @@ def read_qmt_mat(
 def detect_format(path: str | os.PathLike) -> str:
     """``npz``, ``apdm``, ``csv`` or ``qmt`` from the file name (and the HDF5 signature)."""
     p = os.fspath(path).lower()
-    if p.endswith(".npz"):
-        return "npz"
-    if p.endswith((".h5", ".hdf5", ".hdf")):
-        return "apdm"
-    if p.endswith((".csv", ".tsv", ".txt")):
-        return "csv"
-    if p.endswith(".mat"):
-        return "qmt"
+    for fmt, ext in EXTENSIONS.items():
+        if p.endswith(ext):
+            return fmt
     try:
         with open(path, "rb") as fh:
             sig = fh.read(8)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import Mapping, NamedTuple
 
 import equinox as eqx
 import jax
@@ -292,6 +292,9 @@ def estimate(
         if calibration is None:
             calibration = calibrate(session)
         session = Signals.from_session(session)
+    elif not isinstance(session, Signals):
+        hint = ": validate it first, kneejax.validate_session(d)" if isinstance(session, Mapping) else ""
+        raise TypeError(f"estimate() takes a Session (kneejax.load_session / validate_session) or Signals, got {type(session).__name__}{hint}")
     elif calibration is None:
         raise ValueError("estimate(Signals, ...) needs a calibration (kneejax.calibrate(session))")
     if session.thigh_gyr.ndim == 3:

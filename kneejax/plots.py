@@ -23,7 +23,7 @@ import numpy as np
 from . import units
 from .rotations import quat_angle, quat_rotate
 
-__all__ = ["plot_result", "yaw_of_hinge"]
+__all__ = ["figure_format", "plot_result", "render_figure", "yaw_of_hinge"]
 
 
 def _matplotlib():
@@ -46,8 +46,25 @@ def yaw_of_hinge(quat: np.ndarray, hinge: np.ndarray) -> np.ndarray:
     return units.rad2deg(np.unwrap(np.arctan2(v[:, 1], v[:, 0])))
 
 
+def figure_format(path: str | os.PathLike) -> str:
+    """The figure format of ``path`` from its extension (``png`` without one).
+
+    Raises ``ValueError`` naming ``path`` for a format matplotlib cannot write, ``RuntimeError``
+    without matplotlib.
+    """
+    _matplotlib()
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = os.fspath(path)
+    fmt = os.path.splitext(path)[1].lstrip(".").lower() or "png"
+    supported = FigureCanvasBase.get_supported_filetypes()
+    if fmt not in supported:
+        raise ValueError(f"{path}: figure format {fmt!r} not supported; use png, pdf or svg (or one of {', '.join(sorted(supported))})")
+    return fmt
+
+
 def plot_result(session, result, calibration, path: str | os.PathLike, title: str | None = None, dpi: int = 110) -> str:
-    """Write the four-panel figure of one estimate to ``path`` (PNG, PDF or SVG by extension).
+    """Write the four-panel figure of one estimate to ``path`` (PNG, PDF or SVG by extension), atomically.
 
     Args:
         session: the :class:`~kneejax.Session` that was estimated (unbatched).
@@ -60,8 +77,17 @@ def plot_result(session, result, calibration, path: str | os.PathLike, title: st
     """
     from .session import atomic_write
 
-    Figure = _matplotlib()
     path = os.fspath(path)
+    data = render_figure(session, result, calibration, figure_format(path), title, dpi)
+    atomic_write(path, lambda f: f.write(data), binary=True)
+    return path
+
+
+def render_figure(session, result, calibration, fmt: str = "png", title: str | None = None, dpi: int = 110) -> bytes:
+    """The figure of :func:`plot_result` as the bytes of a ``fmt`` file, in memory."""
+    import io
+
+    Figure = _matplotlib()
     fe = np.asarray(result.fe, np.float64)
     if fe.ndim != 1:
         raise ValueError("plot_result takes one recording, not a batch of trials")
@@ -118,9 +144,9 @@ def plot_result(session, result, calibration, path: str | os.PathLike, title: st
     a.set_xlabel("time (s)")
     a.grid(alpha=0.3)
 
-    fmt = os.path.splitext(path)[1].lstrip(".").lower() or "png"
-    atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi), binary=True)
-    return path
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=dpi)
+    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------- command line

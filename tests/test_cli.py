@@ -1,6 +1,7 @@
 """The command line, run in-process (so it shares compiled functions with the other tests)."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -124,3 +125,75 @@ def test_plot_command_writes_figure_and_csv(session_file, tmp_path, capsys):
     assert len(csv.read_text().splitlines()) == len(d["thigh_gyr"]) + 1
     text = capsys.readouterr().out
     assert "from the session" in text and "hinge fit" in text
+
+
+@pytest.mark.parametrize(
+    "out, extra, words",
+    [
+        ("{input}", [], ["is an input", "refusing to overwrite"]),
+        ("params.json", ["--params", "params.json"], ["is an input"]),
+        ("adir", [], ["is a directory"]),
+        ("afile/out.csv", [], ["afile is not a directory"]),
+        ("out.csv", ["--plot", "fig.xyz"], ["fig.xyz", "format 'xyz' not supported"]),
+        ("out.csv", ["--plot", "out.csv"], ["out.csv", "another output"]),
+    ],
+)
+def test_outputs_checked_before_anything_is_written(session_file, tmp_path, capsys, monkeypatch, out, extra, words):
+    path, _ = session_file
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "params.json").write_text("{}")
+    (tmp_path / "out.csv").write_text("SENTINEL\n")
+    before = path.read_bytes()
+    assert main(["estimate", str(path), "--out", out.format(input=path), *extra]) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words) and "Traceback" not in err, err
+    assert path.read_bytes() == before and (tmp_path / "out.csv").read_text() == "SENTINEL\n"
+    assert (tmp_path / "params.json").read_text() == "{}"
+    assert list(tmp_path.glob(".tmp-*")) == []
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc, where nothing can be created")
+def test_figure_that_cannot_be_written_leaves_the_csv_untouched(session_file, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    path, _ = session_file
+    out = tmp_path / "out.csv"
+    out.write_text("SENTINEL\n")
+    assert main(["estimate", str(path), "--out", str(out), "--plot", "/proc/kneejax-fig.png"]) == 2
+    err = capsys.readouterr().err
+    assert "/proc/kneejax-fig.png: cannot write" in err and "Traceback" not in err, err
+    assert out.read_text() == "SENTINEL\n" and list(tmp_path.glob(".tmp-*")) == []
+
+
+def test_batch_reports_unexpected_errors_and_goes_on(session_file, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    import kneejax.io
+
+    path, _ = session_file
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("a.npz", "b.npz"):
+        shutil.copy(path, src / name)
+    real = kneejax.io.session_from_args
+
+    def flaky(p, args):
+        if p.endswith("a.npz"):
+            raise KeyError("fs")
+        return real(p, args)
+
+    monkeypatch.setattr(kneejax.io, "session_from_args", flaky)
+    assert main(["estimate", str(src), "--out-dir", str(tmp_path / "out")]) == 1
+    cap = capsys.readouterr()
+    assert "a.npz: unexpected KeyError" in cap.err and "a.npz: unexpected KeyError" in cap.out
+    assert "1 ok, 0 up to date, 1 failed" in cap.out
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.csv"]
+
+
+def test_folder_without_npz_names_its_other_recordings(tmp_path, capsys):
+    (tmp_path / "rec.csv").write_text("t\n0\n")
+    (tmp_path / "walk.h5").write_bytes(b"")
+    assert main(["estimate", str(tmp_path), "--out-dir", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "no session files (*.npz)" in err and "2 other recording(s)" in err and "rec.csv" in err and "as files" in err

@@ -158,3 +158,9 @@ def test_sessions_without_quaternions_use_kneejax_filter(fe_session):
     m = trial_mask(d)
     rms = np.sqrt(np.mean((np.asarray(out.angles) - d["truth_deg"])[m] ** 2, axis=0))
     assert np.all(rms < 2.0), rms
+
+
+def test_estimate_of_a_dict_says_what_it_takes(fe_session):
+    d, _, cal = fe_session
+    with pytest.raises(TypeError, match="takes a Session.*got dict: validate it first"):
+        kneejax.estimate(d, cal)
