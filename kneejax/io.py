@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from . import units
-from .session import Session, SessionError, read_npz, sample_rate_from_time, validate_session
+from .session import Session, SessionError, check_signals, numeric_array, read_npz, sample_rate, sample_rate_from_time, validate_session
 
 __all__ = [
     "CSV_DEFAULT_COLUMNS",
@@ -47,6 +47,8 @@ GYR_UNITS = {"rad/s": 1.0, "deg/s": units.DEG}
 ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "g": units.G}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 QUAT_ORDERS = ("wxyz", "xyzw")
+#: file name endings of each format (:func:`detect_format`)
+EXTENSIONS = {"npz": (".npz",), "apdm": (".h5", ".hdf5", ".hdf"), "csv": (".csv", ".tsv", ".txt"), "qmt": (".mat",)}
 _XYZ = ("x", "y", "z")
 
 #: the CSV columns :func:`read_csv` looks for when no mapping is given: ``t`` (or ``fs=``),
@@ -243,10 +245,15 @@ def read_csv(
     header = [h.strip() for h in rows[0]]
     index = {h: i for i, h in enumerate(header)}
     mapping = dict(CSV_DEFAULT_COLUMNS)
+    if not isinstance(columns or {}, Mapping):
+        raise _err(path, "columns", f"a mapping {{session field: column name(s)}} is needed, got {type(columns).__name__}")
     for k, v in (columns or {}).items():
         if k not in mapping:
             raise _err(path, k, f"not a session field a CSV column can map to; choose from {', '.join(mapping)}")
-        mapping[k] = [v] if isinstance(v, str) else list(v)
+        names = [v] if isinstance(v, str) else v
+        if not isinstance(names, (list, tuple)) or not all(isinstance(c, str) for c in names):
+            raise _err(path, k, f"column names must be a string or a list of strings, got {v!r}")
+        mapping[k] = list(names)
     for k, names in mapping.items():
         want = 1 if k == "t" else (4 if k.endswith("quat") else 3)
         if len(names) != want:
@@ -282,7 +289,7 @@ def read_csv(
             d[k] = _reorder_quat(a, order)
         else:
             d[k] = a
-    t = d.pop("t", None)
+    t = d.get("t")  # kept: with fs given, validate_session checks the stamps against it
     if fs is not None:
         if not (np.isfinite(fs) and fs > 0):
             raise _err(path, "fs", f"sample rate must be positive, got {fs}")
@@ -331,7 +338,7 @@ def read_qmt_mat(
             raise _err(path, name, f"no such segment ({role}); the file has: {', '.join(segments)}")
         for key, need in (("gyr", True), ("acc", True), ("quat", False), ("mag", False)):
             if key in m[name]:
-                out[f"{role}_{key}"] = np.asarray(m[name][key], dtype=np.float64)
+                out[f"{role}_{key}"] = numeric_array(m[name][key], path, f"{name}.{key}")
             elif need:
                 raise _err(path, f"{name}.{key}", "missing")
     return out
@@ -341,14 +348,9 @@ def read_qmt_mat(
 def detect_format(path: str | os.PathLike) -> str:
     """``npz``, ``apdm``, ``csv`` or ``qmt`` from the file name (and the HDF5 signature)."""
     p = os.fspath(path).lower()
-    if p.endswith(".npz"):
-        return "npz"
-    if p.endswith((".h5", ".hdf5", ".hdf")):
-        return "apdm"
-    if p.endswith((".csv", ".tsv", ".txt")):
-        return "csv"
-    if p.endswith(".mat"):
-        return "qmt"
+    for fmt, ext in EXTENSIONS.items():
+        if p.endswith(ext):
+            return fmt
     try:
         with open(path, "rb") as fh:
             sig = fh.read(8)
@@ -393,7 +395,7 @@ def with_estimated_orientation(d: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(d)
     out["thigh_quat"], out["shank_quat"] = estimate_pair(
         np.asarray(d["thigh_gyr"]), np.asarray(d["shank_gyr"]), np.asarray(d["thigh_acc"]), np.asarray(d["shank_acc"]),
-        float(np.asarray(d["fs"])),
+        sample_rate(d, "<recording>"),
     )
     return out
 
@@ -420,6 +422,7 @@ def load_recording_dict(
 
     source = os.fspath(source)
     _choice(source, "orientation", orientation, ("file", "estimate"))
+    check_signals(d, source)  # before the orientation filter or the window detection compute with the arrays
     if orientation == "estimate" or (require_quat and ("thigh_quat" not in d or "shank_quat" not in d)):
         d = with_estimated_orientation(d)
     report = None
@@ -473,23 +476,39 @@ def add_reader_arguments(p) -> None:
 
 
 def _seconds_window(text, fs, source, name):
+    """``START:STOP`` in seconds -> ``(start, stop)`` samples at ``fs`` (already checked)."""
     if text is None:
         return None
     try:
         a, b = (float(x) for x in str(text).split(":"))
     except ValueError:
         raise _err(source, name, f"expected START:STOP in seconds, got {text!r}") from None
+    if not (np.isfinite(a) and np.isfinite(b)):
+        raise _err(source, name, f"expected START:STOP in seconds (finite numbers), got {text!r}")
     return int(round(a * fs)), int(round(b * fs))
+
+
+def _read_columns(path: str) -> dict:
+    """The ``--columns`` JSON file: an object mapping session fields to column name(s)."""
+    import json
+
+    try:
+        with open(path) as f:
+            columns = json.load(f)
+    except (OSError, ValueError) as e:
+        raise SessionError(f"{path}: not a readable JSON column mapping ({e})") from None
+    if not isinstance(columns, dict):
+        raise SessionError(f"{path}: the column mapping must be a JSON object {{\"thigh_gyr\": [...], ...}}, got a {type(columns).__name__}")
+    return columns
 
 
 def session_from_args(path: str, args):
     """``(Session, WindowReport or None)`` for ``path`` with the options of :func:`add_reader_arguments`.
 
     Quaternions are not required here: the command line then applies
-    :func:`kneejax.with_orientation` (``--orientation vendor|recompute``).
+    :func:`kneejax.with_orientation` (``--orientation vendor|recompute``); with ``recompute`` the
+    file's quaternions are dropped before validation (they are replaced, so they are not checked).
     """
-    import json
-
     fmt = detect_format(path) if getattr(args, "format", "auto") == "auto" else args.format
     opts: dict[str, Any] = {}
     if fmt in ("apdm", "qmt"):
@@ -499,13 +518,11 @@ def session_from_args(path: str, args):
     if fmt == "csv":
         opts.update(fs=args.fs, gyr_unit=args.gyr_unit, acc_unit=args.acc_unit, quat_order=args.quat_order, time_unit=args.time_unit)
         if args.columns:
-            try:
-                with open(args.columns) as f:
-                    opts["columns"] = json.load(f)
-            except (OSError, ValueError) as e:
-                raise SessionError(f"{args.columns}: not a readable JSON column mapping ({e})") from None
+            opts["columns"] = _read_columns(args.columns)
     d = read_recording(path, fmt, **opts)
-    fs = float(np.asarray(d["fs"]))
+    if getattr(args, "orientation", None) == "recompute":
+        d = {k: v for k, v in d.items() if k not in ("thigh_quat", "shank_quat")}
+    fs = sample_rate(d, path)
     still = _seconds_window(getattr(args, "still", None), fs, path, "still")
     hinge = _seconds_window(getattr(args, "hinge", None), fs, path, "hinge_cal")
     return load_recording_dict(d, path, still=still, hinge_cal=hinge, require_quat=False)
