@@ -84,3 +84,20 @@ def decompose_xzy_c(q):
     ie = safe_atan2(-r01, safe_sqrt(r11 * r11 + r21 * r21))
     aa = safe_atan2(r02, r00)
     return fe, ie, aa
+
+
+#: the knees :func:`knee_signs` knows
+KNEES = ("right", "left")
+
+
+def knee_signs(knee: str) -> tuple[float, float, float]:
+    """Signs for ``[FE, IE, AA]`` that give clinical angles for a ``"right"`` or ``"left"`` knee.
+
+    The anatomical frames put ``X`` (the hinge, signed so that flexion is positive) to the body's
+    left on either leg and ``Z`` up, so the computed angles are right-knee angles: positive IE is
+    internal rotation and positive AA abduction on a right knee, external rotation and adduction
+    on a left one (docs/CONVENTIONS.md). For a left knee IE and AA are negated; FE never is.
+    """
+    if knee not in KNEES:
+        raise ValueError(f"knee must be one of {KNEES}, not {knee!r}")
+    return (1.0, 1.0, 1.0) if knee == "right" else (1.0, -1.0, -1.0)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import json
 import os
 import sys
 import warnings
@@ -27,6 +28,35 @@ class CliError(Exception):
 
 
 # --------------------------------------------------------------------------- estimate
+#: default of ``--max-gap`` (s): the Case 2 interpolation bridges a linear heading drift exactly;
+#: what it misses grows with the gap (an Opal-like random walk of 0.05 deg/sqrt(s): about 0.15 deg
+#: in the middle of a 30 s gap; a consumer-grade 0.2 deg/sqrt(s): about 0.55 deg)
+MAX_GAP_S = 30.0
+
+
+def add_result_arguments(p) -> None:
+    """The options of ``kneejax estimate`` / ``kneejax plot`` on what is reported (argparse)."""
+    from .angles import KNEES
+
+    p.add_argument("--max-gap", type=float, default=MAX_GAP_S,
+                   help=f"warn (--strict: fail) when the longest time without an update exceeds this (s; default {MAX_GAP_S:g})")
+    p.add_argument("--knee", choices=KNEES, default="right",
+                   help="which knee: left negates IE and AA, so that positive is internal rotation and abduction on "
+                   "either side (default right: the angles as computed; docs/CONVENTIONS.md)")
+
+
+def for_knee(result, knee: str):
+    """``result`` with IE and AA signed for a ``"right"`` or ``"left"`` knee (:func:`kneejax.angles.knee_signs`)."""
+    import equinox as eqx
+
+    from .angles import knee_signs
+
+    _, s_ie, s_aa = knee_signs(knee)
+    if s_ie == s_aa == 1.0:
+        return result
+    return eqx.tree_at(lambda r: (r.ie, r.aa), result, (s_ie * result.ie, s_aa * result.aa))
+
+
 def _format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
     buf = io.StringIO()
     buf.write("t,fe,ie,aa,case1a,case1b,update\n")
@@ -44,7 +74,8 @@ def _summary_lines(session, calibration, result, correction, args, angles) -> li
     c1b = float(np.mean(np.asarray(result.case1b)))
     source = getattr(args, "calibration", None)  # `kneejax plot` has no --calibration
     lines = [
-        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}",
+        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}; "
+        f"{getattr(args, 'knee', 'right')} knee",
         f"  calibration  {'from ' + source if source else 'from the session'}: "
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
@@ -98,8 +129,39 @@ def _figure_format(path: str, source: str) -> str:
         raise CliError(f"{source}: {e}") from None
 
 
-def estimate_file(path: str, out: str, args, calibration=None, inputs=()) -> tuple[list[str], list[str]]:
+#: options that do not change what ``estimate`` writes (left out of :func:`run_record`)
+_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "plot", "func", "command"})
+
+
+def run_record(path: str, args) -> dict:
+    """What batch mode records next to each output (``NAME.csv.json``) and compares to decide that
+    an output is up to date: the input, kneejax's version and every option that changes the result."""
+    from . import __version__
+
+    options = {k: v for k, v in sorted(vars(args).items()) if k not in _NOT_RECORDED}
+    return json.loads(json.dumps({"input": os.path.abspath(path), "kneejax": __version__, "options": options}, default=str))
+
+
+def _record_path(out: str) -> str:
+    return out + ".json"
+
+
+def _up_to_date(path: str, out: str, deps, args) -> bool:
+    """Batch mode: ``out`` is newer than ``path`` and ``deps`` and was made with the same options."""
+    newest_input = max([os.path.getmtime(p) for p in [path, *deps] if os.path.exists(p)], default=0.0)
+    if not (os.path.exists(out) and os.path.getmtime(out) >= newest_input):
+        return False
+    try:
+        with open(_record_path(out)) as f:
+            return json.load(f) == run_record(path, args)
+    except (OSError, ValueError):  # no record (an older run), or unreadable: redo
+        return False
+
+
+def estimate_file(path: str, out: str, args, calibration=None, inputs=(), record: bool = False) -> tuple[list[str], list[str]]:
     """Estimate one session file and write its CSV (and ``--plot`` figure) atomically; returns (summary lines, warnings).
+
+    ``record``: also write :func:`run_record` as ``out + ".json"`` (batch mode), with the CSV.
 
     Raises :class:`SessionError` / :class:`CliError` (nothing written) when the input is unusable,
     an output would replace an input (``path``, ``inputs``, ``--calibration``, ``--params``,
@@ -130,7 +192,7 @@ def estimate_file(path: str, out: str, args, calibration=None, inputs=()) -> tup
         from tuning import adjust_from_json
 
         calibration = adjust_from_json(args.params, calibration)
-    result = kneejax.estimate(session, calibration, params)
+    result = for_knee(kneejax.estimate(session, calibration, params), getattr(args, "knee", "right"))
     angles = np.asarray(result.angles, dtype=np.float64)
     if not np.all(np.isfinite(angles)):
         bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
@@ -148,6 +210,9 @@ def estimate_file(path: str, out: str, args, calibration=None, inputs=()) -> tup
     if out:
         text = _format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
         files.append((out, lambda f: f.write(text), False))
+        if record:
+            rec = json.dumps(run_record(path, args), indent=1) + "\n"
+            files.append((_record_path(out), lambda f: f.write(rec), False))
     if plot:
         from .plots import render_figure
 
@@ -216,13 +281,12 @@ def run_estimate(args) -> int:
     rows = []
     for k, path in enumerate(files):
         out = os.path.join(args.out_dir, os.path.splitext(os.path.basename(path))[0] + ".csv")
-        newest_input = max([os.path.getmtime(p) for p in [path, *deps] if os.path.exists(p)], default=0.0)
-        if not args.force and os.path.exists(out) and os.path.getmtime(out) >= newest_input:
+        if not args.force and _up_to_date(path, out, deps, args):
             rows.append((path, "skipped", "output up to date (--force to redo)"))
             continue
         print(f"[{k + 1}/{len(files)}] {path}", flush=True)
         try:
-            lines, problems = estimate_file(path, out, args, calibration, files)
+            lines, problems = estimate_file(path, out, args, calibration, files, record=True)
             print("\n".join(lines))
             rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
         except (SessionError, CliError, ValueError) as e:
@@ -264,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
                    "recompute: kneejax's filter replaces them")
     e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
-    e.add_argument("--max-gap", type=float, default=60.0, help="warn when the longest time without an update exceeds this (s)")
+    add_result_arguments(e)
     e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
     from .io import add_reader_arguments
     from .plots import add_plot_command

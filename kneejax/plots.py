@@ -153,6 +153,7 @@ def render_figure(session, result, calibration, fmt: str = "png", title: str | N
 def add_plot_command(sub) -> None:
     """``kneejax plot RECORDING --out FIG.png``: the estimate of one recording as a figure."""
     from .params import CORRECTIONS
+    from .cli import add_result_arguments
     from .io import add_reader_arguments
 
     p = sub.add_parser("plot", help="the estimate of one recording as a figure (angles, updates, correction, yaw)")
@@ -162,10 +163,10 @@ def add_plot_command(sub) -> None:
     p.add_argument("--params", help="PARAMS.json with thresholds")
     p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper)")
     p.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
-    p.add_argument("--max-gap", type=float, default=60.0, help="warn when the longest time without an update exceeds this (s)")
     p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
                    help="vendor: the recording's quaternions (kneejax's filter where absent); recompute: kneejax's filter")
     add_reader_arguments(p)
+    add_result_arguments(p)
     p.set_defaults(func=run_plot, strict=False, plot=None)
 
 

@@ -38,8 +38,13 @@ class SessionError(ValueError):
     """A session file or dictionary that kneejax cannot use; the message names file and field."""
 
 
-#: below this the gyro's 99.9th percentile rate (rad/s) is plausible; above it looks like deg/s
+#: without quaternions to compare with: below this the gyro's 99.9th percentile rate (rad/s) is
+#: plausible; above it looks like deg/s (2000 deg/s, the usual MEMS range, is 34.9 rad/s)
 MAX_PLAUSIBLE_RATE = 35.0
+#: with quaternions: the gyroscope's turn over a sample divided by the orientation's (median over
+#: the samples that turn faster than 0.5 rad/s) is about 1 in rad/s and about 57 in deg/s; above
+#: this the gyroscope is taken for deg/s
+MAX_GYRO_TO_QUAT_RATIO = 8.0
 #: least still-period length (s) and calibration-movement length (s)
 MIN_STILL_S = 0.5
 MIN_HINGE_S = 2.0
@@ -187,6 +192,20 @@ def quat_step_angles(quat: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0))
 
 
+def gyro_to_quat_ratio(gyr: np.ndarray, quat: np.ndarray | None, fs: float) -> float | None:
+    """Median ratio of the gyroscope's turn over a sample (``|w| / fs``) to the orientation's
+    (:func:`quat_step_angles`) where the orientation turns faster than 0.5 rad/s: about 1 when the
+    gyroscope reads rad/s, 57 in deg/s. ``None`` without quaternions or with fewer than 20 such samples."""
+    if quat is None:
+        return None
+    step = quat_step_angles(quat)
+    moving = step * fs > 0.5
+    if np.count_nonzero(moving) < 20:
+        return None
+    turn = np.linalg.norm(gyr[1:], axis=1) / fs
+    return float(np.median(turn[moving] / step[moving]))
+
+
 def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples where the orientation turns by more than the gyroscope says, and by how much.
 
@@ -253,10 +272,14 @@ def check_signals(d: Mapping[str, Any], source: str = "<session>", require_quat:
 
     for seg in _SEGMENTS:
         k = f"{seg}_gyr"
-        rate = np.linalg.norm(arrays[k], axis=1)
-        p = float(np.percentile(rate, 99.9))
-        if p > MAX_PLAUSIBLE_RATE:
-            raise _err(source, k, f"angular rates up to {p:.0f} look like deg/s; kneejax expects rad/s")
+        ratio = gyro_to_quat_ratio(arrays[k], arrays[f"{seg}_quat"], fs)
+        if ratio is not None:
+            if ratio > MAX_GYRO_TO_QUAT_RATIO:
+                raise _err(source, k, f"turns {ratio:.0f} times as fast as {seg}_quat: deg/s? kneejax expects rad/s")
+        else:
+            p = float(np.percentile(np.linalg.norm(arrays[k], axis=1), 99.9))
+            if p > MAX_PLAUSIBLE_RATE:
+                raise _err(source, k, f"angular rates up to {p:.0f} look like deg/s; kneejax expects rad/s")
         k = f"{seg}_acc"
         med = float(np.median(np.linalg.norm(arrays[k], axis=1)))
         if med < 0.3 * units.G:

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -52,3 +53,23 @@ def test_eq9_and_eq5():
     np.testing.assert_allclose(np.array(decompose_xzy(q))[:, 0], [0.8, 0.1, 0.05], atol=1e-5)
     q5 = knee_rotation(thigh_quat[None], shank_quat[None], q_at_t, q_as_s, None)  # Eq. 5
     assert np.abs(np.array(decompose_xzy(q5))[:, 0] - [0.8, 0.1, 0.05]).max() > 0.3
+
+
+@pytest.mark.parametrize("knee", ["right", "left"])
+def test_knee_signs_make_internal_rotation_and_abduction_positive(knee):
+    """X (hinge, flexion positive) points to the body's left on either leg, Y posterior, Z up
+    (docs/CONVENTIONS.md); the signs must make IE > 0 internal (the tibia's front turns medially)
+    and AA > 0 abduction (the distal shank moves laterally) on the given knee."""
+    from kneejax.angles import knee_signs
+
+    medial = np.array([1.0, 0, 0]) if knee == "right" else np.array([-1.0, 0, 0])
+    anterior, down = np.array([0, -1.0, 0]), np.array([0, 0, -1.0])
+    _, s_ie, s_aa = knee_signs(knee)
+    for theta in (-10.0, 10.0):
+        c, s = np.cos(np.radians(theta)), np.sin(np.radians(theta))
+        rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        assert (s_ie * theta > 0) == (rz @ anterior @ medial > 0)  # internal rotation
+        assert (s_aa * theta > 0) == (ry @ down @ -medial > 0)  # abduction
+    with pytest.raises(ValueError, match="knee"):
+        knee_signs("middle")

@@ -87,7 +87,8 @@ def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_p
     out = tmp_path / "out"
     assert main(["estimate", str(src), "--out-dir", str(out)]) == 1
     text = capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "b.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "a.csv.json", "b.csv", "b.csv.json"]
+    assert json.loads((out / "a.csv.json").read_text())["options"]["correction"] is None
     assert "broken.npz" in text and "not a readable NPZ" in text
     assert "in_g.npz" in text and "units of g" in text
     assert "2 ok, 0 up to date, 2 failed" in text
@@ -96,6 +97,24 @@ def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_p
     assert "0 ok, 2 up to date, 0 failed" in capsys.readouterr().out
     assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--force"]) == 0
     assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
+    # other options: not up to date (the record next to each output says what it was made with)
+    assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--no-correction"]) == 0
+    assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
+    assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--no-correction", "--strict"]) == 0
+    assert "0 ok, 1 up to date, 0 failed" in capsys.readouterr().out  # --strict changes no output
+    (out / "a.csv.json").unlink()  # an output without a record (an older kneejax): redone
+    assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--no-correction"]) == 0
+    assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
+
+
+def test_knee_left_negates_ie_and_aa(session_file, tmp_path):
+    path, _ = session_file
+    right, left = tmp_path / "right.csv", tmp_path / "left.csv"
+    assert main(["estimate", str(path), "--out", str(right)]) == 0
+    assert main(["estimate", str(path), "--out", str(left), "--knee", "left"]) == 0
+    r, l = (np.loadtxt(p, delimiter=",", skiprows=1) for p in (right, left))
+    np.testing.assert_array_equal(l[:, [0, 1, 4, 5, 6]], r[:, [0, 1, 4, 5, 6]])  # t, FE, flags
+    np.testing.assert_array_equal(l[:, 2:4], -r[:, 2:4])
 
 
 def test_atomic_write_leaves_nothing_on_interruption(tmp_path):
@@ -188,7 +207,7 @@ def test_batch_reports_unexpected_errors_and_goes_on(session_file, tmp_path, cap
     cap = capsys.readouterr()
     assert "a.npz: unexpected KeyError" in cap.err and "a.npz: unexpected KeyError" in cap.out
     assert "1 ok, 0 up to date, 1 failed" in cap.out
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.csv"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.csv", "b.csv.json"]
 
 
 def test_folder_without_npz_names_its_other_recordings(tmp_path, capsys):

@@ -55,6 +55,18 @@ def test_units_that_look_wrong(good):
     _check(dict(good, shank_acc=good["shank_acc"] / 9.81), "shank_acc", ["units of g"])
 
 
+def test_gyro_units_judged_against_the_quaternions(good):
+    """With quaternions the gyro's unit is read from its ratio to the orientation's turn: fast but
+    consistent movement (here the session played 4x faster, peaks far above 35 rad/s) is accepted;
+    without quaternions the rate percentile decides."""
+    fast = dict(good, fs=4 * good["fs"], thigh_gyr=4 * good["thigh_gyr"], shank_gyr=4 * good["shank_gyr"])
+    assert np.percentile(np.linalg.norm(fast["shank_gyr"], axis=1), 99.9) > 35.0
+    kneejax.validate_session(fast, source="fast.npz")
+    _check(dict(fast, shank_gyr=np.degrees(fast["shank_gyr"])), "shank_gyr", ["deg/s", "times as fast as shank_quat"])
+    no_quat = {k: v for k, v in fast.items() if not k.endswith("_quat")}
+    _check(no_quat, "shank_gyr", ["look like deg/s"])
+
+
 def test_quaternions_far_from_unit_norm(good):
     q = good["thigh_quat"].copy()
     q[50] *= 2.0
