@@ -52,8 +52,6 @@ def for_knee(result, knee: str):
     from .angles import knee_signs
 
     _, s_ie, s_aa = knee_signs(knee)
-    if s_ie == s_aa == 1.0:
-        return result
     return eqx.tree_at(lambda r: (r.ie, r.aa), result, (s_ie * result.ie, s_aa * result.aa))
 
 

@@ -45,6 +45,9 @@ MAX_PLAUSIBLE_RATE = 35.0
 #: the samples that turn faster than 0.5 rad/s) is about 1 in rad/s and about 57 in deg/s; above
 #: this the gyroscope is taken for deg/s
 MAX_GYRO_TO_QUAT_RATIO = 8.0
+#: a ratio in this range confirms rad/s whatever the rates (fast movement); outside it the
+#: quaternions do not follow the gyroscope closely enough to tell, and the percentile decides
+RAD_S_RATIO = (0.5, 2.0)
 #: least still-period length (s) and calibration-movement length (s)
 MIN_STILL_S = 0.5
 MIN_HINGE_S = 2.0
@@ -273,10 +276,9 @@ def check_signals(d: Mapping[str, Any], source: str = "<session>", require_quat:
     for seg in _SEGMENTS:
         k = f"{seg}_gyr"
         ratio = gyro_to_quat_ratio(arrays[k], arrays[f"{seg}_quat"], fs)
-        if ratio is not None:
-            if ratio > MAX_GYRO_TO_QUAT_RATIO:
-                raise _err(source, k, f"turns {ratio:.0f} times as fast as {seg}_quat: deg/s? kneejax expects rad/s")
-        else:
+        if ratio is not None and ratio > MAX_GYRO_TO_QUAT_RATIO:
+            raise _err(source, k, f"turns {ratio:.0f} times as fast as {seg}_quat: deg/s? kneejax expects rad/s")
+        if ratio is None or not RAD_S_RATIO[0] <= ratio <= RAD_S_RATIO[1]:
             p = float(np.percentile(np.linalg.norm(arrays[k], axis=1), 99.9))
             if p > MAX_PLAUSIBLE_RATE:
                 raise _err(source, k, f"angular rates up to {p:.0f} look like deg/s; kneejax expects rad/s")
