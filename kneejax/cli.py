@@ -276,9 +276,9 @@ def run_estimate(args) -> int:
         return 0
 
     deps = [p for p in (args.calibration, args.params) if p]
+    outs = _batch_outputs(files, args.out_dir)
     rows = []
-    for k, path in enumerate(files):
-        out = os.path.join(args.out_dir, os.path.splitext(os.path.basename(path))[0] + ".csv")
+    for k, (path, out) in enumerate(zip(files, outs)):
         if not args.force and _up_to_date(path, out, deps, args):
             rows.append((path, "skipped", "output up to date (--force to redo)"))
             continue
@@ -299,6 +299,19 @@ def run_estimate(args) -> int:
     print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed")
     failed = count["FAILED"]
     return 1 if failed else 0
+
+
+def _batch_outputs(files, out_dir: str) -> list[str]:
+    """Batch mode's ``out_dir/NAME.csv`` per session; :class:`CliError` (before any computation)
+    when two different sessions would write the same output (the same name in two folders)."""
+    outs, first = [], {}
+    for path in files:
+        out = os.path.join(out_dir, os.path.splitext(os.path.basename(path))[0] + ".csv")
+        other = first.setdefault(out, path)
+        if os.path.realpath(other) != os.path.realpath(path):
+            raise CliError(f"{other} and {path} would both write {out}; run them into different --out-dir folders")
+        outs.append(out)
+    return outs
 
 
 def _failed(rows: list, path: str, message: str) -> None:

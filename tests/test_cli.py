@@ -107,6 +107,19 @@ def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_p
     assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
 
 
+def test_batch_refuses_two_sessions_with_one_output(session_file, tmp_path, capsys):
+    import shutil
+
+    path, _ = session_file
+    for sub in ("x", "y"):
+        (tmp_path / sub).mkdir()
+        shutil.copy(path, tmp_path / sub / "walk.npz")
+    out = tmp_path / "out"
+    assert main(["estimate", str(tmp_path / "x"), str(tmp_path / "y"), "--out-dir", str(out)]) == 2
+    assert "would both write" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_knee_left_negates_ie_and_aa(session_file, tmp_path):
     path, _ = session_file
     right, left = tmp_path / "right.csv", tmp_path / "left.csv"
