@@ -35,9 +35,15 @@ MAX_GAP_S = 30.0
 
 
 def add_result_arguments(p) -> None:
-    """The options of ``kneejax estimate`` / ``kneejax plot`` on what is reported (argparse)."""
+    """The options ``kneejax estimate`` and ``kneejax plot`` share: the method and what is reported (argparse)."""
     from .angles import KNEES
 
+    p.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
+    p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.correction)")
+    p.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
+    p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
+                   help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
+                   "recompute: kneejax's filter replaces them")
     p.add_argument("--max-gap", type=float, default=MAX_GAP_S,
                    help=f"warn (--strict: fail) when the longest time without an update exceeds this (s; default {MAX_GAP_S:g})")
     p.add_argument("--knee", choices=KNEES, default="right",
@@ -332,12 +338,6 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
     e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
-    e.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
-    e.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.correction)")
-    e.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
-    e.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
-                   help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
-                   "recompute: kneejax's filter replaces them")
     e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
     add_result_arguments(e)
     e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")

@@ -152,7 +152,6 @@ def render_figure(session, result, calibration, fmt: str = "png", title: str | N
 # --------------------------------------------------------------------------- command line
 def add_plot_command(sub) -> None:
     """``kneejax plot RECORDING --out FIG.png``: the estimate of one recording as a figure."""
-    from .params import CORRECTIONS
     from .cli import add_result_arguments
     from .io import add_reader_arguments
 
@@ -160,11 +159,6 @@ def add_plot_command(sub) -> None:
     p.add_argument("session", help="recording: session NPZ, APDM .h5, CSV or qmt .mat")
     p.add_argument("--out", required=True, help="figure file (PNG, PDF or SVG)")
     p.add_argument("--csv", help="also write the angles CSV here")
-    p.add_argument("--params", help="PARAMS.json with thresholds")
-    p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper)")
-    p.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
-    p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
-                   help="vendor: the recording's quaternions (kneejax's filter where absent); recompute: kneejax's filter")
     add_reader_arguments(p)
     add_result_arguments(p)
     p.set_defaults(func=run_plot, strict=False, plot=None)
