@@ -46,8 +46,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy_baseline as nb  # noqa: E402
 
 import kneejax  # noqa: E402
-from kneejax import metrics, reproduce, sim  # noqa: E402
-from kneejax.pipeline import _estimate_batch, estimate_signals  # noqa: E402
+from kneejax import evaluation as reproduce, metrics, sim  # noqa: E402
+from kneejax.batching import PIECE  # noqa: E402
+from kneejax.estimator import estimate_batch as _estimate_batch, estimate_signals  # noqa: E402
 
 FS = 128.0
 HOUR = int(3600 * FS)
@@ -306,7 +307,7 @@ def main(argv=None) -> int:
         r_hard500 = row("hard path, 500 trials", "float32", 10 * n50, None, t, xla_bytes(comp), nbytes(b500))
         kneejax.estimate(b500, cal, params)  # compile the groups' shape
         t = timed(lambda: kneejax.estimate(b500, cal, params).fe, max(3, reps // 3))
-        row(f"kneejax.estimate, 500 trials (groups of {kneejax.pipeline.PIECE // b500.valid.shape[1]})", "float32", 10 * n50, None, t)
+        row(f"kneejax.estimate, 500 trials (groups of {PIECE // b500.valid.shape[1]})", "float32", 10 * n50, None, t)
         t = timed(lambda: [comp(b500, cal, params).fe for _ in range(10)][-1], 2)
         row("hard path, 5,000 trials (10 x 500)", "float32", 100 * n50, None, t)
         trials500 = trials_np * 10
@@ -325,7 +326,7 @@ def main(argv=None) -> int:
         comp_s = time.perf_counter() - t0
         t = timed(lambda: comp(sig, cal, params).fe, max(3, reps // 3))
         r_long = row(f"hard path, one recording of {n / FS / 3600:.3g} h", "float32", n, comp_s, t, xla_bytes(comp), nbytes(sig))
-        if n > kneejax.pipeline.PIECE:
+        if n > PIECE:
             kneejax.estimate(sig, cal, params)  # compile the pieces' functions
             t = timed(lambda: kneejax.estimate(sig, cal, params).fe, max(3, reps // 3))
             row(f"kneejax.estimate in pieces of 2^17, {n / FS / 3600:.3g} h", "float32", n, None, t)

@@ -5,7 +5,7 @@
 For each length a continuous session is simulated (``kneejax.sim``, combined 3D trials between
 rests, Opal-like sensors and vendor orientation), saved as a session NPZ, and estimated in a fresh
 process twice: in one call (``kneejax.estimate(..., piece=None)``) and in pieces
-(``kneejax.estimate``'s default, :func:`kneejax.pipeline.estimate_long`). Each child reports the
+(``kneejax.estimate``'s default, :func:`kneejax.long.estimate_long`). Each child reports the
 peak resident memory while estimating (the kernel's high-water mark, reset just before; it
 includes the loaded session, the JAX runtime and the compiler), its growth over the resident
 memory just before, the wall time including compilation, and XLA's own account of the compiled
@@ -39,7 +39,7 @@ def _status_kib(key: str) -> int:
 
 def child(npz: str, mode: str, correction: str, out: str) -> None:
     import kneejax
-    from kneejax.pipeline import Signals
+    from kneejax.estimator import Signals
 
     s = kneejax.load_session(npz)
     cal = kneejax.calibrate(s)
@@ -53,7 +53,7 @@ def child(npz: str, mode: str, correction: str, out: str) -> None:
     except OSError:
         reset = False
     t = time.perf_counter()
-    r = kneejax.estimate(sig, cal, params, piece=None if mode == "one" else kneejax.pipeline.PIECE)
+    r = kneejax.estimate(sig, cal, params, piece=None if mode == "one" else kneejax.batching.PIECE)
     fe = np.asarray(r.fe)
     seconds = time.perf_counter() - t
     peak = _status_kib("VmHWM")
@@ -69,19 +69,20 @@ def xla_mib(sig, cal, params, mode: str) -> float:
     call over the whole recording, or the larger of the two per-piece functions."""
     import jax
 
-    from kneejax import pipeline as pl
-    from kneejax.correction import Case2State
+    from kneejax import estimator as est, long as pl
+    from kneejax.batching import PIECE
+    from kneejax.case2 import Case2State
 
     def size(lowered):
         m = lowered.compile().memory_analysis()
         return (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / 2**20
 
     if mode == "one":
-        return size(jax.jit(pl.estimate_signals).lower(sig, cal, params))
-    fields = {k: np.asarray(getattr(sig, k)) for k in pl._SIGNAL_FIELDS}
+        return size(jax.jit(est.estimate_signals).lower(sig, cal, params))
+    fields = {k: np.asarray(getattr(sig, k)) for k in est.SIGNAL_FIELDS}
     ctx = pl.context_samples(params, float(sig.fs))
     n = sig.valid.shape[0]
-    take = lambda c: pl._take(fields, np.clip(np.arange(-c, pl.PIECE + c), 0, n - 1), np.ones(pl.PIECE + 2 * c, bool), sig.fs)  # noqa: E731
+    take = lambda c: est.take(fields, np.clip(np.arange(-c, PIECE + c), 0, n - 1), np.ones(PIECE + 2 * c, bool), sig.fs)  # noqa: E731
     first = jax.jit(lambda a, b, q: pl._piece_updates.__wrapped__(a, b, q, ctx))
     upd, _ = first(take(ctx), cal, params)
     e = Case2State.empty()

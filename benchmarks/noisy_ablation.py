@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from corrections import score_exact
 
 import kneejax
-from kneejax import reproduce, sim
+from kneejax import evaluation as reproduce, sim
 from kneejax.calibration import Calibration
 
 C = sim.SensorProfile.consumer()

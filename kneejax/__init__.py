@@ -11,14 +11,19 @@ Conventions (quaternions scalar-first, sensor -> world; SI units inside, degrees
 are in ``docs/CONVENTIONS.md``.
 """
 
-from .calibration import Calibration, HingeFit, anatomical_frame, fit_hinge_axes, superior_axis
+from .api import calibrate, estimate, for_knee, with_orientation
+from .batching import batch_windows
+from .calibration import Calibration
 from .criteria import HingeCriteria, gate, hinge_criteria
+from .estimator import RESULTS, Result, Signals, estimate_signals
+from .frames import anatomical_frame, superior_axis
+from .hinge_fit import HingeFit, fit_hinge_axes
+from .long import estimate_long
 from .orientation import OrientationParams, OrientationResult, estimate_orientation, orientation_errors, validate_imu
 from .params import Params, load_params
-from .pipeline import RESULTS, Result, Signals, batch_windows, calibrate, estimate, estimate_long, estimate_signals, with_orientation
 from .session import Session, SessionError, load_session, validate_session
-from . import io, windows  # readers (kneejax.io), automatic calibration windows
-from .io import load_recording, read_recording
+from . import readers, windows  # readers (kneejax.readers), automatic calibration windows
+from .readers import load_recording, read_recording
 from .windows import fill_windows
 
 __version__ = "0.1.0"
@@ -44,12 +49,15 @@ __all__ = [
     "estimate_signals",
     "fill_windows",
     "fit_hinge_axes",
+    "for_knee",
     "gate",
     "hinge_criteria",
     "load_params",
     "load_recording",
     "load_session",
     "read_recording",
+    "readers",
+    "windows",
     "orientation_errors",
     "superior_axis",
     "validate_imu",

@@ -19,7 +19,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .rotations import atan2, c_quat_conj, c_quat_mul, split
+from . import soa
+from .soa import atan2, split
 
 
 def safe_atan2(y: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:
@@ -49,18 +50,18 @@ def knee_rotation(
             coordinates; the quaternions of Eqs. 3-4's DCMs).
         correction: ``C_WT/WS`` per sample, or ``None`` for Eq. 5 (no correction).
     """
-    q = knee_rotation_c(split(thigh_quat), split(shank_quat), split(q_at_t), split(q_as_s),
+    q = knee_rotation_soa(split(thigh_quat), split(shank_quat), split(q_at_t), split(q_as_s),
                         None if correction is None else split(correction))
     return jnp.stack(q, axis=-1)
 
 
-def knee_rotation_c(thigh_quat, shank_quat, q_at_t, q_as_s, correction):
+def knee_rotation_soa(thigh_quat, shank_quat, q_at_t, q_as_s, correction):
     """:func:`knee_rotation` on component tuples (the estimator's hot path; nothing stacked)."""
-    shank_in_ws = c_quat_mul(shank_quat, c_quat_conj(q_as_s))  # AS -> WS
+    shank_in_ws = soa.quat_mul(shank_quat, soa.quat_conj(q_as_s))  # AS -> WS
     if correction is not None:
-        shank_in_ws = c_quat_mul(correction, shank_in_ws)  # AS -> WT
-    thigh_anat = c_quat_mul(q_at_t, c_quat_conj(thigh_quat))  # WT -> AT
-    return c_quat_mul(thigh_anat, shank_in_ws)
+        shank_in_ws = soa.quat_mul(correction, shank_in_ws)  # AS -> WT
+    thigh_anat = soa.quat_mul(q_at_t, soa.quat_conj(thigh_quat))  # WT -> AT
+    return soa.quat_mul(thigh_anat, shank_in_ws)
 
 
 def decompose_xzy(q: Float[Array, "N 4"]) -> tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]:
@@ -69,10 +70,10 @@ def decompose_xzy(q: Float[Array, "N 4"]) -> tuple[Float[Array, " N"], Float[Arr
     Only the five needed DCM elements are formed. Returned as three separate arrays: stacking them
     inside a jitted function makes XLA recompute the whole per-sample chain for each column.
     """
-    return decompose_xzy_c(split(q))
+    return decompose_xzy_soa(split(q))
 
 
-def decompose_xzy_c(q):
+def decompose_xzy_soa(q):
     """:func:`decompose_xzy` of a component tuple ``(w, x, y, z)``."""
     w, x, y, z = q
     r00 = 1 - 2 * (y * y + z * z)

@@ -46,8 +46,10 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import units
-from .params import ROBUST_STILL_RATE, Params
-from .rotations import atan2, c_cross, c_dot, c_normalize, c_safe_norm, split
+from .params import Params
+from .recurrences import ew_two_sided_mean
+from . import soa
+from .soa import atan2, split
 
 
 class HingeCriteria(eqx.Module):
@@ -113,24 +115,24 @@ def hinge_criteria(
     # (max(d_T, d_S) <= tol is "both <= tol": the product of the per-IMU gates, exact on the hard
     # path and smooth in both deviations on the soft one)
     tol = params.acc_tol * g
-    eq10 = gate(jnp.abs(c_safe_norm(ta) - c_safe_norm(a0t)), tol, T, upper=True) * gate(
-        jnp.abs(c_safe_norm(sa) - c_safe_norm(a0s)), tol, T, upper=True)
+    eq10 = gate(jnp.abs(soa.safe_norm(ta) - soa.safe_norm(a0t)), tol, T, upper=True) * gate(
+        jnp.abs(soa.safe_norm(sa) - soa.safe_norm(a0s)), tol, T, upper=True)
     # Eq. 11: mean tilt from the still-period direction (angle_between, component-wise)
-    tilt = 0.5 * (atan2(c_safe_norm(c_cross(ta, a0t)), c_dot(ta, a0t)) + atan2(c_safe_norm(c_cross(sa, a0s)), c_dot(sa, a0s)))
+    tilt = 0.5 * (atan2(soa.safe_norm(soa.cross(ta, a0t)), soa.dot(ta, a0t)) + atan2(soa.safe_norm(soa.cross(sa, a0s)), soa.dot(sa, a0s)))
     eq11 = gate(tilt, params.tilt_max, T, upper=True)
     case1a = eq10 * eq11
-    rate_t = c_safe_norm(tw)
-    rate_s = c_safe_norm(sw)
+    rate_t = soa.safe_norm(tw)
+    rate_s = soa.safe_norm(sw)
     # rate condition (off by default): the relative turn about the superior axes (the vertical)
-    zt, zs = c_normalize(a0t), c_normalize(a0s)
-    case1a = case1a * still_rate_gate(jnp.abs(c_dot(tw, zt) - c_dot(sw, zs)), params, fs, valid)
+    zt, zs = soa.normalize(a0t), soa.normalize(a0s)
+    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, zt) - soa.dot(sw, zs)), params, fs, valid)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
-        jnp.abs(c_dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
-        + jnp.abs(c_dot(sw, ns)) / jnp.maximum(rate_s, 1e-9)
+        jnp.abs(soa.dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
+        + jnp.abs(soa.dot(sw, ns)) / jnp.maximum(rate_s, 1e-9)
     )
     # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
     eq13 = gate(align, params.align_min, T, upper=False)
@@ -143,21 +145,17 @@ def still_rate_gate(turn, params: Params, fs=None, valid=None):
 
     ``turn`` (rad/s, per sample) is the relative turn about the vertical (:func:`hinge_criteria`);
     averaged by a two-sided exponential window (time constant ``params.window_s``) it must be at
-    most the limit: ``params.still_rate_max``, or for ``correction="robust"``
-    ``ROBUST_STILL_RATE`` where that field is ``inf``. An infinite limit gives exactly 1 (and zero
+    most the limit ``params.still_rate_limit`` (``still_rate_max``, or for the ``"robust"`` preset
+    ``ROBUST_STILL_RATE`` where that field is ``inf``). An infinite limit gives exactly 1 (and zero
     gradients), so the paper's path is unchanged. ``valid`` (1 for real samples, 0 for padding)
     weights the window, so padding does not enter it.
     """
-    limit = params.still_rate_max
-    if params.correction == "robust":
-        limit = jnp.where(jnp.isinf(limit), ROBUST_STILL_RATE, limit)
+    limit = params.still_rate_limit
     on = jnp.isfinite(limit)
     safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
 
     def condition(turn):
         if fs is not None and turn.shape[-1] > 1:
-            from .correction import ew_two_sided_mean
-
             weight = jnp.ones_like(turn) if valid is None else valid.astype(turn.dtype)
             turn = ew_two_sided_mean((turn,), weight, params.window_s * fs)[0]
         return gate(turn, safe_limit, params.temperature, upper=True)

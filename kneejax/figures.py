@@ -15,7 +15,10 @@ import os
 
 import numpy as np
 
+from .api import estimate
+from .estimator import Signals
 from .metrics import AXES, angle_error
+from .plots import yaw_of_hinge
 
 
 def _plt():
@@ -31,8 +34,6 @@ def _plt():
 
 def yaw_deg(quat: np.ndarray) -> np.ndarray:
     """Fig. 2's yaw: the heading of the sensor's x axis projected on its world's horizontal plane, deg."""
-    from .plots import yaw_of_hinge
-
     return yaw_of_hinge(quat, np.array([1.0, 0.0, 0.0]))
 
 
@@ -57,8 +58,6 @@ def _error_figure(plt, res, k, fs, title, path):
 
 def write_figures(sessions: dict, results: dict, out_dir: str) -> list[str]:
     """Write the figures listed in the module docstring; returns their paths."""
-    import kneejax
-
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -66,8 +65,8 @@ def write_figures(sessions: dict, results: dict, out_dir: str) -> list[str]:
         s = sessions["pure_fe"]
         cal = results["pure_fe"]["calibration"]
         stop = min(s.n, int(180 * s.fs))
-        sig = kneejax.Signals.from_session(s, 0, stop)
-        out = kneejax.estimate(sig, cal)
+        sig = Signals.from_session(s, 0, stop)
+        out = estimate(sig, cal)
         t = np.arange(stop) / s.fs
         fig, (a, b) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
         a.plot(t, yaw_deg(s.thigh_quat[:stop]), color="tab:green", label="thigh IMU")

@@ -13,13 +13,14 @@ import math
 import os
 
 import equinox as eqx
+import numpy as np
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import units
+from .calibration import Calibration, adjust_calibration
+from .corrections import CORRECTIONS, PRESETS
 
-#: correction variants understood by :func:`kneejax.estimate` (``"none"`` is Eq. 5)
-CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "none")
 #: the stationary-case rate limit that ``correction="robust"`` uses where ``still_rate_max`` is
 #: left at ``inf`` (rad/s; applied to the window-averaged rate, see :mod:`kneejax.criteria`)
 ROBUST_STILL_RATE = float(units.deg2rad(8.0))
@@ -50,7 +51,7 @@ class Params(eqx.Module):
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
             (the paper's correction plus the stationary rate condition) or ``"none"`` (Eq. 5). See
-            :mod:`kneejax.correction` and ``docs/corrections.md``.
+            :mod:`kneejax.corrections` and ``docs/corrections.md``.
     """
 
     acc_tol: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.02), converter=_f)
@@ -61,6 +62,14 @@ class Params(eqx.Module):
     still_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
     window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
     correction: str = eqx.field(default="paper", static=True)
+
+    @property
+    def still_rate_limit(self) -> Float[Array, ""]:
+        """The stationary rate condition's limit, rad/s: ``still_rate_max``, or for a preset that
+        switches the condition on (``"robust"``) :data:`ROBUST_STILL_RATE` where that is ``inf``."""
+        if self.correction in PRESETS:
+            return jnp.where(jnp.isinf(self.still_rate_max), ROBUST_STILL_RATE, self.still_rate_max)
+        return self.still_rate_max
 
     def __check_init__(self):
         if self.correction not in CORRECTIONS:
@@ -134,6 +143,48 @@ def _jsonable(value) -> bool:
 
 def load_params(path: str | os.PathLike) -> Params:
     """Read a ``PARAMS.json`` (as written by ``kneejax tune``)."""
+    d = _read_json(path)
+    return Params.from_json_dict(d.get("params", d), source=str(path))
+
+
+# --------------------------------------------------------------------------- calibration offsets
+def offsets_to_json(hinge_offsets, superior_offsets) -> dict:
+    """The ``calibration`` block of ``PARAMS.json``: population offsets of the axes, degrees.
+
+    ``hinge_offsets`` (2, 2) and ``superior_offsets`` (2,) as for
+    :func:`kneejax.calibration.adjust_calibration`, but in degrees, for (thigh, shank).
+    """
+    h = np.asarray(hinge_offsets, np.float64)
+    s = np.asarray(superior_offsets, np.float64)
+    return {
+        "frame": "anatomical (Eqs. 1-4) of each session's own calibration; degrees",
+        "hinge_offsets_deg": {"thigh": [float(h[0, 0]), float(h[0, 1])], "shank": [float(h[1, 0]), float(h[1, 1])]},
+        "superior_offsets_deg": {"thigh": float(s[0]), "shank": float(s[1])},
+    }
+
+
+def offsets_from_json(cal, source: str = "<dict>") -> tuple[np.ndarray, np.ndarray]:
+    """Population calibration offsets from the ``calibration`` block of ``PARAMS.json``, degrees (as written
+    by :func:`offsets_to_json`): ``hinge_offsets_deg`` ``{thigh, shank: [Y, Z]}`` and
+    ``superior_offsets_deg`` ``{thigh, shank: number}`` (absent: zero), checked as numbers."""
+    if not isinstance(cal, dict):
+        raise ValueError(f"{source}: calibration must be a JSON object of offsets, got {type(cal).__name__}")
+    h, s = cal.get("hinge_offsets_deg", {}), cal.get("superior_offsets_deg", {})
+    for key, block in (("hinge_offsets_deg", h), ("superior_offsets_deg", s)):
+        if not isinstance(block, dict):
+            raise ValueError(f"{source}: calibration.{key} must be a JSON object {{thigh: ..., shank: ...}}, got {type(block).__name__}")
+    hinge = []
+    for seg in ("thigh", "shank"):
+        yz = h.get(seg, [0.0, 0.0])
+        key = f"calibration.hinge_offsets_deg.{seg}"
+        if not isinstance(yz, list) or len(yz) != 2:
+            raise ValueError(f"{source}: {key} must be [Y, Z] in degrees, got {yz!r}")
+        hinge.append([json_number(v, source, key) for v in yz])
+    sup = [json_number(s.get(seg, 0.0), source, f"calibration.superior_offsets_deg.{seg}") for seg in ("thigh", "shank")]
+    return np.array(hinge, np.float64), np.array(sup, np.float64)
+
+
+def _read_json(path) -> dict:
     try:
         with open(path) as f:
             d = json.load(f)
@@ -141,4 +192,12 @@ def load_params(path: str | os.PathLike) -> Params:
         raise ValueError(f"{path}: cannot read parameters: {e}") from e
     if not isinstance(d, dict):
         raise ValueError(f"{path}: parameters must be a JSON object")
-    return Params.from_json_dict(d.get("params", d), source=str(path))
+    return d
+
+
+def adjust_from_json(path: str | os.PathLike, calibration: Calibration) -> Calibration:
+    """A calibration with the population offsets of a ``PARAMS.json`` applied (unchanged if it has none)."""
+    hinge, sup = offsets_from_json(_read_json(path).get("calibration") or {}, str(path))
+    if not (hinge.any() or sup.any()):
+        return calibration
+    return adjust_calibration(calibration, units.deg2rad(hinge), units.deg2rad(sup))

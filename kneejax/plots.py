@@ -75,7 +75,7 @@ def plot_result(session, result, calibration, path: str | os.PathLike, title: st
     Returns:
         ``path`` as a string.
     """
-    from .session import atomic_write
+    from .files import atomic_write
 
     path = os.fspath(path)
     data = render_figure(session, result, calibration, figure_format(path), title, dpi)
@@ -147,30 +147,3 @@ def render_figure(session, result, calibration, fmt: str = "png", title: str | N
     buf = io.BytesIO()
     fig.savefig(buf, format=fmt, dpi=dpi)
     return buf.getvalue()
-
-
-# --------------------------------------------------------------------------- command line
-def add_plot_command(sub) -> None:
-    """``kneejax plot RECORDING --out FIG.png``: the estimate of one recording as a figure."""
-    from .cli import add_result_arguments
-    from .io import add_reader_arguments
-
-    p = sub.add_parser("plot", help="the estimate of one recording as a figure (angles, updates, correction, yaw)")
-    p.add_argument("session", help="recording: session NPZ, APDM .h5, CSV or qmt .mat")
-    p.add_argument("--out", required=True, help="figure file (PNG, PDF or SVG)")
-    p.add_argument("--csv", help="also write the angles CSV here")
-    add_reader_arguments(p)
-    add_result_arguments(p)
-    p.set_defaults(func=run_plot, strict=False, plot=None)
-
-
-def run_plot(args) -> int:
-    from .cli import estimate_file
-
-    args.plot = args.out
-    lines, problems = estimate_file(args.session, args.csv, args)
-    print(f"kneejax plot: {args.session} -> {args.out}" + (f", {args.csv}" if args.csv else ""))
-    print("\n".join(lines))
-    for p in problems:
-        print(f"  warning: {p}")
-    return 0

@@ -1,4 +1,4 @@
-"""Sessions: the NPZ file contract, its validation, and atomic writing of outputs.
+"""Sessions: the NPZ file contract and its validation.
 
 A session is one recording of both IMUs at one sample rate (see ``docs/CONVENTIONS.md``):
 
@@ -24,7 +24,6 @@ that names the file, the field and the problem.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from typing import Any, Mapping
 
@@ -346,9 +345,9 @@ def _check_hinge(arrays: Mapping[str, np.ndarray | None], hinge: np.ndarray, sou
 def gravity_tilt_deg(quat: np.ndarray, acc: np.ndarray) -> float:
     """Angle (deg) between the world's +z and the mean specific force rotated by ``quat`` (sensor ->
     world, scalar-first) into the world frame; near 0 at rest when the quaternions follow the contract."""
-    from .rotations import c_quat_rotate
+    from . import soa
 
-    up = np.stack(c_quat_rotate(tuple(np.asarray(quat, np.float64).T), tuple(np.asarray(acc, np.float64).T)), axis=-1).mean(axis=0)
+    up = np.stack(soa.quat_rotate(tuple(np.asarray(quat, np.float64).T), tuple(np.asarray(acc, np.float64).T)), axis=-1).mean(axis=0)
     return float(np.degrees(np.arccos(np.clip(up[2] / max(float(np.linalg.norm(up)), 1e-12), -1.0, 1.0))))
 
 
@@ -437,64 +436,3 @@ def load_session(path: str | os.PathLike, require_quat: bool = False) -> Session
     """
     path = os.fspath(path)
     return validate_session(read_npz(path), source=path, require_quat=require_quat)
-
-
-def session_files(paths) -> list[str]:
-    """Session NPZ files from paths that are files or folders (a folder's ``*.npz``, sorted)."""
-    files = []
-    for p in paths:
-        p = os.fspath(p)
-        if os.path.isdir(p):
-            files += sorted(os.path.join(p, f) for f in os.listdir(p) if f.endswith(".npz"))
-        else:
-            files.append(p)
-    return files
-
-
-def atomic_write(path: str | os.PathLike, write, binary: bool = False) -> None:
-    """Write a file atomically: ``write(fileobj)`` into a temporary file beside ``path``, then rename.
-
-    Either the complete new file is at ``path`` afterwards or nothing changed. The file gets the
-    usual permissions (``0666`` less the umask; ``mkstemp`` alone would leave ``0600``). An
-    ``OSError`` names ``path`` (not the temporary file). See :func:`atomic_write_all`.
-    """
-    atomic_write_all([(path, write, binary)])
-
-
-def atomic_write_all(items) -> None:
-    """Write several files, each atomically, renamed only after all of them were written.
-
-    ``items``: ``(path, write, binary)`` as for :func:`atomic_write`. A failure while writing
-    (a folder that cannot be created or written, a full disk, an exception in ``write``) leaves
-    every ``path`` as it was; ``OSError`` names the ``path`` concerned.
-    """
-    temps: list[tuple[str, str]] = []
-    try:
-        for path, write, binary in items:
-            path = os.fspath(path)
-            try:
-                d = os.path.dirname(os.path.abspath(path))
-                os.makedirs(d, exist_ok=True)
-                fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=d)
-                temps.append((tmp, path))
-                with os.fdopen(fd, "wb" if binary else "w") as f:
-                    write(f)
-                    f.flush()
-                    os.fsync(f.fileno())
-                umask = os.umask(0)
-                os.umask(umask)
-                os.chmod(tmp, 0o666 & ~umask)
-            except OSError as e:
-                raise OSError(e.errno, e.strerror, path) from None
-        for tmp, path in temps:
-            try:
-                os.replace(tmp, path)
-            except OSError as e:
-                raise OSError(e.errno, e.strerror, path) from None
-    except BaseException:
-        for tmp, _ in temps:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-        raise

@@ -706,6 +706,6 @@ def save_session(path, session):
     Floating-point arrays are stored as float32 (signals and truth alike; ``truth_deg`` keeps its
     0.0003 deg grid to within 1e-5 deg), ``fs`` as float64, integers as int64.
     """
-    from .session import atomic_write
+    from .files import atomic_write
 
     atomic_write(path, lambda fh: np.savez_compressed(fh, **{k: _stored(k, v) for k, v in session.items()}), binary=True)

@@ -8,16 +8,9 @@ import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.calibration import (
-    GYRO_ONLY_MAX_VERTICAL_RMS,
-    _cauchy,
-    anatomical_frame,
-    calibrate_windows,
-    fit_hinge_axes,
-    lowpass,
-    rate_from_quaternions,
-    relative_sign,
-)
+from kneejax.calibration import calibrate_windows, relative_sign
+from kneejax.frames import anatomical_frame
+from kneejax.hinge_fit import GYRO_ONLY_MAX_VERTICAL_RMS, _cauchy, fit_hinge_axes, lowpass, rate_from_quaternions
 
 
 def _angle(u, v):

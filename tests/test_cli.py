@@ -131,7 +131,7 @@ def test_knee_left_negates_ie_and_aa(session_file, tmp_path):
 
 
 def test_atomic_write_leaves_nothing_on_interruption(tmp_path):
-    from kneejax.session import atomic_write
+    from kneejax.files import atomic_write
 
     target = tmp_path / "angles.csv"
 
@@ -201,21 +201,21 @@ def test_figure_that_cannot_be_written_leaves_the_csv_untouched(session_file, tm
 def test_batch_reports_unexpected_errors_and_goes_on(session_file, tmp_path, capsys, monkeypatch):
     import shutil
 
-    import kneejax.io
+    import kneejax.outputs
 
     path, _ = session_file
     src = tmp_path / "in"
     src.mkdir()
     for name in ("a.npz", "b.npz"):
         shutil.copy(path, src / name)
-    real = kneejax.io.session_from_args
+    real = kneejax.outputs.load_with_options
 
     def flaky(p, args):
         if p.endswith("a.npz"):
             raise KeyError("fs")
         return real(p, args)
 
-    monkeypatch.setattr(kneejax.io, "session_from_args", flaky)
+    monkeypatch.setattr(kneejax.outputs, "load_with_options", flaky)
     assert main(["estimate", str(src), "--out-dir", str(tmp_path / "out")]) == 1
     cap = capsys.readouterr()
     assert "a.npz: unexpected KeyError" in cap.err and "a.npz: unexpected KeyError" in cap.out

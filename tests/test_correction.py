@@ -6,13 +6,8 @@ import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.correction import (
-    aligned_correction,
-    continuous_signs_c,
-    heading_alignment,
-    interpolate_corrections,
-    interpolate_corrections_c,
-)
+from kneejax.case2 import continuous_signs_soa, interpolate_corrections, interpolate_corrections_soa
+from kneejax.corrections import aligned_correction, heading_alignment
 
 Z = jnp.array([0.0, 0.0, 1.0])
 
@@ -75,12 +70,12 @@ def test_continuous_signs_chain_each_correction_into_its_predecessors_hemisphere
     yaw = np.cumsum(rng.normal(0, 20, 40))  # turns through +-180 deg several times
     q = np.stack([np.cos(np.radians(yaw) / 2), 0 * yaw, 0 * yaw, np.sin(np.radians(yaw) / 2)], 1)
     flipped = q * rng.choice([-1.0, 1.0], (40, 1))
-    out = np.stack(continuous_signs_c(tuple(jnp.asarray(flipped.T, jnp.float32))), 1)
+    out = np.stack(continuous_signs_soa(tuple(jnp.asarray(flipped.T, jnp.float32))), 1)
     np.testing.assert_allclose(np.abs(np.sum(out * q, 1)), 1.0, atol=1e-6)  # the same rotations
     assert np.all(np.sum(out[1:] * out[:-1], 1) >= 0)
     assert np.sum(out[0] * flipped[0]) > 0  # the first is kept without a reference
     ref = tuple(jnp.asarray(-flipped[0], jnp.float32))
-    np.testing.assert_allclose(np.stack(continuous_signs_c(tuple(jnp.asarray(flipped.T, jnp.float32)), ref), 1), -out)
+    np.testing.assert_allclose(np.stack(continuous_signs_soa(tuple(jnp.asarray(flipped.T, jnp.float32)), ref), 1), -out)
 
 
 def test_soft_interpolation_does_not_depend_on_the_measured_signs():
@@ -91,7 +86,7 @@ def test_soft_interpolation_does_not_depend_on_the_measured_signs():
     w = jnp.asarray(rng.uniform(0, 1, 60), jnp.float32)
     results = []
     for signs in (np.ones((60, 1)), rng.choice([-1.0, 1.0], (60, 1))):
-        c, _, _ = interpolate_corrections_c(continuous_signs_c(tuple(jnp.asarray((q * signs).T, jnp.float32))), w)
+        c, _, _ = interpolate_corrections_soa(continuous_signs_soa(tuple(jnp.asarray((q * signs).T, jnp.float32))), w)
         results.append(np.degrees(np.asarray(R.quat_to_rotvec(jnp.stack(c, 1)))))
     np.testing.assert_allclose(results[0], results[1], atol=1e-4)
 
@@ -137,7 +132,7 @@ def test_paper_correction_gradients_finite():
 @pytest.mark.parametrize("reverse", [False, True])
 def test_recurrence_adjoint_matches_autodiff_of_the_scan(reverse):
     """The hand-written adjoint of the linear recurrences equals JAX's differentiation of the scan."""
-    from kneejax.correction import _recurrences, _recurrences_scan
+    from kneejax.recurrences import _recurrences, _recurrences_scan
 
     rng = np.random.default_rng(7)
     n = 77  # not a multiple of the chunk length

@@ -126,7 +126,7 @@ def test_soft_gradient_finite_on_random_sessions_and_parameters(
     import jax
     import jax.numpy as jnp
 
-    from kneejax.pipeline import Signals
+    from kneejax.estimator import Signals
 
     rng = np.random.default_rng(seed)
     s = kneejax.validate_session(base, source="fuzz.npz")

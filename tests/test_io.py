@@ -1,11 +1,11 @@
-"""Readers (kneejax.io): unit conversions, column mappings, quaternion order, clear errors."""
+"""Readers (kneejax.readers): unit conversions, column mappings, quaternion order, clear errors."""
 
 
 import numpy as np
 import pytest
 
 import kneejax
-from kneejax import io, units
+from kneejax import readers as io, units
 
 
 def _signals(n=400, fs=100.0, seed=0):
@@ -189,12 +189,10 @@ def test_csv_time_column_kept_with_fs(tmp_path):
         kneejax.session.check_signals(io.read_csv(p, fs=100.0), str(p))
 
 
-def _args(**kw):
-    import types
-
+def _options(**kw):
     base = dict(format="auto", thigh=None, shank=None, side=None, columns=None, fs=None, gyr_unit=None, acc_unit=None,
                 quat_order=None, time_unit=None, still=None, hinge=None, orientation="vendor")
-    return types.SimpleNamespace(**{**base, **kw})
+    return {**base, **kw}
 
 
 @pytest.mark.parametrize("mapping, match", [("[1, 2]", r"cols\.json: the column mapping must be a JSON object.*got a list"),
@@ -204,7 +202,7 @@ def test_columns_json_must_map_fields_to_names(tmp_path, mapping, match):
     p.write_text("t\n0\n")
     (tmp_path / "cols.json").write_text(mapping)
     with pytest.raises(kneejax.SessionError, match=match):
-        io.session_from_args(str(p), _args(columns=str(tmp_path / "cols.json")))
+        io.load_with_options(str(p), _options(columns=str(tmp_path / "cols.json")))
     with pytest.raises(kneejax.SessionError, match=r"rec\.csv: field 'columns': a mapping"):
         io.read_csv(p, [1, 2])
 
@@ -218,7 +216,7 @@ def test_command_line_reads_fs_once_checked(tmp_path, fs, still, match):
     p = tmp_path / "rec.npz"
     np.savez(p, **d)
     with pytest.raises(kneejax.SessionError, match=r"rec\.npz: " + match):
-        io.session_from_args(str(p), _args(still=still))
+        io.load_with_options(str(p), _options(still=still))
 
 
 def test_qmt_mat_non_numeric_names_segment_and_key(tmp_path):

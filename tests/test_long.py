@@ -1,4 +1,4 @@
-"""Long recordings in pieces (issue 8): the exact Case 2 states at the borders, and the whole pipeline."""
+"""Long recordings in pieces: the exact Case 2 states at the borders, and the whole pipeline."""
 
 from __future__ import annotations
 
@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 
 import kneejax
-from kneejax.correction import Case2State, case2_summary, interpolate_corrections_c
-from kneejax.pipeline import Signals, context_samples, estimate_long
+from kneejax.case2 import Case2State, case2_summary, interpolate_corrections_soa
+from kneejax.estimator import Signals
+from kneejax.long import context_samples, estimate_long
 
 
 def _pieces_interpolation(measured, weight, valid, cuts):
     """Case 2 over pieces ``[cuts[i], cuts[i+1])``: summaries first, chained, then each piece."""
     bounds = list(zip(cuts[:-1], cuts[1:]))
     part = lambda x, a, b: x[a:b]  # noqa: E731
-    summary, interpolate = jax.jit(case2_summary), jax.jit(interpolate_corrections_c)
+    summary, interpolate = jax.jit(case2_summary), jax.jit(interpolate_corrections_soa)
     sums = [summary(tuple(part(m, a, b) for m in measured), weight[a:b], valid[a:b]) for a, b in bounds]
     before = [Case2State.empty()]
     for fwd, _ in sums[:-1]:
@@ -48,7 +49,7 @@ def test_case2_in_pieces_equals_one_pass(soft):
     w = w * valid
     measured = tuple(jnp.asarray(q[:, i], jnp.float32) for i in range(4))
     w, valid = jnp.asarray(w, jnp.float32), jnp.asarray(valid, jnp.float32)
-    c1, tau1, _ = jax.jit(interpolate_corrections_c)(measured, w, valid=valid)
+    c1, tau1, _ = jax.jit(interpolate_corrections_soa)(measured, w, valid=valid)
     c2, tau2 = _pieces_interpolation(measured, w, valid, [0, 60, 120, 180, 240, n])
     np.testing.assert_allclose(np.stack(c1, -1), np.stack(c2, -1), atol=2e-6)
     np.testing.assert_allclose(tau1, tau2, atol=1e-3)

@@ -12,7 +12,7 @@ from conftest import trial_mask
 import kneejax
 import reference_numpy as ref
 from kneejax import rotations as R
-from kneejax.pipeline import _estimate_one
+from kneejax.estimator import estimate_one
 from test_reference_numpy import make_session
 
 
@@ -94,10 +94,10 @@ def test_vmap_batch_equals_single_and_padding_is_inert(fe_session):
 def test_no_recompilation_for_the_same_shapes(fe_session):
     d, s, cal = fe_session
     kneejax.estimate(s, cal)
-    before = _estimate_one._cache_size()
+    before = estimate_one._cache_size()
     kneejax.estimate(s, cal)
     kneejax.estimate(s, cal, kneejax.Params(rate_min=1.0))  # new values, same shapes: no compile
-    assert _estimate_one._cache_size() == before
+    assert estimate_one._cache_size() == before
 
 
 def test_no_updates_result_code(fe_session):

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from kneejax import reproduce
+from kneejax import evaluation as reproduce
 from kneejax.cli import main
 
 

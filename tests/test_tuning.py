@@ -81,7 +81,7 @@ def test_adjust_calibration_keeps_unit_axes(human):
 
 def test_hard_loss_matches_estimate(human, data):
     """The batched loss of tuning is the RMS kneejax.estimate gives on the same trial windows."""
-    from kneejax.reproduce import trial_windows
+    from kneejax.evaluation import trial_windows
 
     _, s, cal = human
     val, per = tuning.hard_rms(tuning.Tunable.paper(), data)

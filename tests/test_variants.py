@@ -10,11 +10,13 @@ import pytest
 
 import kneejax
 from kneejax import rotations as R
-from kneejax.correction import aligned_correction_c, heading_correction_c, smoothed_correction_c
+from kneejax.corrections.heading import heading_correction_soa
+from kneejax.corrections.paper import aligned_correction_soa
+from kneejax.corrections.windowed import smoothed_correction_soa
 from kneejax.criteria import hinge_criteria
-from kneejax.params import CORRECTIONS
-from kneejax.pipeline import Signals, estimate_signals
-from kneejax.rotations import split
+from kneejax.corrections import CORRECTIONS
+from kneejax.estimator import Signals, estimate_signals
+from kneejax.soa import split
 
 Z = jnp.array([0.0, 0.0, 1.0])
 
@@ -60,10 +62,10 @@ def test_heading_variant_exact_at_179_9_deg():
     a = jnp.asarray(a, jnp.float32)
     q_true = R.quat_from_axis_angle(Z, jnp.radians(jnp.float32(179.9)))
     b = R.quat_rotate(q_true, a)
-    q = jnp.stack(heading_correction_c(split(a), split(b)), axis=-1)
+    q = jnp.stack(heading_correction_soa(split(a), split(b)), axis=-1)
     assert np.max(_angle_deg(q, q_true)) < 1e-2  # float32 near the half turn
     # the windowed fit of the same pairs too
-    qw = jnp.stack(smoothed_correction_c(aligned_correction_c(split(a), split(b)), jnp.ones(20), 5.0), axis=-1)
+    qw = jnp.stack(smoothed_correction_soa(aligned_correction_soa(split(a), split(b)), jnp.ones(20), 5.0), axis=-1)
     assert np.max(_angle_deg(qw, q_true)) < 1e-2
 
 
@@ -81,8 +83,8 @@ def test_windowed_reduces_noise():
     a_n = a + noise * rng.standard_normal(a.shape)
     b_n = b + noise * rng.standard_normal(b.shape)
     a_n, b_n = jnp.asarray(a_n, jnp.float32), jnp.asarray(b_n, jnp.float32)
-    per_sample = aligned_correction_c(split(a_n), split(b_n))
-    smoothed = smoothed_correction_c(per_sample, jnp.ones(n), 20.0)
+    per_sample = aligned_correction_soa(split(a_n), split(b_n))
+    smoothed = smoothed_correction_soa(per_sample, jnp.ones(n), 20.0)
     e1 = _angle_deg(jnp.stack(per_sample, -1), q_true)
     e2 = _angle_deg(jnp.stack(smoothed, -1), q_true)
     rms = lambda e: float(np.sqrt(np.mean(e[50:-50] ** 2)))  # noqa: E731

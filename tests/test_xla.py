@@ -7,13 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from kneejax._xla import stage, stage_token
-from kneejax.rotations import c_quat_slerp, c_quat_normalize
+from kneejax import soa
 
 
 def _inputs(n=64, seed=0):
     rng = np.random.default_rng(seed)
-    p = c_quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
-    q = c_quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
+    p = soa.quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
+    q = soa.quat_normalize(tuple(jnp.asarray(x, jnp.float32) for x in rng.normal(size=(4, n))))
     t = jnp.asarray(rng.uniform(size=n), jnp.float32)
     return p, q, t
 
@@ -22,7 +22,7 @@ def test_stage_matches_plain_call_in_value_and_gradient():
     p, q, t = _inputs()
 
     def loss(t, token):
-        return jnp.sum(jnp.stack(stage(c_quat_slerp, p, q, t, token=token)) ** 3)
+        return jnp.sum(jnp.stack(stage(soa.quat_slerp, p, q, t, token=token)) ** 3)
 
     plain = jax.jit(lambda t: loss(t, None))
     staged = jax.jit(lambda t, tok: loss(t, tok))
@@ -36,7 +36,7 @@ def test_stage_matches_plain_call_in_value_and_gradient():
 def test_stage_under_vmap_with_a_batched_token():
     p, q, t = _inputs()
     tokens = jnp.asarray([True, True, True])
-    out = jax.vmap(lambda tok: jnp.stack(stage(c_quat_slerp, p, q, t, token=tok)))(tokens)
-    ref = jnp.stack(c_quat_slerp(p, q, t))
+    out = jax.vmap(lambda tok: jnp.stack(stage(soa.quat_slerp, p, q, t, token=tok)))(tokens)
+    ref = jnp.stack(soa.quat_slerp(p, q, t))
     for k in range(3):
         np.testing.assert_allclose(out[k], ref, rtol=1e-6)

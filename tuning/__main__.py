@@ -5,7 +5,7 @@ import argparse
 import os
 import sys
 
-from . import add_arguments, cli_tune
+from kneejax.cli.tune import add_arguments, cli_tune
 
 
 #: trial (bout) duration range per movement of the population, s: walking bouts are long, the

@@ -5,7 +5,7 @@ length (:func:`prepare`; long walking bouts and short trials do not share one pa
 window carrying its own session's calibration, so the whole training set is estimated by one
 ``vmap`` of :func:`kneejax.estimate_signals` over (signals, calibration) pairs per batch, all in
 one compiled call. The loss is the RMS error per axis pooled over the trial proper of a
-session's windows (as :func:`kneejax.reproduce.evaluate_session` scores), averaged over the three
+session's windows (as :func:`kneejax.evaluation.evaluate_session` scores), averaged over the three
 axes and over the sessions.
 
 What is fitted is a :class:`Tunable`, one pytree with the parametrisation that keeps everything
@@ -40,9 +40,10 @@ from jaxtyping import Array, Float
 
 import kneejax
 from kneejax import units
-from kneejax.calibration import Calibration, anatomical_frame
-from kneejax.pipeline import Signals, estimate_signals
-from kneejax.reproduce import trial_windows
+from kneejax.calibration import Calibration, adjust_calibration
+from kneejax.estimator import Signals, estimate_signals
+from kneejax.evaluation import trial_windows
+from kneejax.params import offsets_from_json, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
@@ -169,32 +170,6 @@ class Tunable(eqx.Module):
         return t.with_still_rate(float(still_rate_max)) if np.isfinite(still_rate_max) else t
 
 
-def _rotate(v, axis, angle):
-    """Rodrigues: ``v`` turned by ``angle`` about unit ``axis`` (exact norm, smooth at angle 0)."""
-    c, s = jnp.cos(angle)[..., None], jnp.sin(angle)[..., None]
-    return v * c + jnp.cross(axis, v) * s + axis * jnp.sum(axis * v, axis=-1, keepdims=True) * (1.0 - c)
-
-
-def adjust_calibration(calibration: Calibration, hinge_offsets, superior_offsets) -> Calibration:
-    """Turn the hinge axes about anatomical Y then Z, and the superior axes about the hinge.
-
-    ``hinge_offsets`` (2, 2) and ``superior_offsets`` (2,) in rad, for (thigh, shank). The frames
-    are those of Eqs. 1-4 from the calibration itself, so the same offsets mean the same anatomical
-    correction whatever the IMU's mounting. Zero offsets return the axes unchanged.
-    """
-    hinge_offsets = jnp.asarray(hinge_offsets)
-    superior_offsets = jnp.asarray(superior_offsets)
-    out = []
-    for i, (a0, n) in enumerate(((calibration.a0_thigh, calibration.n_thigh), (calibration.a0_shank, calibration.n_shank))):
-        frame = jnp.vectorize(anatomical_frame, signature="(3),(3)->(3,3)")(a0, n)
-        x, y, z = frame[..., 0, :], frame[..., 1, :], frame[..., 2, :]
-        n1 = _rotate(n, y, hinge_offsets[i, 0])
-        n2 = _rotate(n1, _rotate(z, y, hinge_offsets[i, 0]), hinge_offsets[i, 1])
-        a1 = _rotate(a0, x, superior_offsets[i])
-        out += [a1, n2]
-    return eqx.tree_at(lambda c: (c.a0_thigh, c.n_thigh, c.a0_shank, c.n_shank), calibration, tuple(out))
-
-
 class WindowGroup(eqx.Module):
     """Trial windows of one padded length (see :class:`TrainingSet`).
 
@@ -257,7 +232,7 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         calibrations: one per session, or ``None`` to calibrate each from its own windows.
         length: one common window length for all windows (default: groups by length, each padded
             to its longest window rounded up to :data:`BUCKET`).
-        margin_s: rest kept around each trial (default that of :func:`kneejax.reproduce.trial_windows`).
+        margin_s: rest kept around each trial (default that of :func:`kneejax.evaluation.trial_windows`).
     """
     sessions = [kneejax.load_session(s) if not isinstance(s, kneejax.Session) else s for s in sessions]
     if not sessions:
@@ -358,16 +333,7 @@ def tunable_to_json(tunable: Tunable, meta: dict | None = None) -> dict:
     """``PARAMS.json`` content: hard-path thresholds under ``params`` (read by
     :func:`kneejax.load_params`), the population calibration offsets under ``calibration``."""
     p = tunable.params(temperature=0.0).to_json_dict()
-    h = np.asarray(tunable.hinge_offsets, np.float64)
-    s = np.asarray(tunable.superior_offsets, np.float64)
-    out = {
-        "params": p,
-        "calibration": {
-            "frame": "anatomical (Eqs. 1-4) of each session's own calibration; degrees",
-            "hinge_offsets_deg": {"thigh": [float(h[0, 0]), float(h[0, 1])], "shank": [float(h[1, 0]), float(h[1, 1])]},
-            "superior_offsets_deg": {"thigh": float(s[0]), "shank": float(s[1])},
-        },
-    }
+    out = {"params": p, "calibration": offsets_to_json(tunable.hinge_offsets, tunable.superior_offsets)}
     if meta:
         out["meta"] = meta
     return out
@@ -376,39 +342,17 @@ def tunable_to_json(tunable: Tunable, meta: dict | None = None) -> dict:
 def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     """Inverse of :func:`tunable_to_json` (a file without ``calibration`` gives zero offsets)."""
     params = kneejax.Params.from_json_dict(d.get("params", d), source=source)
-    hinge, sup = _offsets_from_json(d.get("calibration") or {}, source)
+    hinge, sup = offsets_from_json(d.get("calibration") or {}, source)
     return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
                                hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
                                window_s=float(params.window_s))
-
-
-def _offsets_from_json(cal, source: str) -> tuple[np.ndarray, np.ndarray]:
-    """The ``calibration`` block: ``hinge_offsets_deg`` ``{thigh, shank: [Y, Z]}`` and
-    ``superior_offsets_deg`` ``{thigh, shank: number}`` (absent: zero), checked as numbers."""
-    from kneejax.params import json_number
-
-    if not isinstance(cal, dict):
-        raise ValueError(f"{source}: calibration must be a JSON object of offsets, got {type(cal).__name__}")
-    h, s = cal.get("hinge_offsets_deg", {}), cal.get("superior_offsets_deg", {})
-    for key, block in (("hinge_offsets_deg", h), ("superior_offsets_deg", s)):
-        if not isinstance(block, dict):
-            raise ValueError(f"{source}: calibration.{key} must be a JSON object {{thigh: ..., shank: ...}}, got {type(block).__name__}")
-    hinge = []
-    for seg in ("thigh", "shank"):
-        yz = h.get(seg, [0.0, 0.0])
-        key = f"calibration.hinge_offsets_deg.{seg}"
-        if not isinstance(yz, list) or len(yz) != 2:
-            raise ValueError(f"{source}: {key} must be [Y, Z] in degrees, got {yz!r}")
-        hinge.append([json_number(v, source, key) for v in yz])
-    sup = [json_number(s.get(seg, 0.0), source, f"calibration.superior_offsets_deg.{seg}") for seg in ("thigh", "shank")]
-    return np.array(hinge, np.float64), np.array(sup, np.float64)
 
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
     """Write ``PARAMS.json`` atomically."""
     import json
 
-    from kneejax.session import atomic_write
+    from kneejax.files import atomic_write
 
     text = json.dumps(tunable_to_json(tunable, meta), indent=2)
     atomic_write(path, lambda f: f.write(text + "\n"))
@@ -430,6 +374,4 @@ def load_tuned(path) -> tuple[kneejax.Params, "callable"]:
     return params, t.adjust
 
 
-def adjust_from_json(path, calibration: Calibration) -> Calibration:
-    """A calibration with the offsets of ``PARAMS.json`` applied (unchanged if it has none)."""
-    return load_tuned(path)[1](calibration)
+

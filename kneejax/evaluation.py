@@ -1,4 +1,4 @@
-"""The main job: the paper's experiment (Section 2.1) on the simulated knee analog, Tables 1-2.
+"""The evaluation of the main job: the paper's experiment (Section 2.1) on the simulated knee analog, Tables 1-2.
 
 For each of the four testing sessions (pure FE, pure IE, pure AA, combined) the session is
 calibrated once from its own still period and flexion-only movement; its trials, each with the
@@ -7,22 +7,25 @@ paper's correction (Eq. 9) and without it (Eq. 5). The columns of Tables 1-2 (RO
 slope, intercept) are pooled over the trial windows of all trials, as the paper pools its sessions,
 and printed beside the paper's published values.
 
-``python -m kneejax reproduce`` runs on the shipped sessions in ``data/`` (10 trials each);
+``python -m kneejax reproduce`` (:mod:`kneejax.cli.reproduce`) runs on the shipped sessions in ``data/`` (10 trials each);
 ``--simulate`` simulates the full 4 x 50 trials afresh (deterministic from ``--seed``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import sys
 import time
 import warnings
 
 import numpy as np
 
+from . import sim
+from .api import calibrate, estimate, with_orientation
+from .batching import batch_windows
 from .metrics import AXES, agreement
+from .params import Params
+from .session import load_session, validate_session
 
 MOVEMENTS = ("pure_fe", "pure_ie", "pure_aa", "combined")
 TITLES = {"pure_fe": "Pure Flexion/Extension", "pure_ie": "Pure Internal/External", "pure_aa": "Pure Abduction/Adduction", "combined": "Combined 3D"}
@@ -56,6 +59,16 @@ def trial_windows(session, margin_s: float = MARGIN_S) -> np.ndarray:
     return w
 
 
+def trial_mask(session) -> np.ndarray:
+    """(N,) bool: inside one of the session's trial windows (every sample where it has none)."""
+    if session.trials is None:
+        return np.ones(session.n, bool)
+    mask = np.zeros(session.n, bool)
+    for a, b in np.asarray(session.trials, dtype=np.int64):
+        mask[a:b] = True
+    return mask
+
+
 def evaluate_session(session, params=None, calibration=None) -> dict:
     """Calibrate, estimate every trial in one vmapped call (corrected and Eq. 5), and score.
 
@@ -63,31 +76,26 @@ def evaluate_session(session, params=None, calibration=None) -> dict:
     "n_samples", "update_share", "seconds", "calibration"}``; ``traces`` holds the batch's angles
     (corrected and Eq. 5), truth and scoring mask, (K, M, 3) / (K, M), for the figures.
     """
-    import kneejax
-
     t0 = time.perf_counter()
-    params = kneejax.Params() if params is None else params
+    params = Params() if params is None else params
     if calibration is None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            calibration = kneejax.calibrate(session)
+            calibration = calibrate(session)
     if session.trials is None or session.truth_deg is None:
         raise ValueError(f"{session.source}: fields 'trials'/'truth_deg': needed to score the reproduction")
     windows = trial_windows(session)
     longest = int((windows[:, 1] - windows[:, 0]).max())
     # pad to a multiple of BUCKET so the four sessions share one compiled function
-    batch, lengths = kneejax.batch_windows(session, windows, length=-(-longest // BUCKET) * BUCKET)
+    batch, lengths = batch_windows(session, windows, length=-(-longest // BUCKET) * BUCKET)
 
-    corrected = kneejax.estimate(batch, calibration, params)
-    uncorrected = kneejax.estimate(batch, calibration, dataclasses.replace(params, correction="none"))
+    corrected = estimate(batch, calibration, params)
+    uncorrected = estimate(batch, calibration, dataclasses.replace(params, correction="none"))
     # truth and the scoring mask (inside the trial proper) in the same padded layout
     m = batch.thigh_gyr.shape[1]
     idx = windows[:, :1] + np.minimum(np.arange(m)[None, :], lengths[:, None] - 1)
     truth = session.truth_deg[idx]
-    in_trial = np.zeros(session.n, bool)
-    for a, b in session.trials:
-        in_trial[a:b] = True
-    mask = in_trial[idx] & np.asarray(batch.valid)
+    mask = trial_mask(session)[idx] & np.asarray(batch.valid)
     angles = np.asarray(corrected.angles)
     angles_eq5 = np.asarray(uncorrected.angles)
     return {
@@ -153,91 +161,27 @@ def results_json(results: dict) -> dict:
     return out
 
 
-def load_sessions(args) -> dict:
-    """``{movement: Session}`` from ``data/`` (or ``--data DIR``), or freshly simulated."""
-    import kneejax
+def load_sessions(data_dir: str = DATA_DIR, simulate: bool = False, trials: int = 50, seed: int = 100,
+                  orientation: str = "vendor") -> dict:
+    """``{movement: Session}`` from ``data_dir`` (default: the shipped ``data/``), or freshly simulated
+    (``trials`` per session, seeds from ``seed``); ``orientation="filter"``: kneejax's own filter
+    replaces the vendor quaternions."""
 
     sessions = {}
-    if args.simulate:
-        from . import sim
-
+    if simulate:
         for k, mv in enumerate(MOVEMENTS):
             t0 = time.perf_counter()
-            d = sim.simulate_session(mv, n_trials=args.trials, seed=args.seed + k)
-            sessions[mv] = kneejax.validate_session(d, source=f"simulated {mv} (seed {args.seed + k})")
-            print(f"  simulated {mv}: {args.trials} trials, {sessions[mv].n / sessions[mv].fs / 60:.1f} min ({time.perf_counter() - t0:.1f} s)", flush=True)
+            d = sim.simulate_session(mv, n_trials=trials, seed=seed + k)
+            sessions[mv] = validate_session(d, source=f"simulated {mv} (seed {seed + k})")
+            print(f"  simulated {mv}: {trials} trials, {sessions[mv].n / sessions[mv].fs / 60:.1f} min ({time.perf_counter() - t0:.1f} s)", flush=True)
     else:
         for mv in MOVEMENTS:
-            path = os.path.join(args.data, f"{mv}.npz")
+            path = os.path.join(data_dir, f"{mv}.npz")
             if not os.path.exists(path):
                 raise ValueError(f"{path}: file not found (regenerate with: python data/make_data.py, or use --simulate)")
-            sessions[mv] = kneejax.load_session(path)
-    if args.orientation == "filter":
+            sessions[mv] = load_session(path)
+    if orientation == "filter":
         t0 = time.perf_counter()
-        sessions = {mv: kneejax.with_orientation(s, recompute=True) for mv, s in sessions.items()}
+        sessions = {mv: with_orientation(s, recompute=True) for mv, s in sessions.items()}
         print(f"  orientation recomputed by kneejax's filter (9D) from the raw data ({time.perf_counter() - t0:.1f} s)", flush=True)
     return sessions
-
-
-def run_reproduce(args) -> int:
-    from .session import atomic_write
-
-    print("kneejax reproduce: Vitali et al. 2017, Tables 1-2, on the simulated knee analog", flush=True)
-    sessions = load_sessions(args)
-    results = {}
-    for k, (mv, s) in enumerate(sessions.items()):
-        print(f"[{k + 1}/{len(sessions)}] {mv}: {len(s.trials)} trials ({s.source}) ...", end=" ", flush=True)
-        results[mv] = evaluate_session(s)
-        r = results[mv]
-        print(f"{r['seconds']:.1f} s, updates {100 * r['update_share']:.0f}% of samples", flush=True)
-    print()
-    print(format_tables(results))
-    if args.json:
-        text = json.dumps(results_json(results), indent=2)
-        atomic_write(args.json, lambda f: f.write(text))
-        print(f"\nwrote {args.json}")
-    if args.figures:
-        from .figures import write_figures
-
-        paths = write_figures(sessions, results, args.figures)
-        print(f"wrote {len(paths)} figures to {args.figures}")
-    return 0
-
-
-def run_simulate(args) -> int:
-    from . import sim
-
-    os.makedirs(args.out_dir, exist_ok=True)
-    for k, mv in enumerate(args.movements):
-        d = sim.simulate_session(mv, n_trials=args.trials, seed=args.seed + k, fs=args.fs)
-        path = os.path.join(args.out_dir, f"{mv}.npz")
-        sim.save_session(path, d)
-        print(f"wrote {path}: {args.trials} trials, {len(d['thigh_gyr'])} samples at {args.fs:g} Hz")
-    return 0
-
-
-def add_commands(sub) -> None:
-    r = sub.add_parser("reproduce", help="the paper's Tables 1-2 on the simulated knee analog (the main job)")
-    r.add_argument("--data", default=DATA_DIR, help="folder with pure_fe.npz, pure_ie.npz, pure_aa.npz, combined.npz (default: the shipped data/)")
-    r.add_argument("--simulate", action="store_true", help="simulate the sessions afresh instead of reading --data")
-    r.add_argument("--trials", type=int, default=50, help="trials per session with --simulate (default 50, as the paper)")
-    r.add_argument("--seed", type=int, default=100, help="seed of the first simulated session (default 100)")
-    r.add_argument("--orientation", choices=("vendor", "filter"), default="vendor",
-                   help="vendor: the sessions' modelled vendor quaternions; filter: kneejax's own filter on the raw data")
-    r.add_argument("--json", help="write the numbers as JSON here")
-    r.add_argument("--figures", help="write the paper's figures (PNG) into this folder")
-    r.set_defaults(func=run_reproduce)
-
-    s = sub.add_parser("simulate", help="write simulated knee-analog sessions (NPZ)")
-    s.add_argument("--out-dir", required=True)
-    s.add_argument("--movements", nargs="+", default=list(MOVEMENTS), choices=MOVEMENTS)
-    s.add_argument("--trials", type=int, default=50)
-    s.add_argument("--seed", type=int, default=100)
-    s.add_argument("--fs", type=float, default=128.0)
-    s.set_defaults(func=run_simulate)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
-
-    sys.exit(main(["reproduce", *sys.argv[1:]]))

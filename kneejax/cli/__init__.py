@@ -1,0 +1,41 @@
+"""Command line: ``python -m kneejax <command>`` (or the ``kneejax`` console script).
+
+One module per command, each with ``add_command(subparsers)``; nothing below this package imports it.
+
+Commands:
+  estimate   knee angles of recordings, written as CSV          (kneejax.cli.estimate)
+  plot       the estimate of one recording as a figure          (kneejax.cli.plot)
+  reproduce  the paper's Tables 1-2 on the simulated knee analog (kneejax.cli.reproduce; the main job)
+  simulate   write simulated knee-analog sessions as NPZ        (kneejax.cli.reproduce)
+  tune       fit thresholds and hinge-axis offsets to labelled sessions, PARAMS.json (kneejax.cli.tune)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..session import SessionError
+from . import estimate, plot, reproduce, tune
+from .common import CliError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kneejax", description="3D knee rotations from two IMUs (Vitali et al. 2017).")
+    sub = p.add_subparsers(dest="command", required=True)
+    for command in (estimate, plot, reproduce, tune):
+        command.add_command(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (SessionError, CliError, ValueError) as e:
+        print(f"kneejax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["CliError", "build_parser", "main"]

@@ -1,0 +1,44 @@
+"""What the commands share: the one-line error, and the options of ``estimate`` and ``plot``."""
+
+from __future__ import annotations
+
+from ..angles import KNEES
+from ..corrections import CORRECTIONS
+from ..outputs import MAX_GAP_S
+from ..readers import FORMATS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS
+
+
+class CliError(ValueError):
+    """A problem with the command line to report in one line, with exit status 2."""
+
+
+def add_result_arguments(p) -> None:
+    """The options ``kneejax estimate`` and ``kneejax plot`` share: the method and what is reported (argparse)."""
+    p.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
+    p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper; see kneejax.corrections)")
+    p.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
+    p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
+                   help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
+                   "recompute: kneejax's filter replaces them")
+    p.add_argument("--max-gap", type=float, default=MAX_GAP_S,
+                   help=f"warn (--strict: fail) when the longest time without an update exceeds this (s; default {MAX_GAP_S:g})")
+    p.add_argument("--knee", choices=KNEES, default="right",
+                   help="which knee: left negates IE and AA, so that positive is internal rotation and abduction on "
+                   "either side (default right: the angles as computed; docs/CONVENTIONS.md)")
+
+
+def add_reader_arguments(p) -> None:
+    """The reader options of ``kneejax estimate`` / ``kneejax plot`` (argparse)."""
+    g = p.add_argument_group("input (APDM .h5, CSV, qmt .mat; see docs/real_data.md)")
+    g.add_argument("--format", choices=FORMATS, default="auto", help="input format (default: from the file name)")
+    g.add_argument("--thigh", help="APDM: thigh sensor label or id; qmt .mat: thigh segment name")
+    g.add_argument("--shank", help="APDM: shank sensor label or id; qmt .mat: shank segment name")
+    g.add_argument("--side", choices=("left", "right"), help="qmt .mat: which knee (default left)")
+    g.add_argument("--columns", help="CSV: JSON file mapping session fields to column names")
+    g.add_argument("--fs", type=float, help="CSV: sample rate in Hz (else from the time column)")
+    g.add_argument("--gyr-unit", choices=tuple(GYR_UNITS), help="CSV: gyroscope unit (default rad/s)")
+    g.add_argument("--acc-unit", choices=("m/s^2", "g"), help="CSV: accelerometer unit (default m/s^2)")
+    g.add_argument("--quat-order", choices=QUAT_ORDERS, help="CSV: quaternion component order (default wxyz)")
+    g.add_argument("--time-unit", choices=tuple(TIME_UNITS), help="CSV: unit of the time column (default s)")
+    g.add_argument("--still", help="still window START:STOP in seconds (default: the file's, else detected)")
+    g.add_argument("--hinge", help="hinge_cal window START:STOP in seconds (default: the file's, else detected)")

@@ -1,0 +1,102 @@
+"""``kneejax estimate``: knee angles of recordings, written as CSV (one file, or a batch into a folder)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+
+from ..api import calibrate, with_orientation
+from ..files import session_files
+from ..outputs import batch_outputs, check_outputs, estimate_file, figure_format_of, left_out, up_to_date
+from ..readers import load_with_options
+from ..session import SessionError
+from .common import CliError, add_reader_arguments, add_result_arguments
+
+
+def add_command(sub) -> None:
+    e = sub.add_parser("estimate", help="knee angles of session NPZ files, written as CSV")
+    e.add_argument("sessions", nargs="+", help="session NPZ files or folders of them (see docs/CONVENTIONS.md)")
+    e.add_argument("--out", help="output CSV for one session (t,fe,ie,aa,case1a,case1b,update; degrees)")
+    e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
+    e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
+    e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
+    e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
+    add_result_arguments(e)
+    e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
+    add_reader_arguments(e)
+    e.set_defaults(func=run_estimate)
+
+
+def run_estimate(args) -> int:
+    files = session_files(args.sessions)
+    left = left_out(args.sessions)
+    if args.plot and (len(files) != 1 or args.out_dir):
+        raise CliError("--plot takes exactly one session")
+    if args.out and (len(files) != 1 or args.out_dir):
+        raise CliError("--out takes exactly one session; use --out-dir for several")
+    if not args.out and not args.out_dir:
+        raise CliError("give --out ANGLES.csv (one session) or --out-dir DIR (several)")
+    if not files:
+        hint = (f"; it has {len(left)} other recording(s) ({', '.join(left[:3])}{', ...' if len(left) > 3 else ''}): "
+                "folders give only *.npz, name other recordings as files (with their reader options)") if left else ""
+        raise CliError(f"no session files (*.npz) in {' '.join(args.sessions)}{hint}")
+    if left:
+        print(f"kneejax estimate: note: {len(left)} non-NPZ recording(s) in the folder(s) left out (folders give only *.npz; "
+              f"name them as files): {', '.join(left[:3])}{', ...' if len(left) > 3 else ''}", file=sys.stderr)
+    if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
+        raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
+    if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
+        check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns])
+        if args.plot:
+            figure_format_of(args.plot, files[0])
+    calibration = None
+    if args.calibration:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cal_session = load_with_options(args.calibration, vars(args))[0]
+            calibration = calibrate(with_orientation(cal_session, recompute=args.orientation == "recompute"))
+
+    if args.out:  # one file: errors propagate (exit status 2, nothing written)
+        lines, problems = estimate_file(files[0], args.out, vars(args), calibration, files)
+        print(f"kneejax estimate: {files[0]} -> {args.out}")
+        print("\n".join(lines))
+        for p in problems:
+            print(f"  warning: {p}")
+        return 0
+
+    deps = [p for p in (args.calibration, args.params) if p]
+    outs = batch_outputs(files, args.out_dir)
+    rows = []
+    for k, (path, out) in enumerate(zip(files, outs)):
+        if not args.force and up_to_date(path, out, deps, vars(args)):
+            rows.append((path, "skipped", "output up to date (--force to redo)"))
+            continue
+        print(f"[{k + 1}/{len(files)}] {path}", flush=True)
+        try:
+            lines, problems = estimate_file(path, out, vars(args), calibration, files, record=True)
+            print("\n".join(lines))
+            rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
+        except (SessionError, ValueError) as e:
+            _failed(rows, path, str(e))
+        except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+            _failed(rows, path, f"{path}: unexpected {type(e).__name__}: {e}")
+    width = max(len(r[0]) for r in rows)
+    print("\nsummary:")
+    for path, status, detail in rows:
+        print(f"  {path:{width}s}  {status:8s} {detail}")
+    count = {k: sum(r[1] == k for r in rows) for k in ("ok", "skipped", "FAILED")}
+    print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed")
+    failed = count["FAILED"]
+    return 1 if failed else 0
+
+
+
+def _failed(rows: list, path: str, message: str) -> None:
+    """Batch mode: record a failed file, and say so on stdout (the progress) and stderr."""
+    rows.append((path, "FAILED", message))
+    print(f"  error: {message}", flush=True)
+    print(f"kneejax estimate: error: {message}", file=sys.stderr, flush=True)
+
+
+

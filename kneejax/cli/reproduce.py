@@ -1,0 +1,65 @@
+"""``kneejax reproduce`` (the main job: Tables 1-2 on the simulated knee analog) and ``kneejax simulate``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from .. import sim
+from ..evaluation import DATA_DIR, MOVEMENTS, format_tables, load_sessions, results_json, evaluate_session
+from ..files import atomic_write
+
+
+def run_reproduce(args) -> int:
+    print("kneejax reproduce: Vitali et al. 2017, Tables 1-2, on the simulated knee analog", flush=True)
+    sessions = load_sessions(args.data, args.simulate, args.trials, args.seed, args.orientation)
+    results = {}
+    for k, (mv, s) in enumerate(sessions.items()):
+        print(f"[{k + 1}/{len(sessions)}] {mv}: {len(s.trials)} trials ({s.source}) ...", end=" ", flush=True)
+        results[mv] = evaluate_session(s)
+        r = results[mv]
+        print(f"{r['seconds']:.1f} s, updates {100 * r['update_share']:.0f}% of samples", flush=True)
+    print()
+    print(format_tables(results))
+    if args.json:
+        text = json.dumps(results_json(results), indent=2)
+        atomic_write(args.json, lambda f: f.write(text))
+        print(f"\nwrote {args.json}")
+    if args.figures:
+        from ..figures import write_figures  # matplotlib
+
+        paths = write_figures(sessions, results, args.figures)
+        print(f"wrote {len(paths)} figures to {args.figures}")
+    return 0
+
+
+def run_simulate(args) -> int:
+    os.makedirs(args.out_dir, exist_ok=True)
+    for k, mv in enumerate(args.movements):
+        d = sim.simulate_session(mv, n_trials=args.trials, seed=args.seed + k, fs=args.fs)
+        path = os.path.join(args.out_dir, f"{mv}.npz")
+        sim.save_session(path, d)
+        print(f"wrote {path}: {args.trials} trials, {len(d['thigh_gyr'])} samples at {args.fs:g} Hz")
+    return 0
+
+
+def add_command(sub) -> None:
+    r = sub.add_parser("reproduce", help="the paper's Tables 1-2 on the simulated knee analog (the main job)")
+    r.add_argument("--data", default=DATA_DIR, help="folder with pure_fe.npz, pure_ie.npz, pure_aa.npz, combined.npz (default: the shipped data/)")
+    r.add_argument("--simulate", action="store_true", help="simulate the sessions afresh instead of reading --data")
+    r.add_argument("--trials", type=int, default=50, help="trials per session with --simulate (default 50, as the paper)")
+    r.add_argument("--seed", type=int, default=100, help="seed of the first simulated session (default 100)")
+    r.add_argument("--orientation", choices=("vendor", "filter"), default="vendor",
+                   help="vendor: the sessions' modelled vendor quaternions; filter: kneejax's own filter on the raw data")
+    r.add_argument("--json", help="write the numbers as JSON here")
+    r.add_argument("--figures", help="write the paper's figures (PNG) into this folder")
+    r.set_defaults(func=run_reproduce)
+
+    s = sub.add_parser("simulate", help="write simulated knee-analog sessions (NPZ)")
+    s.add_argument("--out-dir", required=True)
+    s.add_argument("--movements", nargs="+", default=list(MOVEMENTS), choices=MOVEMENTS)
+    s.add_argument("--trials", type=int, default=50)
+    s.add_argument("--seed", type=int, default=100)
+    s.add_argument("--fs", type=float, default=128.0)
+    s.set_defaults(func=run_simulate)
+

@@ -1,0 +1,109 @@
+"""``kneejax tune``: fit thresholds and calibration offsets to labelled sessions (docs/tuning.md)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from ..files import session_files
+from ..session import load_session
+from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
+
+
+def add_command(sub) -> None:
+    t = sub.add_parser("tune", help="fit thresholds and hinge-axis offsets to labelled sessions (docs/tuning.md)")
+    add_arguments(t)
+    t.set_defaults(func=cli_tune)
+
+
+def add_arguments(p) -> None:
+    """Arguments of ``kneejax tune`` (also ``python -m tuning``)."""
+    p.add_argument("train", nargs="+", help="labelled training session NPZ files (with trials and truth_deg) or folders of them")
+    p.add_argument("--out", required=True, help="write the fitted parameters here (PARAMS.json)")
+    p.add_argument("--holdout", nargs="*", default=[], help="labelled sessions to report held-out RMS on (not fitted)")
+    p.add_argument("--steps", type=int, default=25, help="BFGS iterations per temperature stage (default 25)")
+    p.add_argument("--temperatures", type=float, nargs="+", default=[0.2, 0.05], help="annealing stages (default 0.2 0.05; a 0 stage fits the axis offsets alone on the hard path)")
+    p.add_argument("--patience", type=int, default=8, help="stop a stage after this many steps without hard-path improvement")
+    p.add_argument("--no-axes", action="store_true", help="fit the thresholds only, not the hinge-axis offsets")
+    p.add_argument("--superior", action="store_true", help="also fit the superior-axis offsets")
+    p.add_argument("--screen", type=int, default=16,
+                   help="hard-path points of a Latin hypercube scored before the fit, which starts from the best (default 16; 0: none)")
+    p.add_argument("--no-still-rate", action="store_true",
+                   help="leave the stationary rate condition (still_rate_max, window_s; an extension) off, as in the paper")
+    p.add_argument("--search", choices=("none", "grid", "random", "both"), default="none",
+                   help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
+                        "and the rate condition's limit; random: all of them)")
+    p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
+    p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
+
+
+def describe(t) -> str:
+    """One line: a :class:`Tunable`'s hard-path values in the units of PARAMS.json."""
+    p = t.params(temperature=0.0).to_json_dict()
+    keys = ["acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min"] + (["still_rate_max_dps", "window_s"] if t.rate_condition_on else [])
+    return (", ".join(f"{k} {p[k]:.4g}" for k in keys) + ("" if t.rate_condition_on else ", rate condition off")
+            + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets), precision=2).replace("\n", ""))
+
+
+def _axes_line(label, per):
+    m = np.mean(per, axis=0)
+    return f"  {label:28s} mean {float(np.mean(per)):6.3f}   FE {m[0]:6.3f}  IE {m[1]:6.3f}  AA {m[2]:6.3f}  deg"
+
+
+def cli_tune(args) -> int:
+    """``kneejax tune``: fit on the training sessions, report before/after, write PARAMS.json."""
+    t_start = time.perf_counter()
+    train_files, hold_files = session_files(args.train), session_files(args.holdout)
+    if not train_files:
+        raise ValueError("no training sessions (*.npz)")
+    print(f"kneejax tune: {len(train_files)} training, {len(hold_files)} held-out sessions", flush=True)
+    train = prepare([load_session(f) for f in train_files])
+    hold = prepare([load_session(f) for f in hold_files]) if hold_files else None
+    print(f"  training set: {train.n_windows} trial windows in {len(train.groups)} batches, {train.n_samples} samples", flush=True)
+    paper = Tunable.paper()
+    still = not args.no_still_rate
+    res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
+              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen)
+    sets = {"training": train} if hold is None else {"training": train, "held-out": hold}
+    columns = {"paper's defaults": paper, "gradient fit": res.tunable}
+    searches = {}
+    runs = {"random search": lambda: random_search(train, n=args.search_evals, axes_deg=0.0 if args.no_axes else 5.0, still_rate=still),
+            "grid search": lambda: grid_search(train, still_rate=still)}
+    for col, run in runs.items():
+        if args.search in (col.split()[0], "both"):
+            searches[col] = sr = run()
+            line = ", ".join(f"{name} {float(np.mean(hard_rms(sr.tunable, d)[1])):.3f}" for name, d in sets.items())
+            print(f"  {col}: {sr.n_evaluations} evaluations, {sr.seconds:.1f} s; best: {line} deg", flush=True)
+    columns.update({k: v.tunable for k, v in searches.items()})
+    rows = {name: {col: hard_rms(t, d)[1] for col, t in columns.items()} for name, d in sets.items()}
+    print("\nRMS error on the hard path (per-session RMS, mean over sessions):")
+    for name, vals in rows.items():
+        for col, per in vals.items():
+            print(_axes_line(f"{name}, {col}", per))
+        if args.per_session:
+            for k, src in enumerate(sets[name].names):
+                print(f"    {os.path.basename(str(src)):28s} " + "  ".join(f"{col[:6]} " + " ".join(f"{x:6.3f}" for x in per[k]) for col, per in vals.items()))
+    key = "held-out" if hold is not None else "training"
+    before = float(np.mean(rows[key]["paper's defaults"]))
+    for col in columns:
+        if col != "paper's defaults":
+            after = float(np.mean(rows[key][col]))
+            print(f"  {key} change, {col}: {100 * (after - before) / before:+.1f}%")
+    print(f"  gradient fit: {res.n_evaluations} pipeline evaluations ({res.n_gradient_evaluations} gradient, "
+          f"{res.n_hard_evaluations} hard), {res.seconds:.1f} s")
+    for col, sr in searches.items():
+        print(f"  {col}: {sr.n_evaluations} pipeline evaluations, {sr.seconds:.1f} s; best training RMS {sr.hard_loss:.3f} "
+              f"(after {res.n_evaluations} evaluations: {sr.history[min(res.n_evaluations, sr.n_evaluations) - 1]:.3f})")
+    for col, t in columns.items():
+        if col != "paper's defaults":
+            print(f"  {col}: " + describe(t))
+    meta = {
+        "train": train_files, "holdout": hold_files,
+        "hard_rms_deg": {name: {col: float(np.mean(per)) for col, per in v.items()} for name, v in rows.items()},
+        "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start,
+    }
+    save_tuned(args.out, res.tunable, meta)
+    print(f"wrote {args.out}")
+    return 0

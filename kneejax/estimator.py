@@ -1,0 +1,219 @@
+"""The estimator: the paper's method as one pure, jit-compiled, vmappable function.
+
+Read in the order of the method::
+
+    signals, calibration, params
+      -> hinge criteria (Eqs. 10-13)            kneejax.criteria
+      -> corrections at updates (Eqs. 6-8)       kneejax.corrections (one variant per module)
+      -> interpolation between updates (Case 2)  kneejax.case2
+      -> R_AT/AS (Eq. 9) -> FE, IE, AA           kneejax.angles
+
+:func:`estimate_signals` is the pure function (jit / vmap / grad through it) on :class:`Signals`,
+a :class:`~kneejax.calibration.Calibration` and :class:`~kneejax.params.Params`, returning a
+:class:`Result` pytree with a :class:`RESULTS` code. The user entry points (sessions, batches,
+long recordings) are in :mod:`kneejax.api`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from . import corrections, units
+from ._xla import stage, stage_token
+from .angles import decompose_xzy_soa, knee_rotation_soa
+from .calibration import Calibration
+from .case2 import continuous_signs_soa, interpolate_corrections_soa
+from .corrections import hinge_axes_in_world_soa
+from .criteria import hinge_criteria
+from .params import Params
+from .session import Session
+from .soa import split
+
+SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")
+
+
+class RESULTS(eqx.Enumeration):
+    """Result codes of :func:`estimate` (as ``optimistix.RESULTS``)."""
+
+    successful = ""
+    no_updates = (
+        "the hinge criteria (Eqs. 10-13) never held: no world-frame correction could be computed, "
+        "the angles are the uncorrected Eq. 5"
+    )
+
+
+class Signals(eqx.Module):
+    """The per-sample inputs of the estimator (SI units, sensor frames), optionally batched.
+
+    ``valid`` marks real samples; padding (``False``) never triggers an update, so unequal trials
+    can share one batch.
+    """
+
+    thigh_gyr: Float[Array, "*B N 3"]
+    shank_gyr: Float[Array, "*B N 3"]
+    thigh_acc: Float[Array, "*B N 3"]
+    shank_acc: Float[Array, "*B N 3"]
+    thigh_quat: Float[Array, "*B N 4"]
+    shank_quat: Float[Array, "*B N 4"]
+    valid: Bool[Array, "*B N"]
+    fs: Float[Array, "*B"]
+
+    @classmethod
+    def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> "Signals":
+        """The samples ``[start, stop)`` of a session with orientations (:func:`kneejax.api.with_orientation`
+        gives them to one without), as float32 JAX arrays."""
+        idx = np.arange(session.n)[start:stop]
+        return take(session_fields(session), idx, np.ones(len(idx), bool), session.fs)
+
+
+class Result(eqx.Module):
+    """Output of :func:`estimate` (a leading trial axis on every field when batched).
+
+    Attributes:
+        fe, ie, aa: knee angles in degrees (``R_AT/AS = Rx(FE) Rz(IE) Ry(AA)``).
+        case1a, case1b: Case 1a / 1b weights per sample (0/1 on the hard path).
+        correction_wxyz: ``C_WT/WS`` per sample (unit quaternions, shank world -> thigh world)
+            as its four components ``(w, x, y, z)``; :attr:`correction` stacks them.
+        since_update: samples since the previous update (before the first: since the start).
+        update_share: share of valid samples that are updates.
+        longest_gap_s: longest stretch without an update, s.
+        calibration_residual: the hinge fit's RMS residual, rad/s.
+        result: a :class:`RESULTS` code.
+    """
+
+    fe: Float[Array, "*B N"]
+    ie: Float[Array, "*B N"]
+    aa: Float[Array, "*B N"]
+    case1a: Float[Array, "*B N"]
+    case1b: Float[Array, "*B N"]
+    correction_wxyz: tuple[Float[Array, "*B N"], Float[Array, "*B N"], Float[Array, "*B N"], Float[Array, "*B N"]]
+    since_update: Float[Array, "*B N"]
+    update_share: Float[Array, "*B"]
+    longest_gap_s: Float[Array, "*B"]
+    calibration_residual: Float[Array, "*B"]
+    result: RESULTS
+
+    @property
+    def angles(self) -> Float[Array, "*B N 3"]:
+        """``[FE, IE, AA]`` in degrees, stacked (outside the compiled function, docs/performance.md)."""
+        return jnp.stack([self.fe, self.ie, self.aa], axis=-1)
+
+    @property
+    def correction(self) -> Float[Array, "*B N 4"]:
+        """``C_WT/WS`` per sample as unit quaternions ``(w, x, y, z)``, stacked outside the compiled
+        function: a stacked output inside it makes XLA recompute the Case 2 slerp once per
+        component and again for Eq. 9 (about a third of the hard path's time, docs/performance.md)."""
+        return jnp.stack(self.correction_wxyz, axis=-1)
+
+    @property
+    def update(self) -> Float[Array, "*B N"]:
+        """Update weight (Case 1a or 1b)."""
+        return self.case1a + self.case1b
+
+
+class Updates(NamedTuple):
+    """The per-sample outputs of the hinge criteria (Eqs. 10-13) and of Eqs. 6-8."""
+
+    case1a: Float[Array, " N"]
+    case1b: Float[Array, " N"]
+    measured: tuple  # C_WT/WS at every sample (w, x, y, z), used where the update weight > 0
+    thigh_quat: tuple
+    shank_quat: tuple
+    valid: Float[Array, " N"]
+
+    @property
+    def weight(self) -> Float[Array, " N"]:
+        return self.case1a + self.case1b
+
+    def trim(self, context: int) -> "Updates":
+        """Without ``context`` samples at either end (the context of a piece, :func:`kneejax.long.estimate_long`)."""
+        if not context:
+            return self
+        cut = lambda x: x[context:-context]  # noqa: E731
+        return Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
+
+    def chained(self, ref=None) -> "Updates":
+        """With the measured corrections' signs chained, each in its predecessor's hemisphere
+        (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece)."""
+        return self._replace(measured=continuous_signs_soa(self.measured, ref))
+
+
+def measure_updates(signals: Signals, calibration: Calibration, params: Params) -> Updates:
+    """Hinge criteria (Eqs. 10-13) and the correction measured at every sample (Eqs. 6-8)."""
+    valid = signals.valid.astype(signals.thigh_acc.dtype)
+    token = stage_token(params)
+
+    def criteria(s, c, params, valid):
+        crit = hinge_criteria(s.thigh_acc, s.shank_acc, s.thigh_gyr, s.shank_gyr, c.a0_thigh, c.a0_shank,
+                              c.n_thigh, c.n_shank, params, fs=s.fs, valid=valid)
+        return crit.case1a * valid, crit.case1b * valid
+
+    # every step with several consumers is a stage: computed once, not in each consumer
+    # (kneejax._xla); the per-sample chain runs on component tuples (w, x, y, z): nothing is
+    # stacked until the outputs (stacking inside the chain makes XLA recompute it per column)
+    case1a, case1b = stage(criteria, signals, calibration, params, valid, token=token)
+    thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
+    a, b = stage(hinge_axes_in_world_soa, thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank),
+                 token=token)
+    measured = corrections.variant(params.correction).measure(a, b, case1a + case1b, params.window_s * signals.fs, token)
+    return Updates(case1a, case1b, measured, thigh_quat, shank_quat, valid)
+
+
+def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None, after=None) -> Result:
+    """Case 2 between the updates, Eq. 9 and the decomposition; ``before`` / ``after``: the Case 2
+    states at the borders of a piece of a longer recording (:class:`~kneejax.case2.Case2State`)."""
+    weight = u.weight
+    token = stage_token(params)
+    corr, tau_p, _ = interpolate_corrections_soa(u.measured, weight, before, after, u.valid, token=token)
+    q = stage(knee_rotation_soa, u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
+              corr if corrections.variant(params.correction).applied else None, token=token)
+    fe, ie, aa = decompose_xzy_soa(q)
+    n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
+    share = jnp.sum(weight) / n_valid
+    longest = jnp.max(tau_p * u.valid) / fs
+    return Result(
+        fe=units.rad2deg(fe),
+        ie=units.rad2deg(ie),
+        aa=units.rad2deg(aa),
+        case1a=u.case1a,
+        case1b=u.case1b,
+        correction_wxyz=tuple(corr),
+        since_update=tau_p,
+        update_share=share,
+        longest_gap_s=longest,
+        calibration_residual=calibration.residual_rms,
+        result=RESULTS.where(jnp.sum(weight) > 0, RESULTS.successful, RESULTS.no_updates),
+    )
+
+
+def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
+    """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
+    return finish(measure_updates(signals, calibration, params).chained(), calibration, params, signals.fs)
+
+
+# plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
+
+
+# plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
+# static field), and its dispatch is cheaper than eqx.filter_jit's
+estimate_one = jax.jit(estimate_signals)
+estimate_batch = jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None)))
+
+
+def session_fields(session: Session) -> dict[str, np.ndarray]:
+    """The six signal arrays of a session as float32 host arrays; ``ValueError`` without orientations."""
+    if session.thigh_quat is None or session.shank_quat is None:
+        raise ValueError("the session has no orientation quaternions: kneejax.with_orientation(session) computes them")
+    return {k: np.asarray(getattr(session, k), dtype=np.float32) for k in SIGNAL_FIELDS}
+
+
+def take(fields: dict, idx: np.ndarray, valid: np.ndarray, fs) -> Signals:
+    """:class:`Signals` of the samples ``idx`` (any shape) of host arrays, with the given mask."""
+    out = {k: jnp.asarray(v[idx]) for k, v in fields.items()}
+    return Signals(valid=jnp.asarray(valid), fs=jnp.broadcast_to(jnp.asarray(fs, jnp.float32), idx.shape[:-1]), **out)

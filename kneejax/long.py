@@ -1,0 +1,133 @@
+"""Long recordings in pieces: bounded memory, the result of one call."""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import corrections
+from .batching import PIECE
+from .calibration import Calibration
+from .case2 import Case2State, case2_summary
+from .estimator import RESULTS, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, take
+from .params import Params
+from .soa import split
+
+#: context each side of a piece, in time constants of each two-sided window in use (exp(-40) ~ 4e-18)
+_CONTEXT_TAUS = 40.0
+
+
+def context_samples(params: Params, fs: float) -> int:
+    """Samples of context a piece needs at either end for its two-sided windows (:func:`estimate_long`).
+
+    The stationary rate condition (``still_rate_max`` finite, or ``correction="robust"``) and the
+    ``"windowed"`` correction each average over a two-sided exponential window of time constant
+    ``window_s``; the windows nest, so their reaches add. 0 for the paper's path, whose only
+    long-range dependence (Case 2) is carried exactly by :class:`~kneejax.case2.Case2State`.
+    """
+    windows = int(bool(np.isfinite(float(params.still_rate_limit))))
+    windows += corrections.variant(params.correction).windows
+    return int(math.ceil(windows * _CONTEXT_TAUS * float(params.window_s) * fs))
+
+
+@eqx.filter_jit
+def _piece_updates(signals: Signals, calibration: Calibration, params: Params, context: int, ref: tuple):
+    """First pass over a piece (with ``context`` samples either side): the criteria and Eqs. 6-8
+    on its own samples, their signs chained from ``ref`` (the previous piece's last measured
+    correction; zeros for the first piece), its Case 2 summary, and its own last correction."""
+    u = measure_updates(signals, calibration, params).trim(context).chained(ref)
+    last = tuple(m[-1] for m in u.measured)
+    return (u.case1a, u.case1b, u.measured), case2_summary(u.measured, u.weight, u.valid), last
+
+
+@eqx.filter_jit
+def _piece_result(signals: Signals, updates, calibration: Calibration, params: Params,
+                  before: Case2State, after: Case2State) -> Result:
+    """Second pass over a piece (no context): Case 2 with the border states, Eq. 9, angles."""
+    case1a, case1b, measured = updates
+    u = Updates(case1a, case1b, measured, split(signals.thigh_quat), split(signals.shank_quat),
+                 signals.valid.astype(case1a.dtype))
+    return finish(u, calibration, params, signals.fs, before, after)
+
+
+def estimate_long(signals: Signals, calibration: Calibration, params: Params | None = None, piece: int = PIECE) -> Result:
+    """One long recording in pieces of ``piece`` samples: bounded memory, the result of one call.
+
+    Only Case 2 reaches across the whole recording (the correction between two updates may need
+    the next update, however far), and it is a pair of linear recurrences: a first pass runs the
+    criteria and Eqs. 6-8 on each piece in order (with :func:`context_samples` of context either side for
+    the variants' two-sided windows; the corrections' signs chained on from the previous piece's
+    last, :func:`~kneejax.case2.continuous_signs_soa`) and its
+    :func:`~kneejax.case2.case2_summary` (a few numbers); the summaries are chained on the host into the exact Case 2 states at every border
+    (:class:`~kneejax.case2.Case2State`); a second pass runs Case 2 with them, Eq. 9 and the
+    decomposition. Two compiled functions, one shape each (the last piece is padded); the memory
+    of a call is set by ``piece``; what is kept between the passes is the update weights and the
+    measured corrections (6 numbers per sample). The result equals the one-call result to float
+    rounding (tests/test_long.py).
+    """
+    params = Params() if params is None else params
+    if signals.thigh_gyr.ndim != 2:
+        raise ValueError("estimate_long takes one recording (Signals without a trial axis)")
+    host = {}  # host copies of the signals, made only if a piece reaches past an end
+    valid = np.asarray(signals.valid)
+    n = len(valid)
+    fs = float(signals.fs)
+    ctx = context_samples(params, fs)
+
+    def piece_at(start, context):
+        lo, hi = start - context, start + piece + context
+        if lo >= 0 and hi <= n:  # inside the recording: a slice of the arrays as they are
+            return jax.tree_util.tree_map(lambda x: x if x.ndim == 0 else x[lo:hi], signals)
+        if not host:
+            host.update({k: np.asarray(getattr(signals, k)) for k in SIGNAL_FIELDS})
+        raw = np.arange(lo, hi)  # at an end: clipped indices, marked invalid outside
+        idx = np.clip(raw, 0, n - 1)
+        return take(host, idx, (raw >= 0) & (raw < n) & valid[idx], signals.fs)
+
+    starts = range(0, n, piece)
+    first = []
+    ref = tuple(jnp.zeros((), signals.thigh_quat.dtype) for _ in range(4))  # no correction before the first piece
+    for start in starts:  # in order: each piece's signs are chained from the previous piece's last correction
+        updates, summary, ref = _piece_updates(piece_at(start, ctx), calibration, params, ctx, ref)
+        first.append((updates, summary))
+    # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
+    first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
+    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))
+    before = [empty]
+    for _, (fwd, _) in first[:-1]:
+        before.append(before[-1].then(fwd))
+    after = [empty]
+    for _, (_, bwd) in first[:0:-1]:
+        after.append(after[-1].then(bwd))
+    after.reverse()
+    # second pass, streamed into the outputs (each piece's intermediates are dropped as it is done)
+    per_sample: dict[str, np.ndarray] = {}
+    for i, (start, b, a) in enumerate(zip(starts, before, after)):
+        r = _piece_result(piece_at(start, 0), first[i][0], calibration, params, b, a)
+        first[i] = None
+        stop = min(start + piece, n)
+        for k in ("fe", "ie", "aa", "case1a", "case1b", "correction", "since_update"):
+            x = np.asarray(getattr(r, k))
+            if k not in per_sample:
+                per_sample[k] = np.empty((n,) + x.shape[1:], x.dtype)
+            per_sample[k][start:stop] = x[: stop - start]
+        del r
+
+    v = valid.astype(np.float64)
+    weight = per_sample["case1a"].astype(np.float64) + per_sample["case1b"]
+    share = float(np.sum(weight * v) / max(np.sum(v), 1.0))
+    longest = float(np.max(per_sample["since_update"] * v)) / fs
+    dtype = per_sample["fe"].dtype
+    corr = per_sample.pop("correction")
+    return Result(
+        **{k: jnp.asarray(x) for k, x in per_sample.items()},
+        correction_wxyz=tuple(jnp.asarray(corr[:, i]) for i in range(4)),
+        update_share=jnp.asarray(share, dtype),
+        longest_gap_s=jnp.asarray(longest, dtype),
+        calibration_residual=calibration.residual_rms,
+        result=RESULTS.where(jnp.asarray(np.sum(weight) > 0), RESULTS.successful, RESULTS.no_updates),
+    )
