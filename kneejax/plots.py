@@ -16,11 +16,13 @@ Nothing here changes the estimate; figures are written atomically.
 
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
 
 from . import units
+from .files import atomic_write
 from .rotations import quat_angle, quat_rotate
 
 __all__ = ["figure_format", "plot_result", "render_figure", "yaw_of_hinge"]
@@ -75,8 +77,6 @@ def plot_result(session, result, calibration, path: str | os.PathLike, title: st
     Returns:
         ``path`` as a string.
     """
-    from .files import atomic_write
-
     path = os.fspath(path)
     data = render_figure(session, result, calibration, figure_format(path), title, dpi)
     atomic_write(path, lambda f: f.write(data), binary=True)
@@ -85,8 +85,6 @@ def plot_result(session, result, calibration, path: str | os.PathLike, title: st
 
 def render_figure(session, result, calibration, fmt: str = "png", title: str | None = None, dpi: int = 110) -> bytes:
     """The figure of :func:`plot_result` as the bytes of a ``fmt`` file, in memory."""
-    import io
-
     Figure = _matplotlib()
     fe = np.asarray(result.fe, np.float64)
     if fe.ndim != 1:

@@ -38,6 +38,7 @@ import numpy as np
 
 from . import rotations as rot
 from . import sim, units
+from .orientation import estimate_pair
 
 
 def paper_fe(n_trials=4, seed=0):
@@ -92,8 +93,6 @@ def noisy_filter(n_trials=4, seed=0):
     The vendor model's quaternions are replaced (sensor -> each IMU's own world frame, as the
     filter defines it); ``sim_true_*_quat`` and the truth are unchanged.
     """
-    from .orientation import estimate_pair
-
     out = noisy(n_trials=n_trials, seed=seed)
     out["thigh_quat"], out["shank_quat"] = estimate_pair(
         out["thigh_gyr"], out["shank_gyr"], out["thigh_acc"], out["shank_acc"], float(out["fs"]),

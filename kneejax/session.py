@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import equinox as eqx
 import numpy as np
 
-from . import units
+from . import soa, units
 
 
 class SessionError(ValueError):
@@ -345,8 +345,6 @@ def _check_hinge(arrays: Mapping[str, np.ndarray | None], hinge: np.ndarray, sou
 def gravity_tilt_deg(quat: np.ndarray, acc: np.ndarray) -> float:
     """Angle (deg) between the world's +z and the mean specific force rotated by ``quat`` (sensor ->
     world, scalar-first) into the world frame; near 0 at rest when the quaternions follow the contract."""
-    from . import soa
-
     up = np.stack(soa.quat_rotate(tuple(np.asarray(quat, np.float64).T), tuple(np.asarray(acc, np.float64).T)), axis=-1).mean(axis=0)
     return float(np.degrees(np.arccos(np.clip(up[2] / max(float(np.linalg.norm(up)), 1e-12), -1.0, 1.0))))
 

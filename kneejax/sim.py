@@ -83,6 +83,7 @@ import numpy as np
 
 from . import rotations as rot
 from . import units
+from .files import atomic_write
 
 #: movements of Section 2.1's four testing sessions
 MOVEMENTS = ("pure_fe", "pure_ie", "pure_aa", "combined")
@@ -706,6 +707,4 @@ def save_session(path, session):
     Floating-point arrays are stored as float32 (signals and truth alike; ``truth_deg`` keeps its
     0.0003 deg grid to within 1e-5 deg), ``fs`` as float64, integers as int64.
     """
-    from .files import atomic_write
-
     atomic_write(path, lambda fh: np.savez_compressed(fh, **{k: _stored(k, v) for k, v in session.items()}), binary=True)

@@ -30,6 +30,7 @@ in range:
 from __future__ import annotations
 
 import dataclasses
+import json
 import warnings
 
 import equinox as eqx
@@ -39,6 +40,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 import kneejax
+from kneejax.files import atomic_write
 from kneejax import units
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.estimator import Signals, estimate_signals
@@ -350,10 +352,6 @@ def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
     """Write ``PARAMS.json`` atomically."""
-    import json
-
-    from kneejax.files import atomic_write
-
     text = json.dumps(tunable_to_json(tunable, meta), indent=2)
     atomic_write(path, lambda f: f.write(text + "\n"))
 
@@ -365,8 +363,6 @@ def load_tuned(path) -> tuple[kneejax.Params, "callable"]:
         params, adjust = tuning.load_tuned("PARAMS.json")
         result = kneejax.estimate(session, adjust(kneejax.calibrate(session)), params)
     """
-    import json
-
     with open(path) as f:
         d = json.load(f)
     params = kneejax.load_params(path)
