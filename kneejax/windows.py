@@ -2,44 +2,87 @@
 
 kneejax calibrates from two windows of a session (Section 2.2): ``still`` (both IMUs at rest, the
 segments in their standing pose: the zero pose, FE = IE = AA = 0) and ``hinge_cal`` (the knee
-moving predominantly as a hinge, for the Seel et al. 2014 hinge-axis fit). A real recording often
-has neither marked. This module finds them:
+moving as a hinge, flexion only, for the Seel et al. 2014 hinge-axis fit). A real recording often
+has neither marked, and many (walking, drop landings, cutting) have no flexion-only movement at
+all. This module finds what there is:
 
-* **hinge_cal** -- windows of ``win_s`` seconds (hop ``hop_s``) are scored by how concentrated
-  each segment's rotation is about one axis: ``c = lambda_1 / (lambda_1 + lambda_2 + lambda_3)``
-  of ``sum w w^T`` (1 for a pure rotation about a fixed sensor axis, 1/3 for isotropic turning),
-  and the window's score is the smaller of the two segments' ``c``, provided both turn with an RMS
-  rate of at least ``min_rate``. A flexion with the thigh swinging about the hinge scores near 1;
-  real walking about 0.55-0.7 (the hip adds its own rotations), sitting down or standing up
-  similar but for a few seconds only, rest 0. Consecutive qualifying windows (score >=
-  ``min_score``) form stretches; the longest stretch wins (longest ``max_s`` seconds of it, centred on its best window).
-  If none qualifies, the best single window is used and the report says so.
+* **hinge_cal** -- windows of ``win_s`` seconds (hop ``hop_s``) where both segments turn (RMS
+  rate at least ``min_rate``) are scored by the hinge constraint of Seel et al. 2014,
+  ``|w_T x j_T| = |w_S x j_S|``, with the axes fitted per window (:func:`hinge_residual`: the
+  constraint's RMS over the RMS rate, on low-passed, bias-corrected rates). A flexion-only
+  movement leaves about 1% (the simulated knee analog 0.3-0.5%, a simulated human leg's
+  flexion-only movement 0.7-1.0%); walking, drop landings and cutting 5-12% in simulation and 20%
+  or more in the qmt recording, where IE, AA and the soft tissue move too. Runs of windows at most
+  ``max_residual`` (3%) form stretches; the longest of at least ``min_s`` seconds wins (at most
+  ``max_s`` of it, rest trimmed from its ends).
+  Without one the recording has **no flexion-only movement**: :func:`fill_windows` then leaves
+  ``hinge_cal`` out and marks the session :data:`ORDINARY` (``d[CALIBRATION_MOVEMENT]``), so that
+  the hinge axes can come from the ordinary movement; :func:`no_flexion_error` is the error where
+  they cannot. A knee whose IE and AA follow FE in proportion moves about one (tilted) axis: the
+  constraint does not see that, so squats (and, in stretches, stairs) can count as flexion-only.
 * **still** -- samples where both gyro norms (moving mean over ``smooth_s``) are below
   ``gyr_max`` and both accelerometer norms are steady (moving std below ``acc_std_max``) and
   within ``acc_tol`` of g; runs of at least ``min_s`` seconds are candidates (trimmed by
   ``trim_s`` at both ends). Sitting is as still as standing, so the candidates are compared by
   *pose*: for each segment, the angle between the gravity direction in the candidate (sensor
-  frame) and the mean gravity direction during the hinge window (walking, or a flexion about the
-  straight knee, averages to about the upright pose). Candidates within ``pose_tol`` of the best
-  one are kept and the longest of them wins. Without a hinge window the longest candidate wins.
+  frame) and the mean gravity direction during the hinge window or, without one, during all the
+  movement (walking, landings, or a flexion about the straight knee average to about the upright
+  pose). Candidates within ``pose_tol`` of the best one are kept and the longest of them wins.
+* **no usable movement** -- a recording in which no ``win_s`` window has both segments turning
+  faster than the still limit (:data:`kneejax.session.STILL_GYR_MAX`) has nothing to calibrate the
+  hinge axes from: a :class:`~kneejax.SessionError` naming ``hinge_cal``.
 
 :func:`fill_windows` takes a session dictionary (the NPZ contract) lacking ``still`` and/or
 ``hinge_cal`` and returns a copy with them filled in plus a :class:`WindowReport` that says what
-was used and why. Windows given by hand are kept (and reported as such).
+was used and why. Windows given by hand are kept (and reported as such). Every combination of
+given and missing windows either comes back filled, comes back marked :data:`ORDINARY`, or raises
+an error that names the window it could not find.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from . import units
 from .rotations import angle_between, normalize
-from .session import MIN_HINGE_S, MIN_STILL_S, STILL_ACC_STD_MAX, STILL_GYR_MAX, SessionError, _window, check_signals
+from .session import (
+    HINGE_MIN_RATE,
+    MIN_HINGE_S,
+    MIN_STILL_S,
+    STILL_ACC_STD_MAX,
+    STILL_GYR_MAX,
+    SessionError,
+    _window,
+    check_signals,
+)
 
-__all__ = ["WindowReport", "detect_hinge", "detect_still", "fill_windows", "hinge_scores"]
+__all__ = [
+    "CALIBRATION_MOVEMENT",
+    "FLEXION",
+    "ORDINARY",
+    "HingeSearch",
+    "NoMovementError",
+    "WindowReport",
+    "detect_hinge",
+    "detect_still",
+    "fill_windows",
+    "hinge_residual",
+    "hinge_scores",
+    "lowpass",
+    "no_flexion_error",
+]
+
+
+#: key of the session dictionary :func:`fill_windows` returns: :data:`FLEXION` where ``hinge_cal``
+#: holds a flexion-only movement (given or detected), :data:`ORDINARY` where the recording has none
+#: and the hinge axes must come from its ordinary movement
+CALIBRATION_MOVEMENT = "calibration_movement"
+FLEXION = "flexion"
+ORDINARY = "ordinary"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,23 +90,39 @@ class WindowReport:
     """Which calibration windows a session uses and how they were found.
 
     Attributes:
-        still, hinge_cal: ``[start, stop)`` sample indices.
-        still_source, hinge_source: ``"given"`` (by the file or by hand) or ``"detected"``.
+        still, hinge_cal: ``[start, stop)`` sample indices; ``hinge_cal`` is ``None`` when the
+            recording has no flexion-only movement (``hinge_source == "none"``).
+        still_source: ``"given"`` (by the file or by hand) or ``"detected"``.
+        hinge_source: ``"given"``, ``"detected"`` or ``"none"``.
         fs: sample rate, Hz (to print seconds).
         still_pose_deg: for a detected still window, the angle (deg, thigh and shank) between its
-            gravity direction and the hinge window's mean gravity direction; ``None`` otherwise.
+            gravity direction and the mean gravity direction of ``still_reference``; ``None``
+            otherwise.
+        still_reference: ``"hinge window"`` or ``"movement"`` (all samples where both segments
+            turn), what the standing pose was compared with.
         hinge_score: the hinge window's concentration score (see the module docstring).
+        hinge_residual: the hinge residual (fraction of the RMS rate, :func:`hinge_residual`) of
+            the detected window, or of the most hinge-like stretch when none qualified.
         notes: plain-language remarks (weak detections, fallbacks).
+        input_notes: what the reader remarked (dropped or filled packets), shown with the windows.
     """
 
     still: tuple[int, int]
-    hinge_cal: tuple[int, int]
+    hinge_cal: tuple[int, int] | None
     still_source: str
     hinge_source: str
     fs: float
     still_pose_deg: tuple[float, float] | None = None
+    still_reference: str = "hinge window"
     hinge_score: float | None = None
+    hinge_residual: float | None = None
     notes: tuple[str, ...] = ()
+    input_notes: tuple[str, ...] = ()
+
+    @property
+    def calibration_movement(self) -> str:
+        """:data:`FLEXION` or :data:`ORDINARY` (see :data:`CALIBRATION_MOVEMENT`)."""
+        return FLEXION if self.hinge_cal is not None else ORDINARY
 
     def describe(self) -> str:
         """A few lines for a person: the windows in seconds and samples, and how they were found."""
@@ -73,11 +132,17 @@ class WindowReport:
 
         s = f"still      {span(self.still)}, {self.still_source}"
         if self.still_pose_deg is not None:
-            s += f"; gravity {self.still_pose_deg[0]:.0f} deg (thigh) / {self.still_pose_deg[1]:.0f} deg (shank) from the hinge window's mean"
-        h = f"hinge_cal  {span(self.hinge_cal)}, {self.hinge_source}"
-        if self.hinge_score is not None:
-            h += f"; rotation concentrated about one axis: score {self.hinge_score:.2f} (1 = pure hinge)"
-        return "\n".join([s, h] + [f"note: {n}" for n in self.notes])
+            s += (f"; gravity {self.still_pose_deg[0]:.0f} deg (thigh) / {self.still_pose_deg[1]:.0f} deg (shank) "
+                  f"from the {self.still_reference}'s mean")
+        if self.hinge_cal is None:
+            h = "hinge_cal  none: no flexion-only movement in the recording"
+        else:
+            h = f"hinge_cal  {span(self.hinge_cal)}, {self.hinge_source}"
+            if self.hinge_score is not None:
+                h += f"; rotation concentrated about one axis: score {self.hinge_score:.2f} (1 = pure hinge)"
+            if self.hinge_residual is not None:
+                h += f", hinge residual {100 * self.hinge_residual:.1f}% of the rate"
+        return "\n".join([s, h] + [f"note: {n}" for n in self.notes] + [f"input: {n}" for n in self.input_notes])
 
 
 # --------------------------------------------------------------------------- helpers
@@ -114,6 +179,25 @@ def _arrays(d: Mapping[str, Any], source: str) -> tuple[float, dict[str, np.ndar
 
 
 # --------------------------------------------------------------------------- hinge
+class HingeSearch(NamedTuple):
+    """What :func:`detect_hinge` found.
+
+    Attributes:
+        window: ``[start, stop)`` samples of the flexion-only movement, or ``None`` when the
+            recording has movement but none of it is flexion-only (calibrate from ordinary movement).
+        score: mean concentration score of the windows in the chosen stretch (or of the best
+            candidate when none qualified), 0-1.
+        residual: the hinge residual of that stretch (:func:`hinge_residual`), a fraction of the
+            RMS rate; ``None`` when no stretch was long enough to test.
+        notes: plain-language remarks.
+    """
+
+    window: tuple[int, int] | None
+    score: float | None
+    residual: float | None
+    notes: tuple[str, ...]
+
+
 def hinge_scores(gyr_thigh: np.ndarray, gyr_shank: np.ndarray, fs: float, win_s: float = 4.0, hop_s: float = 0.5, min_rate: float = 0.5):
     """Concentration score of sliding windows: ``(starts, stops, score)`` (see the module docstring).
 
@@ -123,8 +207,6 @@ def hinge_scores(gyr_thigh: np.ndarray, gyr_shank: np.ndarray, fs: float, win_s:
     n = len(gyr_thigh)
     w = min(int(round(win_s * fs)), n)
     h = max(int(round(hop_s * fs)), 1)
-    if n < w:
-        w = n
     starts = np.arange(0, n - w + 1, h)
     stops = starts + w
     # windowed sums of w w^T through cumulative sums: (n+1, 3, 3)
@@ -141,64 +223,224 @@ def hinge_scores(gyr_thigh: np.ndarray, gyr_shank: np.ndarray, fs: float, win_s:
     return starts, stops, scores
 
 
+def lowpass(x: np.ndarray, fs: float, pass_hz: float = 3.5, stop_hz: float = 6.5) -> np.ndarray:
+    """Zero-phase FFT low-pass along axis 0: gain 1 up to ``pass_hz``, a raised-cosine roll-off,
+    0 from ``stop_hz`` (Hz). The mean is kept; the ends are mirrored so that they do not ring."""
+    x = np.asarray(x, np.float64)
+    n = len(x)
+    pad = min(n - 1, int(round(fs)))
+    xp = np.concatenate([x[pad:0:-1], x, x[-2 : -pad - 2 : -1]], axis=0) if pad > 0 else x
+    f = np.fft.rfftfreq(len(xp), 1.0 / fs)
+    u = np.clip((stop_hz - f) / (stop_hz - pass_hz), 0.0, 1.0)
+    gain = 0.5 - 0.5 * np.cos(np.pi * u)
+    return np.fft.irfft(np.fft.rfft(xp, axis=0) * gain[:, None], n=len(xp), axis=0)[pad : pad + n]
+
+
+def _sph(p: np.ndarray) -> np.ndarray:
+    """Unit vectors of (..., 2) (elevation, azimuth) angles, rad: (..., 3)."""
+    ce = np.cos(p[..., 0])
+    return np.stack([ce * np.cos(p[..., 1]), ce * np.sin(p[..., 1]), np.sin(p[..., 0])], axis=-1)
+
+
+def _sph_jac(p: np.ndarray) -> np.ndarray:
+    """d _sph / d (elevation, azimuth): (..., 2, 3)."""
+    se, ce, sa, ca = np.sin(p[..., 0]), np.cos(p[..., 0]), np.sin(p[..., 1]), np.cos(p[..., 1])
+    z = np.zeros_like(se)
+    return np.stack([np.stack([-se * ca, -se * sa, ce], axis=-1), np.stack([-ce * sa, ce * ca, z], axis=-1)], axis=-2)
+
+
+def _orth_rate(g: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``|g x j|`` for rates ``g`` (B, M, 3) and axes ``j`` (B, 3), and its gradient with respect to
+    ``j``, ``(|g|^2 j - (g.j) g) / |g x j|`` (B, M, 3)."""
+    jb = j[:, None, :]
+    gg = np.sum(g * g, axis=-1)
+    gj = np.sum(g * jb, axis=-1)
+    norm = np.sqrt(np.maximum(gg - gj * gj, 0.0))
+    ok = norm > 1e-9
+    inv = np.where(ok, 1.0 / np.where(ok, norm, 1.0), 0.0)  # double-where: no division by 0 where g lies along j
+    grad = (gg[..., None] * jb - gj[..., None] * g) * inv[..., None]
+    return norm, grad
+
+
+def _seel_lm(g_t: np.ndarray, g_s: np.ndarray, p: np.ndarray, iters: int) -> np.ndarray:
+    """Batched Levenberg-Marquardt on the hinge constraint: rates (B, M, 3), starts ``p`` (B, 4)
+    spherical angles (thigh, shank); returns the sums of squared residuals (B,)."""
+
+    def residual(p):
+        return _orth_rate(g_t, _sph(p[:, :2]))[0] - _orth_rate(g_s, _sph(p[:, 2:]))[0]
+
+    cost = np.sum(residual(p) ** 2, axis=1)
+    lam = np.full(len(p), 1e-3)
+    eye = np.eye(4)
+    for _ in range(iters):
+        n_t, d_t = _orth_rate(g_t, _sph(p[:, :2]))
+        n_s, d_s = _orth_rate(g_s, _sph(p[:, 2:]))
+        e = n_t - n_s
+        jac = np.concatenate([d_t @ np.swapaxes(_sph_jac(p[:, :2]), 1, 2), -(d_s @ np.swapaxes(_sph_jac(p[:, 2:]), 1, 2))], axis=2)
+        h = np.swapaxes(jac, 1, 2) @ jac
+        grad = (np.swapaxes(jac, 1, 2) @ e[..., None])[..., 0]
+        damp = lam[:, None, None] * (h * eye + 1e-12 * eye)
+        q = p - np.linalg.solve(h + damp, grad[..., None])[..., 0]
+        c_q = np.sum(residual(q) ** 2, axis=1)
+        better = c_q < cost
+        p = np.where(better[:, None], q, p)
+        cost = np.where(better, c_q, cost)
+        lam = np.clip(np.where(better, lam * 0.3, lam * 10.0), 1e-9, 1e9)
+    return cost
+
+
+def _angles(j: np.ndarray) -> np.ndarray:
+    """(..., 3) unit vectors -> (..., 2) (elevation, azimuth)."""
+    return np.stack([np.arcsin(np.clip(j[..., 2], -1.0, 1.0)), np.arctan2(j[..., 1], j[..., 0])], axis=-1)
+
+
+def _residuals_lp(g_t: np.ndarray, g_s: np.ndarray, iters: int = 15) -> np.ndarray:
+    """Relative hinge residual of each of B stretches of low-passed rates (B, M, 3): (B,)."""
+    b, m = g_t.shape[:2]
+
+    def principal(g):  # (B, 3 directions, 3): the rate's principal directions, largest first
+        return np.swapaxes(np.linalg.eigh(np.einsum("bmi,bmj->bij", g, g))[1][..., ::-1], 1, 2)
+
+    v_t, v_s = principal(g_t), principal(g_s)
+    starts = np.concatenate([np.broadcast_to(_angles(v_t)[:, :, None], (b, 3, 3, 2)),
+                             np.broadcast_to(_angles(v_s)[:, None, :], (b, 3, 3, 2))], axis=-1).reshape(b * 9, 4)
+    cost = _seel_lm(np.repeat(g_t, 9, axis=0), np.repeat(g_s, 9, axis=0), starts, iters).reshape(b, 9).min(axis=1)
+    rate = np.sqrt(np.mean(0.5 * (np.sum(g_t * g_t, axis=-1) + np.sum(g_s * g_s, axis=-1)), axis=1))
+    return np.where(rate > 0, np.sqrt(cost / m) / np.where(rate > 0, rate, 1.0), np.inf)
+
+
+#: rate (Hz) the low-passed gyros are decimated to for the hinge residual
+RESIDUAL_FS = 20.0
+
+
+def hinge_residual(gyr_thigh: np.ndarray, gyr_shank: np.ndarray, fs: float) -> float:
+    """How far a stretch is from a hinge: the relative residual of the hinge constraint.
+
+    The gyroscope constraint of Seel et al. 2014 (the basis of the hinge-axis fit): for a hinge
+    with axis ``j_T`` (thigh sensor frame) and ``j_S`` (shank sensor frame), the rates
+    perpendicular to it are equal, ``|w_T x j_T| = |w_S x j_S|``. The axes are fitted by least
+    squares (Levenberg-Marquardt from each pair of the segments' principal rate directions) on
+    the rates low-passed by :func:`lowpass` (a strap's or soft tissue's wobble above 5 Hz is not
+    knee motion) and decimated to about :data:`RESIDUAL_FS`. The result is the constraint's RMS
+    over the RMS rate (dimensionless; docs/real_data.md lists typical values: well under 0.05 for
+    flexion-only movements, squats and sit-to-stand, 0.06-0.12 for simulated walking, cutting
+    and drop landings, 0.2-0.3 for real walking). A knee whose IE and AA follow FE in proportion
+    (screw-home coupling) moves about one tilted axis: the constraint cannot tell that apart.
+    """
+    step = max(1, int(round(fs / RESIDUAL_FS)))
+    g_t, g_s = lowpass(gyr_thigh, fs)[::step], lowpass(gyr_shank, fs)[::step]
+    return float(_residuals_lp(g_t[None], g_s[None])[0])
+
+
+def _stretches(ok: np.ndarray) -> list[tuple[int, int]]:
+    """``(first, last)`` indices of the runs of ``ok``."""
+    return [(a, b - 1) for a, b in _runs(ok)]
+
+
+def _trim_rest(gyr_thigh, gyr_shank, fs, lo, hi, min_rate):
+    """``[lo, hi)`` without the rest at its ends (windows overhang the movement)."""
+    k = max(int(round(0.25 * fs)), 1)
+    active = np.ones(hi - lo, bool)
+    for g in (gyr_thigh, gyr_shank):
+        active &= _moving(np.linalg.norm(g[lo:hi], axis=1), k) > 0.5 * min_rate
+    idx = np.flatnonzero(active)
+    if len(idx) and (idx[-1] + 1 - idx[0]) >= MIN_HINGE_S * fs:
+        return lo + int(idx[0]), lo + int(idx[-1]) + 1
+    return lo, hi
+
+
+class NoMovementError(ValueError):
+    """Neither segment turns enough anywhere: nothing to calibrate the hinge axes from."""
+
+
+def _moves(gyr_thigh, gyr_shank, fs: float, win_s: float, rate: float) -> bool:
+    """Some ``win_s`` window where both segments turn at ``rate`` RMS (rad/s) or more."""
+    n = len(gyr_thigh)
+    w = min(int(round(win_s * fs)), n)
+    ok = np.ones(n - w + 1, bool)
+    for g in (gyr_thigh, gyr_shank):
+        c = np.concatenate([[0.0], np.cumsum(np.sum(np.asarray(g, np.float64) ** 2, axis=1))])
+        ok &= np.sqrt((c[w:] - c[:-w]) / w) >= rate
+    return bool(ok.any())
+
+
+def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s: float = 2.0, min_rate: float = HINGE_MIN_RATE):
+    """Sliding windows' hinge residuals: ``(starts, stops, residual)``, ``inf`` where a segment turns
+    at less than ``min_rate`` RMS (rad/s). All windows are fitted in one batch."""
+    n = len(gyr_thigh)
+    w = min(int(round(win_s * fs)), n)
+    h = max(int(round(hop_s * fs)), 1)
+    starts = np.arange(0, n - w + 1, h)
+    stops = starts + w
+    moving = np.ones(len(starts), bool)
+    for g in (gyr_thigh, gyr_shank):
+        c = np.concatenate([[0.0], np.cumsum(np.sum(np.asarray(g, np.float64) ** 2, axis=1))])
+        moving &= np.sqrt((c[stops] - c[starts]) / w) >= min_rate
+    res = np.full(len(starts), np.inf)
+    if moving.any():
+        step = max(1, int(round(fs / RESIDUAL_FS)))
+        lp_t, lp_s = lowpass(gyr_thigh, fs), lowpass(gyr_shank, fs)
+        idx = starts[moving][:, None] + np.arange(0, w, step)[None, :]
+        res[moving] = _residuals_lp(lp_t[idx], lp_s[idx])
+    return starts, stops, res
+
+
 def detect_hinge(
     gyr_thigh: np.ndarray,
     gyr_shank: np.ndarray,
     fs: float,
     *,
-    win_s: float = 4.0,
-    hop_s: float = 0.5,
-    min_rate: float = 0.5,
-    min_score: float = 0.5,
+    win_s: float = 8.0,
+    hop_s: float = 2.0,
+    min_rate: float = HINGE_MIN_RATE,
+    max_residual: float = 0.03,
+    min_s: float = 10.0,
     max_s: float = 30.0,
-) -> tuple[tuple[int, int], float, list[str]]:
-    """A stretch where the knee moves predominantly as a hinge: ``((start, stop), score, notes)``.
+    usable_rate: float = STILL_GYR_MAX,
+) -> HingeSearch:
+    """The flexion-only movement of a recording, if it has one (see the module docstring).
 
-    Raises :class:`ValueError` when neither segment turns enough anywhere (no movement at all).
+    Windows of ``win_s`` (hop ``hop_s``) where both segments turn at ``min_rate`` RMS or more are
+    scored by :func:`hinge_residual`; runs of windows at most ``max_residual`` form stretches, the
+    longest at least ``min_s`` long wins (cut to ``max_s`` around its most hinge-like window,
+    rest trimmed from its ends). Without one, ``window`` is ``None``: the recording moves, but not
+    as a hinge (walking, landings, cutting), and the calibration must come from that movement.
+
+    Raises :class:`NoMovementError` when no window has both segments turning at ``usable_rate``
+    RMS, the still window's limit (:data:`kneejax.session.STILL_GYR_MAX`): a recording at rest, or
+    movement too small to calibrate from.
     """
-    starts, stops, score = hinge_scores(gyr_thigh, gyr_shank, fs, win_s, hop_s, min_rate)
-    w = min(int(round(win_s * fs)), len(gyr_thigh))
-    notes: list[str] = []
-    if len(score) == 0 or float(score.max()) <= 0:
-        raise ValueError(
-            f"no stretch of {win_s:g} s where both segments turn with an RMS rate of at least {min_rate:g} rad/s: "
-            "cannot find a movement for the hinge-axis fit; give hinge_cal by hand"
+    if not _moves(gyr_thigh, gyr_shank, fs, win_s, usable_rate):
+        raise NoMovementError(
+            f"no {win_s:g} s stretch where both segments turn at {usable_rate:g} rad/s RMS or more: the recording has "
+            "no movement to calibrate the hinge axes from (all still, or movement too small)"
         )
-    ok = score >= min_score
-    if not ok.any():
-        i = int(np.argmax(score))
-        notes.append(
-            f"no window reached the hinge score {min_score:g}; using the best one ({score[i]:.2f}): "
-            "the hinge axes may be poor"
-        )
-        return (int(starts[i]), int(stops[i])), float(score[i]), notes
-    # consecutive qualifying windows form stretches (a gap of one hop breaks a stretch)
-    stretches: list[list[int]] = []  # [first window, last window]
-    for i in np.flatnonzero(ok):
-        if stretches and i == stretches[-1][1] + 1:
-            stretches[-1][1] = i
-        else:
-            stretches.append([i, i])
-    length = [stops[b] - starts[a] for a, b in stretches]
-    a, b = stretches[int(np.argmax(length))]
-    lo, hi = int(starts[a]), int(stops[b])
+    starts, stops, res = window_residuals(gyr_thigh, gyr_shank, fs, win_s, hop_s, min_rate)
+    if not np.isfinite(res).any():
+        note = (f"no flexion-only movement: no {win_s:g} s stretch where both segments turn at {min_rate:g} rad/s RMS or more "
+                "(the movement is slow, or one segment hardly moves)")
+        return HingeSearch(None, None, None, (note,))
     cap = int(round(max_s * fs))
-    if hi - lo > cap:
-        best = a + int(np.argmax(score[a : b + 1]))
-        mid = (starts[best] + stops[best]) // 2
-        lo = int(np.clip(mid - cap // 2, lo, hi - cap))
-        hi = lo + cap
-    # windows overhang the movement by up to a window length: trim rest at both ends
-    k = max(int(round(0.25 * fs)), 1)
-    active = np.ones(hi - lo, bool)
-    for g in (gyr_thigh, gyr_shank):
-        active &= _moving(np.linalg.norm(g[lo:hi], axis=1), k) > 0.25 * min_rate
-    idx = np.flatnonzero(active)
-    if len(idx) and (idx[-1] + 1 - idx[0]) >= MIN_HINGE_S * fs:
-        lo, hi = lo + int(idx[0]), lo + int(idx[-1]) + 1
-    inside = (starts >= lo - w // 2) & (stops <= hi + w // 2)
-    sc = score[inside] if inside.any() else score[a : b + 1]
-    return (lo, hi), float(np.mean(sc)), notes
+    best = None
+    for a, b in _stretches(res <= max_residual):
+        lo, hi = int(starts[a]), int(stops[b])
+        if hi - lo > cap:
+            k = a + int(np.argmin(res[a : b + 1]))
+            mid = (starts[k] + stops[k]) // 2
+            lo = int(np.clip(mid - cap // 2, lo, hi - cap))
+            hi = lo + cap
+        lo, hi = _trim_rest(gyr_thigh, gyr_shank, fs, lo, hi, min_rate)
+        if hi - lo >= min_s * fs and (best is None or hi - lo > best[1] - best[0]):
+            best = (lo, hi)
+    if best is not None:
+        lo, hi = best
+        _, _, sc = hinge_scores(gyr_thigh[lo:hi], gyr_shank[lo:hi], fs, win_s=(hi - lo) / fs, min_rate=0.0)
+        return HingeSearch(best, float(sc[0]), hinge_residual(gyr_thigh[lo:hi], gyr_shank[lo:hi], fs), ())
+    k = int(np.argmin(res))
+    note = (f"no flexion-only movement: the most hinge-like {win_s:g} s of movement ({starts[k] / fs:.1f}-{stops[k] / fs:.1f} s) "
+            f"leave a hinge residual of {100 * res[k]:.0f}% of their rate (at most {100 * max_residual:.0f}% for {min_s:g} s or more "
+            "counts as flexion-only)")
+    return HingeSearch(None, None, float(res[k]), (note,))
 
 
 # --------------------------------------------------------------------------- still
@@ -220,6 +462,15 @@ def _still_candidates(d: dict[str, np.ndarray], fs: float, smooth_s, gyr_max, ac
     return out
 
 
+def _movement_mask(d: dict[str, np.ndarray], fs: float, min_rate: float = HINGE_MIN_RATE, smooth_s: float = 1.0) -> np.ndarray:
+    """Samples where both segments turn (moving mean of the gyro norm over ``smooth_s``, rad/s)."""
+    k = max(int(round(smooth_s * fs)), 1)
+    mask = np.ones(len(d["thigh_gyr"]), bool)
+    for seg in ("thigh", "shank"):
+        mask &= _moving(np.linalg.norm(d[f"{seg}_gyr"], axis=1), k) >= min_rate
+    return mask
+
+
 def detect_still(
     d: Mapping[str, Any],
     hinge: tuple[int, int] | None = None,
@@ -235,8 +486,10 @@ def detect_still(
 ) -> tuple[tuple[int, int], tuple[float, float] | None, list[str]]:
     """The still period in the standing pose: ``((start, stop), pose angles in deg or None, notes)``.
 
-    ``hinge``: a hinge window whose mean gravity direction stands for the upright pose (see the
-    module docstring). Raises :class:`SessionError` when no still stretch of ``min_s`` exists.
+    The upright pose is the mean gravity direction (sensor frames) during ``hinge`` (a hinge
+    window) or, without one, during all the movement of the recording (both segments turning:
+    walking, landings, cutting average to about upright); see the module docstring. Raises
+    :class:`SessionError` naming ``still`` when no still stretch of ``min_s`` exists.
     """
     fs, arr = _arrays(d, source)
     cands = _still_candidates(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
@@ -246,12 +499,23 @@ def detect_still(
             f"{source}: field 'still': no stretch of {min_s:g} s where both IMUs are at rest "
             f"(gyro below {gyr_max:g} rad/s, accelerometer steady near g); give the still window by hand"
         )
-    if hinge is None:
+    if hinge is not None:
+        ref_mask = np.zeros(len(arr["thigh_gyr"]), bool)
+        ref_mask[slice(*hinge)] = True
+        ref_what = "the hinge window"
+    else:
+        ref_mask = _movement_mask(arr, fs)
+        ref_what = "the movement"
+    if len(cands) == 1 or not ref_mask.any():
         w = max(cands, key=lambda c: c[1] - c[0])
-        notes.append("no hinge window to compare poses with: the longest still stretch was taken (it may not be the standing pose)")
-        return w, None, notes
-    h = slice(*hinge)
-    ref = {seg: _unit(np.mean(_unit(arr[f"{seg}_acc"][h]), axis=0)) for seg in ("thigh", "shank")}  # rows normalised at once
+        if len(cands) > 1:
+            notes.append("no movement to compare poses with: the longest still stretch was taken (it may not be the standing pose)")
+        pose = None
+        if ref_mask.any():
+            pose = tuple(_angle_deg(_unit(arr[f"{seg}_acc"][w[0]:w[1]].mean(axis=0)),
+                                    _unit(np.mean(_unit(arr[f"{seg}_acc"][ref_mask]), axis=0))) for seg in ("thigh", "shank"))
+        return w, pose, notes
+    ref = {seg: _unit(np.mean(_unit(arr[f"{seg}_acc"][ref_mask]), axis=0)) for seg in ("thigh", "shank")}  # rows normalised at once
     poses = []
     for a, b in cands:
         poses.append(tuple(_angle_deg(_unit(arr[f"{seg}_acc"][a:b].mean(axis=0)), ref[seg]) for seg in ("thigh", "shank")))
@@ -260,9 +524,9 @@ def detect_still(
     i = max(keep, key=lambda j: cands[j][1] - cands[j][0])
     rejected = len(cands) - len(keep)
     if rejected:
-        notes.append(f"{rejected} other still stretch(es) rejected: segments not in the pose they average during the hinge movement (e.g. sitting)")
+        notes.append(f"{rejected} other still stretch(es) rejected: segments not in the pose they average during {ref_what} (e.g. sitting)")
     if worst[i] > 35.0:
-        notes.append(f"the still window's pose differs by {worst[i]:.0f} deg from the hinge window's mean: it may not be the standing pose")
+        notes.append(f"the still window's pose differs by {worst[i]:.0f} deg from {ref_what}'s mean: it may not be the standing pose")
     return cands[i], poses[i], notes
 
 
@@ -276,6 +540,27 @@ def _given(d: Mapping[str, Any], key: str, override, source: str, n: int, fs: fl
     return int(w[0]), int(w[1])
 
 
+_CANDIDATE_OPTIONS = ("smooth_s", "gyr_max", "acc_std_max", "acc_tol", "min_s", "trim_s")
+
+
+def gyro_bias(arr: Mapping[str, np.ndarray], fs: float, still: tuple[int, int] | None = None, *, smooth_s: float = 0.25,
+              gyr_max: float = STILL_GYR_MAX, acc_std_max: float = STILL_ACC_STD_MAX, acc_tol: float = 0.15 * units.G,
+              min_s: float = 1.5, trim_s: float = 0.1) -> dict[str, np.ndarray]:
+    """Each gyroscope's bias (rad/s, sensor frame): its mean rate while both IMUs rest (the ``still``
+    window, else every still stretch :func:`detect_still` would consider); zero without rest.
+
+    A consumer gyro's bias (0.5-2 deg/s) is a large share of a slowly turning thigh's rate and
+    would count against the hinge constraint in :func:`hinge_residual`.
+    """
+    spans = [still] if still is not None else _still_candidates(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
+    mask = np.zeros(len(arr["thigh_gyr"]), bool)
+    for a, b in spans:
+        mask[a:b] = True
+    if not mask.any():
+        return {seg: np.zeros(3) for seg in ("thigh", "shank")}
+    return {seg: np.asarray(arr[f"{seg}_gyr"], np.float64)[mask].mean(axis=0) for seg in ("thigh", "shank")}
+
+
 def fill_windows(
     d: Mapping[str, Any],
     still: tuple[int, int] | None = None,
@@ -284,38 +569,50 @@ def fill_windows(
     source: str = "<session>",
     hinge_options: Mapping[str, Any] | None = None,
     still_options: Mapping[str, Any] | None = None,
+    input_notes=(),
 ) -> tuple[dict[str, Any], WindowReport]:
-    """A copy of session dictionary ``d`` with ``still`` and ``hinge_cal``, and a report.
+    """A copy of session dictionary ``d`` with its calibration windows, and a report.
 
     Windows passed here (``[start, stop)`` samples) take precedence over those in ``d``; those
-    still missing are detected (:func:`detect_hinge` first, whose mean pose then picks the still
-    window among the still stretches, :func:`detect_still`).
+    still missing are detected: :func:`detect_hinge` first, whose window (or, without one, the
+    recording's movement) then gives the standing pose that picks the still window among the
+    still stretches (:func:`detect_still`).
+
+    Every combination of given and missing windows either comes back filled or raises a
+    :class:`SessionError` naming the window that could not be found. One case is neither: a
+    recording that moves but has no flexion-only movement comes back *without* ``hinge_cal``, with
+    ``d[CALIBRATION_MOVEMENT] == ORDINARY`` and ``report.hinge_source == "none"``: its hinge axes
+    must come from the ordinary movement (or from another session); :func:`no_flexion_error` is
+    the error to raise where that is not possible. ``input_notes``: the reader's remarks, passed
+    on in the report.
     """
     fs, arr = _arrays(d, source)
-    out = dict(d)
+    out = {k: v for k, v in d.items() if k != "hinge_cal"}
     notes: list[str] = []
     n = len(arr["thigh_gyr"])
     h = _given(d, "hinge_cal", hinge_cal, source, n, fs, MIN_HINGE_S)
-    hinge_source, score = "given", None
-    if h is None:
-        try:
-            h, score, n = detect_hinge(arr["thigh_gyr"], arr["shank_gyr"], fs, **dict(hinge_options or {}))
-        except ValueError as e:
-            raise SessionError(f"{source}: field 'hinge_cal': {e}") from None
-        if (h[1] - h[0]) < MIN_HINGE_S * fs:
-            raise SessionError(f"{source}: field 'hinge_cal': the detected hinge movement is only {(h[1] - h[0]) / fs:.1f} s; give hinge_cal by hand")
-        hinge_source = "detected"
-        notes += n
     s = _given(d, "still", still, source, n, fs, MIN_STILL_S)
+    hinge_source, score, residual = "given", None, None
+    if h is None:
+        bias = gyro_bias(arr, fs, s, **{k: v for k, v in dict(still_options or {}).items() if k in _CANDIDATE_OPTIONS})
+        try:
+            found = detect_hinge(arr["thigh_gyr"] - bias["thigh"], arr["shank_gyr"] - bias["shank"], fs, **dict(hinge_options or {}))
+        except NoMovementError as e:
+            raise SessionError(f"{source}: field 'hinge_cal': {e}; give hinge_cal by hand if the recording has one") from None
+        h, score, residual = found.window, found.score, found.residual
+        hinge_source = "detected" if h is not None else "none"
+        notes += found.notes
     still_source, pose = "given", None
     if s is None:
-        s, pose, n = detect_still(d, h, source=source, **dict(still_options or {}))
+        s, pose, still_notes = detect_still(d, h, source=source, **dict(still_options or {}))
         if (s[1] - s[0]) < MIN_STILL_S * fs:  # pragma: no cover - min_s >= MIN_STILL_S by default
             raise SessionError(f"{source}: field 'still': the detected still period is too short")
         still_source = "detected"
-        notes += n
+        notes += still_notes
     out["still"] = np.array(s, dtype=np.int64)
-    out["hinge_cal"] = np.array(h, dtype=np.int64)
+    if h is not None:
+        out["hinge_cal"] = np.array(h, dtype=np.int64)
+    out[CALIBRATION_MOVEMENT] = np.array(FLEXION if h is not None else ORDINARY)
     return out, WindowReport(
         still=s,
         hinge_cal=h,
@@ -323,6 +620,21 @@ def fill_windows(
         hinge_source=hinge_source,
         fs=fs,
         still_pose_deg=pose,
+        still_reference="hinge window" if h is not None else "movement",
         hinge_score=score,
+        hinge_residual=residual,
         notes=tuple(notes),
+        input_notes=tuple(str(n) for n in np.atleast_1d(np.asarray(input_notes, dtype=object)).tolist() if str(n)),
+    )
+
+
+def no_flexion_error(source: str, report: WindowReport | None = None) -> SessionError:
+    """The error for a session without a flexion-only movement where the calibration needs one."""
+    why = ""
+    if report is not None and report.notes:
+        why = " (" + "; ".join(n.removeprefix("no flexion-only movement: ") for n in report.notes if n.startswith("no flexion-only")) + ")"
+    return SessionError(
+        f"{source}: field 'hinge_cal': no flexion-only movement found in the recording{why}. The paper's calibration "
+        "needs one: give it by hand (--hinge START:STOP in seconds; hinge_cal=(start, stop) samples in Python), or "
+        "calibrate from another session that has one (--calibration SESSION)"
     )

@@ -14,6 +14,9 @@ file, the field and the problem.
 * :func:`~kneejax.readers.csv.read_csv` -- one row per sample, a header row, a column mapping and unit options.
 * :func:`~kneejax.readers.qmt_mat.read_qmt_mat` -- the ``.mat`` layout of qmt's full-body example (segments such as
   ``upper_leg_left`` with ``acc``, ``gyr``, ``quat``; time ``t`` in s).
+* :func:`~kneejax.readers.xsens.read_xsens` -- Xsens MT Manager text exports (``.txt``), one file
+  per sensor (``//`` header lines, tab-separated ``PacketCounter``, ``Acc_*``, ``Gyr_*``,
+  ``Mag_*``, ``Quat_*``), paired by packet counter: ``read_recording(THIGH.txt, shank=SHANK.txt)``.
 * ``.npz`` files are read as session files as they are.
 """
 
@@ -27,11 +30,12 @@ import numpy as np
 
 from ..session import Session, SessionError, check_signals, read_npz, sample_rate, validate_session
 from ..orientation import estimate_pair
-from ..windows import fill_windows
+from ..windows import fill_windows, no_flexion_error
 from ._common import ACC_UNITS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS, choice, err
 from .apdm import apdm_sensors, read_apdm
 from .csv import CSV_DEFAULT_COLUMNS, read_csv
 from .qmt_mat import read_qmt_mat
+from .xsens import is_xsens_export, read_xsens
 
 __all__ = [
     "ACC_UNITS",
@@ -50,21 +54,27 @@ __all__ = [
     "read_npz",
     "read_qmt_mat",
     "read_recording",
+    "read_xsens",
     "reader_options",
     "load_with_options",
     "with_estimated_orientation",
 ]
 
-FORMATS = ("auto", "npz", "apdm", "csv", "qmt")
-#: file name endings of each format (:func:`detect_format`)
-EXTENSIONS = {"npz": (".npz",), "apdm": (".h5", ".hdf5", ".hdf"), "csv": (".csv", ".tsv", ".txt"), "qmt": (".mat",)}
+FORMATS = ("auto", "npz", "apdm", "csv", "qmt", "xsens")
+#: file name endings of each format (:func:`detect_format`; a ``.txt`` that starts like an MT
+#: Manager export is ``xsens``)
+EXTENSIONS = {"npz": (".npz",), "apdm": (".h5", ".hdf5", ".hdf"), "csv": (".csv", ".tsv", ".txt"), "qmt": (".mat",), "xsens": (".txt",)}
 #: the reader of each format
-READERS = {"npz": read_npz, "apdm": read_apdm, "csv": read_csv, "qmt": read_qmt_mat}
+READERS = {"npz": read_npz, "apdm": read_apdm, "csv": read_csv, "qmt": read_qmt_mat, "xsens": read_xsens}
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """``npz``, ``apdm``, ``csv`` or ``qmt`` from the file name (and the HDF5 signature)."""
+    """``npz``, ``apdm``, ``csv``, ``qmt`` or ``xsens`` from the file name (and the HDF5
+    signature; a ``.txt`` whose first line starts with ``//`` or whose header has
+    ``PacketCounter`` is an Xsens MT Manager export)."""
     p = os.fspath(path).lower()
+    if p.endswith(".txt") and is_xsens_export(path):
+        return "xsens"
     for fmt, ext in EXTENSIONS.items():
         if p.endswith(ext):
             return fmt
@@ -84,8 +94,9 @@ def read_recording(path: str | os.PathLike, format: str = "auto", **options) -> 
     """Any supported recording as a session dictionary (see the module docstring).
 
     ``options`` go to the reader: ``thigh=``/``shank=`` (APDM, qmt), ``side=`` (qmt), ``columns=``,
-    ``fs=``, ``gyr_unit=``, ``acc_unit=``, ``quat_order=``, ``time_unit=`` (CSV). Options that
-    are ``None`` are dropped.
+    ``fs=``, ``gyr_unit=``, ``acc_unit=``, ``quat_order=``, ``time_unit=`` (CSV), ``shank=`` (the
+    shank's file; ``path`` is the thigh's) and ``fs=`` (Xsens). Options that are ``None`` are
+    dropped.
     """
     fmt = detect_format(path) if format == "auto" else format
     options = {k: v for k, v in options.items() if v is not None}
@@ -94,6 +105,9 @@ def read_recording(path: str | os.PathLike, format: str = "auto", **options) -> 
     if fmt == "apdm" and not ("thigh" in options and "shank" in options):
         raise SessionError(f"{os.fspath(path)}: APDM file: name the thigh and shank sensors (label or id): --thigh ... --shank ...; it has: "
                            + ", ".join(f"{k} ({v or 'no label'})" for k, v in apdm_sensors(path).items()))
+    if fmt == "xsens" and not options.get("shank"):
+        raise SessionError(f"{os.fspath(path)}: Xsens MT Manager export: one file per sensor; give the shank sensor's file too "
+                           "(--thigh THIGH.txt --shank SHANK.txt)")
     try:
         return READERS[fmt](path, **options)
     except TypeError as e:  # an option that reader does not take
@@ -139,7 +153,9 @@ def load_recording_dict(
         d = with_estimated_orientation(d)
     report = None
     if detect:
-        d, report = fill_windows(d, still=still, hinge_cal=hinge_cal, source=source)
+        d, report = fill_windows(d, still=still, hinge_cal=hinge_cal, source=source, input_notes=d.get("reader_notes", ()))
+        if report.hinge_cal is None:  # the paper's calibration needs a flexion-only movement
+            raise no_flexion_error(source, report)
     else:
         d = dict(d)
         if still is not None:
@@ -197,7 +213,7 @@ def read_columns(path: str) -> dict:
 def reader_options(fmt: str, options: Mapping[str, Any]) -> dict[str, Any]:
     """The options of ``options`` (e.g. a command line's) that the reader of ``fmt`` takes.
 
-    ``options`` keys: ``thigh``, ``shank`` (APDM, qmt), ``side`` (qmt), ``fs``, ``gyr_unit``,
+    ``options`` keys: ``thigh``, ``shank`` (APDM, qmt; Xsens: the shank's file), ``side`` (qmt), ``fs``, ``gyr_unit``,
     ``acc_unit``, ``quat_order``, ``time_unit``, ``columns`` (CSV; a JSON file mapping session
     fields to column names). Missing keys are left to the reader's defaults.
     """
@@ -207,6 +223,8 @@ def reader_options(fmt: str, options: Mapping[str, Any]) -> dict[str, Any]:
         opts.update(thigh=get("thigh"), shank=get("shank"))
     if fmt == "qmt":
         opts["side"] = get("side")
+    if fmt == "xsens":
+        opts.update(shank=get("shank"), fs=get("fs"))
     if fmt == "csv":
         opts.update(fs=get("fs"), gyr_unit=get("gyr_unit"), acc_unit=get("acc_unit"), quat_order=get("quat_order"),
                     time_unit=get("time_unit"))
