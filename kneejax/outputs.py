@@ -20,6 +20,7 @@ import numpy as np
 
 from . import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
+from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
@@ -177,6 +178,8 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
             f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {max_gap:g} s): "
             "the correction is interpolated over long drift"
         )
+    strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
+    problems += strap_warnings
     if get("strict") and problems and correction != "none":
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
@@ -196,6 +199,7 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     except OSError as e:
         raise OutputError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
     lines = summary_lines(session, calibration, result, correction, options, angles)
+    lines.append(f"  straps       {strap_line}")
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
     return lines, problems

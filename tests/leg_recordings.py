@@ -56,8 +56,12 @@ def _movement(kind: str, t: np.ndarray, rng) -> dict[str, np.ndarray]:
     raise ValueError(kind)
 
 
-def leg_recording(parts, fs: float = 100.0, seed: int = 0, gyr_noise: float = 0.01, acc_noise: float = 0.03) -> dict:
+def leg_recording(parts, fs: float = 100.0, seed: int = 0, gyr_noise: float = 0.01, acc_noise: float = 0.03, wobble=None) -> dict:
     """A session dictionary for ``parts`` = ``[(movement, seconds), ...]`` (see the module docstring).
+
+    ``wobble``: ``(segment, amplitude deg, frequency Hz, axis)``: that IMU oscillates on its strap
+    about ``axis`` (sensor frame) by ``amplitude * sin(2 pi f t)`` during the movement parts (a
+    loose strap), in its orientation, so gyro and quaternions agree.
 
     Extra keys: ``sim_hinge_thigh`` / ``sim_hinge_shank`` (the hinge in each sensor frame) and
     ``sim_parts`` (``[start, stop)`` samples of each part).
@@ -65,6 +69,7 @@ def leg_recording(parts, fs: float = 100.0, seed: int = 0, gyr_noise: float = 0.
     rng = np.random.default_rng(seed)
     angles: dict[str, list] = {k: [] for k in ("hip", "abd", "psi", "fe", "ie", "aa")}
     spans = []
+    moving = []
     k = 0
     for kind, seconds in parts:
         n = int(round(seconds * fs))
@@ -74,17 +79,24 @@ def leg_recording(parts, fs: float = 100.0, seed: int = 0, gyr_noise: float = 0.
         env = 0.5 - 0.5 * np.cos(np.pi * ramp)  # each part starts and ends in the zero pose
         for key in angles:
             angles[key].append(env * a[key])
+        moving.append(env * (kind != "stand"))
         spans.append((k, k + n))
         k += n
     a = {key: np.concatenate(v) for key, v in angles.items()}
     n = k + 1  # one more orientation than rates
     a = {key: np.concatenate([v, v[-1:]]) for key, v in a.items()}
+    active = np.concatenate(moving + [np.zeros(1)])
     thigh = _rot("z", a["psi"]) * _rot("y", a["abd"]) * _rot("x", -a["hip"])
     shank = thigh * _rot("x", a["fe"]) * _rot("z", a["ie"]) * _rot("y", a["aa"])
     mounts = Rotation.random(2, random_state=rng.integers(1 << 31))
     out: dict = {"fs": float(fs)}
     for i, (seg, body) in enumerate((("thigh", thigh), ("shank", shank))):
         q = body * mounts[i]  # sensor -> world
+        if wobble is not None and wobble[0] == seg:
+            _, amp, hz, axis = wobble
+            u = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+            phase = np.sin(2 * np.pi * hz * np.arange(n) / fs)
+            q = q * Rotation.from_rotvec((np.radians(amp) * active * phase)[:, None] * u)
         rel = q[:-1].inv() * q[1:]
         gyr = rel.as_rotvec() * fs
         acc = q[:-1].inv().apply([0.0, 0.0, G])

@@ -240,3 +240,21 @@ def test_gyro_bias_comes_from_rest(stand_walk):
     _, arr = windows._arrays(biased, "rec")
     b = windows.gyro_bias(arr, FS)
     assert np.allclose(np.degrees(b["thigh"]), [1.5, -1.0, 0.5], atol=0.1) and np.allclose(b["shank"], 0, atol=np.radians(0.1))
+
+
+@pytest.mark.parametrize("movement", ["walking", "drop_landing", "cutting"])
+def test_simulated_human_recordings(movement):
+    """kneejax.sim_human's recordings of the kind real ones are: a stand, then sports or walking."""
+    sh = pytest.importorskip("kneejax.sim_human", reason="kneejax.sim_human (the human-leg simulator) is not in this tree")
+    for seed in (1, 2):
+        d = sh.simulate_human(movement, seed=seed, duration_s=30)
+        stand = d["still"]
+        for still in (None, tuple(int(x) for x in stand)):
+            out, rep = windows.fill_windows(_bare(d), still=still, source=movement)
+            assert rep.hinge_cal is None and "hinge_cal" not in out, rep.describe()
+            assert rep.still[1] - rep.still[0] >= 1.5 * FS
+        # with a flexion-only movement after the stand, that is the hinge window
+        d = sh.simulate_human(movement, seed=seed, duration_s=30, calibration_movement=True)
+        out, rep = windows.fill_windows(_bare(d), still=tuple(int(x) for x in d["still"]), source=movement)
+        (a, b), (c, e) = rep.hinge_cal, d["hinge_cal"]
+        assert rep.hinge_source == "detected" and min(b, e) - max(a, c) >= 0.8 * (e - c), (rep.describe(), d["hinge_cal"])
