@@ -29,13 +29,14 @@ def add_result_arguments(p) -> None:
 
 def add_reader_arguments(p) -> None:
     """The reader options of ``kneejax estimate`` / ``kneejax plot`` (argparse)."""
-    g = p.add_argument_group("input (APDM .h5, CSV, qmt .mat; see docs/real_data.md)")
+    g = p.add_argument_group("input (APDM .h5, CSV, qmt .mat, Xsens MT Manager .txt; see docs/real_data.md)")
     g.add_argument("--format", choices=FORMATS, default="auto", help="input format (default: from the file name)")
-    g.add_argument("--thigh", help="APDM: thigh sensor label or id; qmt .mat: thigh segment name")
-    g.add_argument("--shank", help="APDM: shank sensor label or id; qmt .mat: shank segment name")
+    g.add_argument("--thigh", help="APDM: thigh sensor label or id; qmt .mat: thigh segment name; Xsens: the thigh sensor's .txt export")
+    g.add_argument("--shank", help="APDM: shank sensor label or id; qmt .mat: shank segment name; Xsens: the shank sensor's .txt export")
     g.add_argument("--side", choices=("left", "right"), help="qmt .mat: which knee (default left)")
     g.add_argument("--columns", help="CSV: JSON file mapping session fields to column names")
-    g.add_argument("--fs", type=float, help="CSV: sample rate in Hz (else from the time column)")
+    g.add_argument("--fs", type=float, help="CSV: sample rate in Hz (else from the time column); Xsens: for exports without "
+                   "'// Update Rate'")
     g.add_argument("--gyr-unit", choices=tuple(GYR_UNITS), help="CSV: gyroscope unit (default rad/s)")
     g.add_argument("--acc-unit", choices=("m/s^2", "g"), help="CSV: accelerometer unit (default m/s^2)")
     g.add_argument("--quat-order", choices=QUAT_ORDERS, help="CSV: quaternion component order (default wxyz)")

@@ -16,7 +16,8 @@ from .common import CliError, add_reader_arguments, add_result_arguments
 
 def add_command(sub) -> None:
     e = sub.add_parser("estimate", help="knee angles of session NPZ files, written as CSV")
-    e.add_argument("sessions", nargs="+", help="session NPZ files or folders of them (see docs/CONVENTIONS.md)")
+    e.add_argument("sessions", nargs="*", help="session NPZ files or folders of them (see docs/CONVENTIONS.md); "
+                   "none for an Xsens pair given as --thigh THIGH.txt --shank SHANK.txt")
     e.add_argument("--out", help="output CSV for one session (t,fe,ie,aa,case1a,case1b,update; degrees)")
     e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
@@ -28,8 +29,28 @@ def add_command(sub) -> None:
     e.set_defaults(func=run_estimate)
 
 
+def _xsens_pair(args) -> list[str] | None:
+    """``[THIGH.txt]`` when no session is named and ``--thigh`` / ``--shank`` are the two files of an
+    Xsens MT Manager export (the format is told from the file; the shank's file travels as the
+    ``shank`` option); else ``None``."""
+    if args.sessions:
+        return None
+    if not (args.thigh or args.shank):
+        raise CliError("give the recording(s): session files or folders, or an Xsens pair as --thigh THIGH.txt --shank SHANK.txt")
+    missing = [f"--{role}" for role in ("thigh", "shank") if not getattr(args, role)]
+    if missing:
+        raise CliError(f"an Xsens pair needs both sensors' files: {' and '.join(missing)} missing (--thigh THIGH.txt --shank SHANK.txt)")
+    for role in ("thigh", "shank"):
+        path = getattr(args, role)
+        if not os.path.exists(path):
+            raise SessionError(f"{path}: file not found (the {role} sensor's export, --{role})")
+    return [args.thigh]
+
+
 def run_estimate(args) -> int:
-    files = session_files(args.sessions)
+    pair = _xsens_pair(args)
+    files = pair if pair is not None else session_files(args.sessions)
+    shank_file = [args.shank] if pair is not None else []  # an input too: never overwritten
     left = left_out(args.sessions)
     if args.plot and (len(files) != 1 or args.out_dir):
         raise CliError("--plot takes exactly one session")
@@ -47,7 +68,7 @@ def run_estimate(args) -> int:
     if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
         raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
     if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
-        check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns])
+        check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns, *shank_file])
         if args.plot:
             figure_format_of(args.plot, files[0])
     calibration = None
@@ -58,7 +79,7 @@ def run_estimate(args) -> int:
             calibration = calibrate(with_orientation(cal_session, recompute=args.orientation == "recompute"))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
-        lines, problems = estimate_file(files[0], args.out, vars(args), calibration, files)
+        lines, problems = estimate_file(files[0], args.out, vars(args), calibration, [*files, *shank_file])
         print(f"kneejax estimate: {files[0]} -> {args.out}")
         print("\n".join(lines))
         for p in problems:
