@@ -48,7 +48,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import units
-from .rotations import angle_between, normalize
 from .session import (
     HINGE_MIN_RATE,
     MIN_HINGE_S,
@@ -164,11 +163,15 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return np.asarray(normalize(np.asarray(v, np.float64)))
+    """Rows of ``v`` (or ``v``) scaled to unit length (NumPy: one call per window shape would compile)."""
+    v = np.asarray(v, np.float64)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(units.rad2deg(angle_between(np.asarray(a, np.float64), np.asarray(b, np.float64))))
+    """Angle between two vectors, deg."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), float(a @ b))))
 
 
 def _arrays(d: Mapping[str, Any], source: str) -> tuple[float, dict[str, np.ndarray]]:
@@ -294,17 +297,20 @@ def _angles(j: np.ndarray) -> np.ndarray:
     return np.stack([np.arcsin(np.clip(j[..., 2], -1.0, 1.0)), np.arctan2(j[..., 1], j[..., 0])], axis=-1)
 
 
-def _residuals_lp(g_t: np.ndarray, g_s: np.ndarray, iters: int = 15) -> np.ndarray:
-    """Relative hinge residual of each of B stretches of low-passed rates (B, M, 3): (B,)."""
-    b, m = g_t.shape[:2]
+def _residuals_lp(g_t: np.ndarray, g_s: np.ndarray, iters: int = 15, n_dirs: int = 3) -> np.ndarray:
+    """Relative hinge residual of each of B stretches of low-passed rates (B, M, 3): (B,).
 
-    def principal(g):  # (B, 3 directions, 3): the rate's principal directions, largest first
-        return np.swapaxes(np.linalg.eigh(np.einsum("bmi,bmj->bij", g, g))[1][..., ::-1], 1, 2)
+    Started from every pair of each segment's ``n_dirs`` principal rate directions."""
+    b, m = g_t.shape[:2]
+    k = n_dirs
+
+    def principal(g):  # (B, k directions, 3): the rate's principal directions, largest first
+        return np.swapaxes(np.linalg.eigh(np.einsum("bmi,bmj->bij", g, g))[1][..., ::-1][..., :k], 1, 2)
 
     v_t, v_s = principal(g_t), principal(g_s)
-    starts = np.concatenate([np.broadcast_to(_angles(v_t)[:, :, None], (b, 3, 3, 2)),
-                             np.broadcast_to(_angles(v_s)[:, None, :], (b, 3, 3, 2))], axis=-1).reshape(b * 9, 4)
-    cost = _seel_lm(np.repeat(g_t, 9, axis=0), np.repeat(g_s, 9, axis=0), starts, iters).reshape(b, 9).min(axis=1)
+    starts = np.concatenate([np.broadcast_to(_angles(v_t)[:, :, None], (b, k, k, 2)),
+                             np.broadcast_to(_angles(v_s)[:, None, :], (b, k, k, 2))], axis=-1).reshape(b * k * k, 4)
+    cost = _seel_lm(np.repeat(g_t, k * k, axis=0), np.repeat(g_s, k * k, axis=0), starts, iters).reshape(b, k * k).min(axis=1)
     rate = np.sqrt(np.mean(0.5 * (np.sum(g_t * g_t, axis=-1) + np.sum(g_s * g_s, axis=-1)), axis=1))
     return np.where(rate > 0, np.sqrt(cost / m) / np.where(rate > 0, rate, 1.0), np.inf)
 
@@ -364,9 +370,12 @@ def _moves(gyr_thigh, gyr_shank, fs: float, win_s: float, rate: float) -> bool:
     return bool(ok.any())
 
 
-def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s: float = 2.0, min_rate: float = HINGE_MIN_RATE):
-    """Sliding windows' hinge residuals: ``(starts, stops, residual)``, ``inf`` where a segment turns
-    at less than ``min_rate`` RMS (rad/s). All windows are fitted in one batch."""
+def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s: float = 2.0, min_rate: float = HINGE_MIN_RATE,
+                     refine_below: float = np.inf):
+    """Sliding windows' hinge residuals (:func:`hinge_residual`): ``(starts, stops, residual)``,
+    ``inf`` where a segment turns at less than ``min_rate`` RMS (rad/s). All windows are fitted in
+    one batch, started from the two leading principal directions of each segment's rate; those
+    below ``refine_below`` again from all three (the third rarely matters, and only near a hinge)."""
     n = len(gyr_thigh)
     w = min(int(round(win_s * fs)), n)
     h = max(int(round(hop_s * fs)), 1)
@@ -381,7 +390,11 @@ def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s:
         step = max(1, int(round(fs / RESIDUAL_FS)))
         lp_t, lp_s = lowpass(gyr_thigh, fs), lowpass(gyr_shank, fs)
         idx = starts[moving][:, None] + np.arange(0, w, step)[None, :]
-        res[moving] = _residuals_lp(lp_t[idx], lp_s[idx])
+        res[moving] = _residuals_lp(lp_t[idx], lp_s[idx], n_dirs=2)
+        near = np.flatnonzero(res < refine_below)
+        if len(near):
+            idx = starts[near][:, None] + np.arange(0, w, step)[None, :]
+            res[near] = np.minimum(res[near], _residuals_lp(lp_t[idx], lp_s[idx], n_dirs=3))
     return starts, stops, res
 
 
@@ -415,7 +428,7 @@ def detect_hinge(
             f"no {win_s:g} s stretch where both segments turn at {usable_rate:g} rad/s RMS or more: the recording has "
             "no movement to calibrate the hinge axes from (all still, or movement too small)"
         )
-    starts, stops, res = window_residuals(gyr_thigh, gyr_shank, fs, win_s, hop_s, min_rate)
+    starts, stops, res = window_residuals(gyr_thigh, gyr_shank, fs, win_s, hop_s, min_rate, refine_below=2 * max_residual)
     if not np.isfinite(res).any():
         note = (f"no flexion-only movement: no {win_s:g} s stretch where both segments turn at {min_rate:g} rad/s RMS or more "
                 "(the movement is slow, or one segment hardly moves)")
