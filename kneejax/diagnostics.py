@@ -112,8 +112,10 @@ def _welch_cross(g: np.ndarray, fs: float, nseg: int, min_rate: float) -> tuple[
     return f, s, len(segs)
 
 
-def strap_wobble(gyr: np.ndarray, fs: float, limits: WobbleLimits = WobbleLimits(), segment: str = "") -> StrapWobble:
-    """The strongest oscillation of one IMU in ``limits.band`` (gyro ``(N, 3)`` rad/s at ``fs`` Hz)."""
+def strap_wobble(gyr: np.ndarray, fs: float, limits: WobbleLimits | None = None, segment: str = "") -> StrapWobble:
+    """The strongest oscillation of one IMU in ``limits.band`` (gyro ``(N, 3)`` rad/s at ``fs`` Hz;
+    ``limits`` default :class:`WobbleLimits`)."""
+    limits = WobbleLimits() if limits is None else limits
     g = np.asarray(gyr, np.float64)
     nseg = min(int(round(limits.segment_s * fs)), len(g))
     f, s, used = _welch_cross(g, fs, nseg, limits.min_rate)
@@ -141,7 +143,7 @@ def strap_wobble(gyr: np.ndarray, fs: float, limits: WobbleLimits = WobbleLimits
     return StrapWobble(segment, bool(flagged), f_peak, amp, u, share, prominence, ratio, rate, moving_s)
 
 
-def loose_straps(thigh_gyr: np.ndarray, shank_gyr: np.ndarray, fs: float, limits: WobbleLimits = WobbleLimits()) -> tuple[StrapWobble, StrapWobble]:
+def loose_straps(thigh_gyr: np.ndarray, shank_gyr: np.ndarray, fs: float, limits: WobbleLimits | None = None) -> tuple[StrapWobble, StrapWobble]:
     """:func:`strap_wobble` of both IMUs."""
     return (strap_wobble(thigh_gyr, fs, limits, "thigh"), strap_wobble(shank_gyr, fs, limits, "shank"))
 

@@ -6,6 +6,7 @@ give a clear error and leave no output.
 """
 
 import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -121,16 +122,16 @@ def test_missing_file_column_and_bad_cell(tmp_path, rec):
     t, s = write_xsens_pair(tmp_path, rec)
     with pytest.raises(kneejax.SessionError, match=r"nope.txt: file not found \(the shank sensor's export\)"):
         read_xsens(t, os.path.join(tmp_path, "nope.txt"))
-    text = open(s).read().replace("\tGyr_Z", "\tGyr_Q")
-    open(s, "w").write(text)
+    path = pathlib.Path(s)
+    path.write_text(path.read_text().replace("\tGyr_Z", "\tGyr_Q"))
     with pytest.raises(kneejax.SessionError, match=r"shank.txt: field 'Gyr_Z': column\(s\) Gyr_Z missing; the header has: PacketCounter"):
         read_xsens(t, s)
     write_xsens_file(s, rec, "shank")
-    lines = open(s).read().splitlines()
+    lines = path.read_text().splitlines()
     cells = lines[10].split("\t")
     cells[3] = "abc"
     lines[10] = "\t".join(cells)
-    open(s, "w").write("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n")
     with pytest.raises(kneejax.SessionError, match=r"shank.txt: field 'Acc_Y': line 11: 'abc' is not a number"):
         read_xsens(t, s)
     with pytest.raises(kneejax.SessionError, match="give the shank sensor's file too"):
