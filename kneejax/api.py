@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from typing import Mapping
 
 import equinox as eqx
@@ -17,18 +18,33 @@ from .params import Params
 from .session import Session
 
 
+#: sessions given orientations by :func:`with_orientation`, by ``id`` of the session: ``(a weak
+#: reference to it, the session with orientations)``; an entry goes when its session is collected
+_ORIENTED: dict[int, tuple[weakref.ref, Session]] = {}
+
+
 def with_orientation(session: Session, recompute: bool = False) -> Session:
-    """The session with orientation quaternions from :func:`kneejax.orientation.estimate_orientation`.
+    """The session with orientation quaternions from kneejax's filter (:func:`kneejax.orientation.estimate_pair`).
 
     Only where the session has none, or for both IMUs when ``recompute`` (``estimate
-    --orientation recompute``): 9D (heading from the magnetometer) when both IMUs have one, 6D
-    otherwise. Each IMU's world frame is its own; the correction aligns them.
+    --orientation recompute``): 9D (heading from the magnetometer, east-north-up) when both IMUs
+    have one, 6D otherwise. Each IMU's world frame is its own; the correction aligns them.
+
+    The filter runs once per session object: :func:`calibrate` and :func:`estimate` both call this,
+    and a second call with the same session (as ``estimate(session, calibrate(session))``) reuses
+    the first one's quaternions. A :class:`Session` is treated as immutable (change it with
+    ``dataclasses.replace``, which gives a new object, not by writing into its arrays).
     """
     if not recompute and session.thigh_quat is not None and session.shank_quat is not None:
         return session
-    q_t, q_s = estimate_pair(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
-                             session.fs, session.thigh_mag, session.shank_mag)
-    return dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
+    key = id(session)
+    hit = _ORIENTED.get(key)
+    if hit is not None and hit[0]() is session:
+        return hit[1]
+    q_t, q_s = estimate_pair(session)
+    oriented = dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
+    _ORIENTED[key] = (weakref.ref(session, lambda _, key=key: _ORIENTED.pop(key, None)), oriented)
+    return oriented
 
 
 def calibrate(session: Session) -> Calibration:

@@ -28,9 +28,10 @@ doi:10.1016/j.inffus.2022.10.014), ported step for step from the reference imple
 
 Conventions (``docs/CONVENTIONS.md``): quaternions scalar-first ``(w, x, y, z)``, Hamilton product;
 the result ``q`` maps sensor-frame vectors into a z-up world frame, ``v_W = q ⊗ (0, v_S) ⊗ q*``.
-With a magnetometer, world ``x`` points to magnetic north (world ``y`` west; VQF itself uses an
-east-north-up frame, the only deliberate difference). Without one, the heading is arbitrary but
-fixed (the sensor's initial heading). Units: rad, rad/s, m/s^2, s, Hz; magnetometer in any unit.
+With a magnetometer the world frame is east-north-up as VQF's, Xsens' and BROAD's (world ``y``
+toward magnetic north), or north-west-up with ``OrientationParams(world="nwu")`` (world ``x``
+toward magnetic north). Without one, the heading is arbitrary but fixed (the sensor's initial
+heading). Units: rad, rad/s, m/s^2, s, Hz; magnetometer in any unit.
 
 Numerics: the filter runs in the dtype of its inputs (float32 by default, float64 under
 ``jax_enable_x64``). The Butterworth filters are evaluated in an increment form whose DC gain is
@@ -42,7 +43,7 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import equinox as eqx
 import jax
@@ -51,17 +52,24 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike, Float
 
+from kneejax import units
 from kneejax.rotations import quat_mul, quat_rotate, quat_to_matrix
-from kneejax.session import MAX_PLAUSIBLE_RATE
+from kneejax.session import Session
 from kneejax.units import DEG as _DEG
 
 __all__ = [
     "OrientationParams",
     "OrientationResult",
+    "WORLD_FRAMES",
     "estimate_orientation",
+    "estimate_pair",
     "validate_imu",
     "orientation_errors",
 ]
+
+#: world frames of the 9D estimate (:attr:`OrientationParams.world`)
+WORLD_FRAMES = ("enu", "nwu")
+
 
 # =========================================================================== parameters
 class OrientationParams(eqx.Module):
@@ -122,6 +130,14 @@ class OrientationParams(eqx.Module):
     """Detect rest and estimate the gyroscope bias at rest."""
     mag_dist_rejection: bool = eqx.field(static=True, default=True)
     """Detect and reject magnetic disturbances (9D)."""
+    world: str = eqx.field(static=True, default="enu")
+    """World frame of the 9D estimate: ``"enu"`` (VQF's, Xsens', BROAD's: x east, y magnetic north,
+    z up) or ``"nwu"`` (x magnetic north, y west, z up; ``q_nwu = Rz(-90 deg) ⊗ q_enu``). The 6D
+    estimate is the same in both."""
+
+    def __check_init__(self):
+        if self.world not in WORLD_FRAMES:
+            raise ValueError(f"OrientationParams.world must be one of {WORLD_FRAMES}, got {self.world!r}")
 
 
 class OrientationResult(NamedTuple):
@@ -565,8 +581,10 @@ def _mag_update(p: OrientationParams, c: _Coeffs, s: _State, mag) -> _State:
         dist = dist & ~switch
         undist_t = jnp.where(switch, jnp.asarray(p.mag_min_undisturbed_time, dtype), undist_t)
 
-    # heading disagreement: world x toward magnetic north (VQF: atan2(m_x, m_y), east-north-up)
-    dis = _wrap_once(jnp.arctan2(-m[1], m[0]) - s.delta)
+    # heading disagreement: the field's horizontal part belongs on world y (ENU, as VQF) or on
+    # world x (NWU)
+    heading = jnp.arctan2(m[0], m[1]) if p.world == "enu" else jnp.arctan2(-m[1], m[0])
+    dis = _wrap_once(heading - s.delta)
 
     k = c.k_mag
     reject_t = s.mag_reject_t
@@ -655,9 +673,9 @@ def validate_imu(gyr, acc, mag=None, fs=None, name: str = "imu") -> None:
     """Check one IMU's (or a batch of IMUs') raw signals; raise ``ValueError`` naming the problem.
 
     Checks: ``fs`` given, finite and positive (Hz); ``gyr``/``acc``/``mag`` of shape ``(..., N, 3)``
-    with equal shapes; no NaN/inf; a gyroscope that looks like deg/s (99th percentile of ``|gyr|``
-    above 35 rad/s); an accelerometer that looks like g (median ``|acc|`` between 0.5 and 2) or is
-    otherwise implausible (median ``|acc|`` outside 3..30 m/s^2). Value checks are skipped for
+    with equal shapes; no NaN/inf; a gyroscope that looks like deg/s and an accelerometer that looks
+    like g or is otherwise implausible (:func:`kneejax.units.gyr_unit_problem`,
+    :func:`kneejax.units.acc_unit_problem`, the session contract's checks). Value checks are skipped for
     traced (jit/vmap) inputs, whose values are unknown at trace time; the shape checks always run.
     """
     if fs is None:
@@ -702,30 +720,13 @@ def validate_imu(gyr, acc, mag=None, fs=None, name: str = "imu") -> None:
             raise ValueError(f"{name}: {field} contains {kind} values ({count} samples, first at sample {i})")
 
     gc = _concrete(gyr)
-    if gc is not None:
-        p99 = float(np.percentile(np.linalg.norm(gc.reshape(-1, 3), axis=-1), 99))
-        if p99 > MAX_PLAUSIBLE_RATE:
-            raise ValueError(
-                f"{name}: gyr looks like deg/s (99th percentile of |gyr| = {p99:.1f} > {MAX_PLAUSIBLE_RATE:g} rad/s); "
-                "the gyroscope must be in rad/s (see kneejax.units)"
-            )
+    problem = None if gc is None else units.gyr_unit_problem(gc)
+    if problem:
+        raise ValueError(f"{name}: gyr: {problem}")
     ac = _concrete(acc)
-    if ac is not None:
-        nrm = np.linalg.norm(ac.reshape(-1, 3), axis=-1)
-        nrm = nrm[nrm > 0]
-        if nrm.size == 0:
-            raise ValueError(f"{name}: acc is all zero")
-        med = float(np.median(nrm))
-        if 0.5 <= med <= 2.0:
-            raise ValueError(
-                f"{name}: acc looks like g (median |acc| = {med:.3f}); "
-                "the accelerometer must be in m/s^2 (see kneejax.units)"
-            )
-        if not 3.0 <= med <= 30.0:
-            raise ValueError(
-                f"{name}: implausible accelerometer magnitude (median |acc| = {med:.3g}, expected about "
-                "9.81 m/s^2)"
-            )
+    problem = None if ac is None else units.acc_unit_problem(ac)
+    if problem:
+        raise ValueError(f"{name}: acc: {problem}")
 
 
 # =========================================================================== public API
@@ -756,7 +757,8 @@ def estimate_orientation(
 
     Returns:
         ``(..., N, 4)`` scalar-first unit quaternions ``q_WS`` mapping sensor-frame vectors into the
-        world frame (z up; x toward magnetic north with ``mag``, else the initial sensor heading).
+        world frame (z up; with ``mag`` y toward magnetic north, east-north-up, or x with
+        ``params.world == "nwu"``; without it the initial sensor heading).
 
     One jit-compiled function serves every call (compiled once per input shape, dtype, mode and
     static flags); leading batch axes are vmapped inside that call, and the function can itself be
@@ -787,16 +789,26 @@ def estimate_orientation(
 
 
 # =========================================================================== evaluation
-def estimate_pair(thigh_gyr, shank_gyr, thigh_acc, shank_acc, fs, thigh_mag=None, shank_mag=None):
-    """Both IMUs of a knee in one compiled call: ``(q_thigh, q_shank)``, (N, 4) float64 NumPy.
+def estimate_pair(recording: Mapping[str, Any] | Session, params: OrientationParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Both IMUs of a recording through the filter in one compiled call: ``(q_thigh, q_shank)``.
 
-    9D where both magnetometers are given, 6D otherwise; each IMU in its own world frame.
+    ``recording``: a :class:`~kneejax.session.Session` or a session dictionary (``fs``,
+    ``thigh_gyr``, ``shank_gyr``, ``thigh_acc``, ``shank_acc``, optional ``thigh_mag`` /
+    ``shank_mag``; the contract of ``docs/CONVENTIONS.md``). 9D (heading from the magnetometer,
+    world frame ``params.world``) whenever both IMUs have a magnetometer, 6D otherwise; each IMU in
+    its own world frame (the estimator's correction aligns them). Returns two (N, 4) float64
+    NumPy arrays of unit quaternions, scalar-first, sensor -> world. The one place kneejax runs
+    the filter on a knee: :func:`kneejax.api.with_orientation` (sessions), the readers
+    (:func:`kneejax.readers.with_estimated_orientation`) and the simulated scenarios use it.
     """
-    use_mag = thigh_mag is not None and shank_mag is not None
-    gyr = np.stack([thigh_gyr, shank_gyr]).astype(np.float32)
-    acc = np.stack([thigh_acc, shank_acc]).astype(np.float32)
-    mag = np.stack([thigh_mag, shank_mag]).astype(np.float32) if use_mag else None
-    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=fs), dtype=np.float64)
+    get = recording.get if isinstance(recording, Mapping) else lambda k: getattr(recording, k, None)
+    mags = get("thigh_mag"), get("shank_mag")
+    use_mag = all(m is not None for m in mags)
+    gyr = np.stack([get("thigh_gyr"), get("shank_gyr")]).astype(np.float32)
+    acc = np.stack([get("thigh_acc"), get("shank_acc")]).astype(np.float32)
+    mag = np.stack(mags).astype(np.float32) if use_mag else None
+    fs = float(np.asarray(get("fs"), np.float64).reshape(()))
+    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=fs, params=params), dtype=np.float64)
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return q[0], q[1]
 

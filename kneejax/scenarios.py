@@ -94,10 +94,7 @@ def noisy_filter(n_trials=4, seed=0):
     filter defines it); ``sim_true_*_quat`` and the truth are unchanged.
     """
     out = noisy(n_trials=n_trials, seed=seed)
-    out["thigh_quat"], out["shank_quat"] = estimate_pair(
-        out["thigh_gyr"], out["shank_gyr"], out["thigh_acc"], out["shank_acc"], float(out["fs"]),
-        out["thigh_mag"], out["shank_mag"],
-    )
+    out["thigh_quat"], out["shank_quat"] = estimate_pair(out)
     return out
 
 

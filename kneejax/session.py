@@ -31,22 +31,13 @@ import equinox as eqx
 import numpy as np
 
 from . import soa, units
+from .units import MAX_GYRO_TO_QUAT_RATIO, MAX_PLAUSIBLE_RATE, RAD_S_RATIO, gyro_to_quat_ratio, quat_step_angles  # noqa: F401 (re-exported)
 
 
 class SessionError(ValueError):
     """A session file or dictionary that kneejax cannot use; the message names file and field."""
 
 
-#: without quaternions to compare with: below this the gyro's 99.9th percentile rate (rad/s) is
-#: plausible; above it looks like deg/s (2000 deg/s, the usual MEMS range, is 34.9 rad/s)
-MAX_PLAUSIBLE_RATE = 35.0
-#: with quaternions: the gyroscope's turn over a sample divided by the orientation's (median over
-#: the samples that turn faster than 0.5 rad/s) is about 1 in rad/s and about 57 in deg/s; above
-#: this the gyroscope is taken for deg/s
-MAX_GYRO_TO_QUAT_RATIO = 8.0
-#: a ratio in this range confirms rad/s whatever the rates (fast movement); outside it the
-#: quaternions do not follow the gyroscope closely enough to tell, and the percentile decides
-RAD_S_RATIO = (0.5, 2.0)
 #: least still-period length (s) and calibration-movement length (s)
 MIN_STILL_S = 0.5
 MIN_HINGE_S = 2.0
@@ -187,27 +178,6 @@ def sample_rate_from_time(t, source: str, field: str) -> float:
     return 1.0 / step
 
 
-def quat_step_angles(quat: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad) between consecutive unit quaternions, ``2 acos |q_k . q_{k+1}|`` (either sign), (N-1,)."""
-    q = np.asarray(quat, np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
-    return 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0))
-
-
-def gyro_to_quat_ratio(gyr: np.ndarray, quat: np.ndarray | None, fs: float) -> float | None:
-    """Median ratio of the gyroscope's turn over a sample (``|w| / fs``) to the orientation's
-    (:func:`quat_step_angles`) where the orientation turns faster than 0.5 rad/s: about 1 when the
-    gyroscope reads rad/s, 57 in deg/s. ``None`` without quaternions or with fewer than 20 such samples."""
-    if quat is None:
-        return None
-    step = quat_step_angles(quat)
-    moving = step * fs > 0.5
-    if np.count_nonzero(moving) < 20:
-        return None
-    turn = np.linalg.norm(gyr[1:], axis=1) / fs
-    return float(np.median(turn[moving] / step[moving]))
-
-
 def orientation_jumps(quat: np.ndarray, gyr: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples where the orientation turns by more than the gyroscope says, and by how much.
 
@@ -274,19 +244,13 @@ def check_signals(d: Mapping[str, Any], source: str = "<session>", require_quat:
 
     for seg in _SEGMENTS:
         k = f"{seg}_gyr"
-        ratio = gyro_to_quat_ratio(arrays[k], arrays[f"{seg}_quat"], fs)
-        if ratio is not None and ratio > MAX_GYRO_TO_QUAT_RATIO:
-            raise _err(source, k, f"turns {ratio:.0f} times as fast as {seg}_quat: deg/s? kneejax expects rad/s")
-        if ratio is None or not RAD_S_RATIO[0] <= ratio <= RAD_S_RATIO[1]:
-            p = float(np.percentile(np.linalg.norm(arrays[k], axis=1), 99.9))
-            if p > MAX_PLAUSIBLE_RATE:
-                raise _err(source, k, f"angular rates up to {p:.0f} look like deg/s; kneejax expects rad/s")
+        problem = units.gyr_unit_problem(arrays[k], arrays[f"{seg}_quat"], fs, quat_name=f"{seg}_quat")
+        if problem:
+            raise _err(source, k, problem)
         k = f"{seg}_acc"
-        med = float(np.median(np.linalg.norm(arrays[k], axis=1)))
-        if med < 0.3 * units.G:
-            raise _err(source, k, f"median magnitude {med:.3g} looks like units of g; kneejax expects m/s^2")
-        if med > 3.0 * units.G:
-            raise _err(source, k, f"median magnitude {med:.3g} is not plausible for m/s^2")
+        problem = units.acc_unit_problem(arrays[k])
+        if problem:
+            raise _err(source, k, problem)
         k = f"{seg}_quat"
         q = arrays[k]
         if q is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -17,7 +18,7 @@ FS = 100.0
 N = 3000  # 30 s: every synthetic signal has this shape, so each mode compiles once
 G_UP = np.array([0.0, 0.0, 9.81])
 DIP = math.radians(60.0)
-M_W = 48.0 * np.array([math.cos(DIP), 0.0, -math.sin(DIP)])  # world x = magnetic north
+M_W = 48.0 * np.array([0.0, math.cos(DIP), -math.sin(DIP)])  # east-north-up: world y = magnetic north
 BROAD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "broad"
 
 
@@ -110,14 +111,14 @@ def test_constant_rate_rotation_is_tracked(run6, run9):
     head, incl, _ = orientation_errors(q6, q_true)
     assert np.degrees(incl).max() < 0.5
     assert np.degrees(head).max() < 0.5
-    # 9D: world x toward magnetic north, so no heading offset against the truth (after tau_mag)
+    # 9D: world y toward magnetic north (ENU, the truth's frame), so no heading offset (after tau_mag)
     q9 = _np(run9(gyr, acc, mag).quat)
     head, incl, _ = orientation_errors(q9, q_true, remove_heading_offset=False)
     assert np.degrees(incl).max() < 0.5
     assert np.degrees(head[int(5 * FS):]).max() < 1.0
-    # the world-frame field points north and down
+    # the world-frame field points north (+y) and down
     m_w = _np(quat_rotate(jnp.asarray(q9[-1]), mag[-1]))
-    assert abs(m_w[1]) < 0.02 * np.linalg.norm(m_w) and m_w[0] > 0 and m_w[2] < 0
+    assert abs(m_w[0]) < 0.02 * np.linalg.norm(m_w) and m_w[1] > 0 and m_w[2] < 0
 
 
 def test_6d_heading_fixed_at_rest_with_biased_gyro(run6):
@@ -169,16 +170,23 @@ def test_vmap_over_imus_equals_single(run9, three_imus):
     np.testing.assert_allclose(_np(f(gyr, acc, mag)), _np(batched.quat), atol=2e-5)
 
 
+def _angle_deg(a, b):
+    """Rotation angle (deg) between unit quaternions a and b (either sign), per sample, in float64."""
+    a = np.asarray(a, float) / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = np.asarray(b, float) / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(a * b, -1)), 0, 1)))
+
+
 def test_matches_vqf_reference(run9, three_imus):
+    """The 9D output is VQF's, in VQF's own east-north-up world frame: compared as it is."""
     vqf = pytest.importorskip("vqf", reason="optional benchmark dependency vqf not installed")
-    enu = np.array([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])  # VQF's world is east-north-up
     for _, gyr, acc, mag in three_imus:
         ref = vqf.VQF(1 / FS).updateBatch(*(np.ascontiguousarray(x, float) for x in (gyr, acc, mag)))
         r = run9(gyr, acc, mag)
-        q9 = _np(quat_mul(jnp.asarray(enu, jnp.float32), r.quat))
-        for a, b in ((_np(r.quat6d), ref["quat6D"]), (q9, ref["quat9D"])):
-            diff = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(a * b, -1)), 0, 1)))
-            assert diff.max() < 0.1
+        for a, b in ((r.quat6d, ref["quat6D"]), (r.quat, ref["quat9D"])):
+            assert _angle_deg(a, b).max() < 0.1
+        d = np.abs(np.asarray(r.delta, float) - ref["delta"])
+        assert np.minimum(d, 2 * np.pi - d).max() < 1e-3  # the heading offset itself, rad
         # rest onsets may differ by a sample in float32 (thresholds); the bias settles to the same value
         np.testing.assert_allclose(_np(r.bias[-1]), ref["bias"][-1], atol=1e-5)
         assert (np.asarray(r.rest) == ref["restDetected"]).mean() > 0.99
@@ -199,7 +207,8 @@ GOOD = signals_from_truth(*static_truth([0.1, 0.2, 0.0]), noise=0.001)
         (dict(gyr=np.where(np.arange(N)[:, None] == 7, np.nan, GOOD[0])), "gyr contains NaN"),
         (dict(acc=np.where(np.arange(N)[:, None] == 7, np.inf, GOOD[1])), "acc contains inf"),
         (dict(gyr=np.degrees(GOOD[0]) + 100.0), "deg/s"),
-        (dict(acc=GOOD[1] / 9.81), "looks like g"),
+        (dict(acc=GOOD[1] / 9.81), "looks like units of g"),
+        (dict(acc=GOOD[1] * 100.0), "not plausible for m/s"),
         (dict(gyr=GOOD[0][:, :2]), r"shape \(\.\.\., N, 3\)"),
     ],
 )
@@ -233,3 +242,68 @@ def test_broad_trial():
     rms = lambda x: math.degrees(math.sqrt(np.nanmean(x[mov] ** 2)))  # noqa: E731
     assert rms(incl) < 1.0  # vqf: 0.60 deg
     assert rms(head) < 1.5  # vqf: 1.00 deg
+    # BROAD's optical world is east-north-up like the 9D output's: no heading offset to remove
+    head_abs, _, _ = orientation_errors(q9, d["opt_quat"], mov, remove_heading_offset=False)
+    assert rms(head_abs) < 2.5  # vqf: 1.89 deg
+
+
+# --------------------------------------------------------------------------- world frame, both IMUs
+def test_nwu_world_is_enu_turned_by_minus_90_deg(three_imus):
+    """``OrientationParams(world="nwu")``: world x toward magnetic north, ``q_nwu = Rz(-90) ⊗ q_enu``."""
+    q_true, gyr, acc, mag = three_imus[1]
+    q_enu = _np(estimate_orientation(gyr, acc, mag, fs=FS))
+    q_nwu = _np(estimate_orientation(gyr, acc, mag, fs=FS, params=OrientationParams(world="nwu")))
+    rz = np.array([math.cos(-math.pi / 4), 0.0, 0.0, math.sin(-math.pi / 4)])
+    assert _angle_deg(q_nwu, _np(quat_mul(jnp.asarray(rz, jnp.float32), jnp.asarray(q_enu, jnp.float32)))).max() < 0.05
+    m_w = _np(quat_rotate(jnp.asarray(q_nwu[-1], jnp.float32), mag[-1]))
+    assert abs(m_w[1]) < 0.02 * np.linalg.norm(m_w) and m_w[0] > 0 and m_w[2] < 0
+    with pytest.raises(ValueError, match="world must be one of"):
+        OrientationParams(world="ned")
+
+
+def _pair_recording(three_imus, mags=(True, True)):
+    (_, g0, a0, m0), (_, g1, a1, m1) = three_imus[2], three_imus[1]  # the thigh starts 1 rad off north
+    d = {"fs": np.float64(FS), "thigh_gyr": g0, "shank_gyr": g1, "thigh_acc": a0, "shank_acc": a1}
+    if mags[0]:
+        d["thigh_mag"] = m0
+    if mags[1]:
+        d["shank_mag"] = m1
+    return d
+
+
+def test_pair_is_9d_whenever_both_magnetometers_are_present(three_imus):
+    from kneejax.orientation import estimate_pair
+    from kneejax.readers import with_estimated_orientation
+
+    d = _pair_recording(three_imus)
+    q_t, q_s = estimate_pair(d)
+    assert q_t.shape == (N, 4) and q_t.dtype == np.float64
+    nine = [_np(estimate_orientation(d[f"{k}_gyr"], d[f"{k}_acc"], d[f"{k}_mag"], fs=FS)) for k in ("thigh", "shank")]
+    six = [_np(estimate_orientation(d[f"{k}_gyr"], d[f"{k}_acc"], fs=FS)) for k in ("thigh", "shank")]
+    assert _angle_deg(q_t, nine[0]).max() < 1e-3 and _angle_deg(q_s, nine[1]).max() < 1e-3
+    assert _angle_deg(q_t, six[0])[-1] > 1.0  # the 6D heading differs: the magnetometers were used
+    # the readers' path (recordings without quaternions, --orientation recompute) is the same function
+    r = with_estimated_orientation(d)
+    np.testing.assert_array_equal(r["thigh_quat"], q_t)
+    np.testing.assert_array_equal(r["shank_quat"], q_s)
+    # one magnetometer missing: 6D for both (a 9D and a 6D frame would not share the vertical heading)
+    q_t6, q_s6 = estimate_pair(_pair_recording(three_imus, mags=(True, False)))
+    assert _angle_deg(q_t6, six[0]).max() < 1e-3 and _angle_deg(q_s6, six[1]).max() < 1e-3
+
+
+def test_orientation_runs_once_per_session(three_imus, monkeypatch):
+    """calibrate(session) and estimate(session, calibration) share one run of the filter."""
+    import kneejax
+    from kneejax import api
+
+    calls = []
+    monkeypatch.setattr(api, "estimate_pair", lambda rec: calls.append(rec) or (np.tile([1.0, 0, 0, 0], (rec.n, 1)),) * 2)
+    monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: "calibration")
+    monkeypatch.setattr(api, "estimate_one", lambda signals, calibration, params: (signals, calibration))
+    d = _pair_recording(three_imus)
+    s = kneejax.Session(fs=FS, thigh_quat=None, shank_quat=None, still=np.array([0, 100]), hinge_cal=np.array([100, 400]),
+                        **{k: v for k, v in d.items() if k != "fs"})
+    signals, cal = kneejax.estimate(s, kneejax.calibrate(s))
+    assert len(calls) == 1 and cal == "calibration" and signals.thigh_quat.shape == (N, 4)
+    kneejax.estimate(dataclasses.replace(s))  # another session object: its own run, once for both steps
+    assert len(calls) == 2

@@ -101,16 +101,15 @@ def read_recording(path: str | os.PathLike, format: str = "auto", **options) -> 
 
 
 def with_estimated_orientation(d: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy of ``d`` whose ``thigh_quat`` / ``shank_quat`` come from :mod:`kneejax.orientation` (6D).
+    """A copy of ``d`` whose ``thigh_quat`` / ``shank_quat`` come from kneejax's filter
+    (:func:`kneejax.orientation.estimate_pair`: 9D where both IMUs have a magnetometer, else 6D).
 
     For recordings without orientation, or whose quaternions do not describe the IMU frames (the
     qmt example's, see docs/real_data.md).
     """
+    sample_rate(d, "<recording>")
     out = dict(d)
-    out["thigh_quat"], out["shank_quat"] = estimate_pair(
-        np.asarray(d["thigh_gyr"]), np.asarray(d["shank_gyr"]), np.asarray(d["thigh_acc"]), np.asarray(d["shank_acc"]),
-        sample_rate(d, "<recording>"),
-    )
+    out["thigh_quat"], out["shank_quat"] = estimate_pair(d)
     return out
 
 
