@@ -11,7 +11,7 @@ import equinox as eqx
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
 from .calibration import Calibration, calibrate_windows
-from .estimator import Result, Signals, estimate_batch, estimate_one
+from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
 from .long import estimate_long
 from .orientation import estimate_pair
 from .params import Params
@@ -72,6 +72,7 @@ def estimate(
     calibration: Calibration | None = None,
     params: Params | None = None,
     piece: int | None = PIECE,
+    throw: bool = False,
 ) -> Result:
     """FE, IE, AA (degrees) of a session or of a batch of trials.
 
@@ -84,6 +85,9 @@ def estimate(
         piece: a single recording longer than this many samples is processed in pieces by
             :func:`estimate_long`, a batch of trials in groups of at most this many samples
             (bounded memory, the same result); ``None``: always in one call.
+        throw: raise (``equinox``'s runtime error, as optimistix's ``throw=True``) unless every
+            recording or trial is :attr:`RESULTS.successful`; by default the codes are returned
+            in ``result.result``, one per trial when batched.
 
     Compiled once per input shape (and correction variant); later calls with the same shapes
     reuse the compiled function.
@@ -99,15 +103,22 @@ def estimate(
         raise TypeError(f"estimate() takes a Session (kneejax.load_session / validate_session) or Signals, got {type(session).__name__}{hint}")
     elif calibration is None:
         raise ValueError("estimate(Signals, ...) needs a calibration (kneejax.calibrate(session))")
-    if session.thigh_gyr.ndim == 3:
-        trials, n = session.valid.shape
+    result = _estimate(session, calibration, params, piece)
+    if throw:
+        result = result.result.error_if(result, result.result != RESULTS.successful)
+    return result
+
+
+def _estimate(signals: Signals, calibration: Calibration, params: Params, piece: int | None) -> Result:
+    if signals.thigh_gyr.ndim == 3:
+        trials, n = signals.valid.shape
         group = trials if piece is None else max(1, piece // n)
         if trials <= group:
-            return estimate_batch(session, calibration, params)
-        return estimate_groups(session, calibration, params, group)
-    if piece is not None and session.valid.shape[-1] > piece:
-        return estimate_long(session, calibration, params, piece)
-    return estimate_one(session, calibration, params)
+            return estimate_batch(signals, calibration, params)
+        return estimate_groups(signals, calibration, params, group)
+    if piece is not None and signals.valid.shape[-1] > piece:
+        return estimate_long(signals, calibration, params, piece)
+    return estimate_one(signals, calibration, params)
 
 
 def for_knee(result, knee: str):

@@ -29,6 +29,13 @@ from .hinge_fit import FIT_SAMPLES, _fit_fixed, _fit_inputs, rate_from_quaternio
 from .rotations import matrix_to_quat, quat_rotate
 
 
+#: below this identifiability the calibration movement does not identify the hinge axes, and below
+#: this sign agreement their relative sign is uncertain: :meth:`Calibration.warnings`, and the
+#: estimate's result code ``ill_conditioned`` (:class:`kneejax.estimator.RESULTS`)
+MIN_IDENTIFIABILITY = 0.02
+MIN_SIGN_AGREEMENT = 0.5
+
+
 class Calibration(eqx.Module):
     """Everything the estimator needs from the calibration, as a pytree of arrays.
 
@@ -73,13 +80,13 @@ class Calibration(eqx.Module):
     def warnings(self) -> list[str]:
         """Plain-language problems with this calibration (empty when it looks sound)."""
         out = []
-        if float(self.identifiability) < 0.02:
+        if float(self.identifiability) < MIN_IDENTIFIABILITY:
             out.append(
                 f"hinge-axis fit poorly conditioned (identifiability {float(self.identifiability):.3g}): "
                 "the calibration movement does not identify the axes (the thigh must also turn about "
                 "axes other than the hinge)"
             )
-        if abs(float(self.sign_agreement)) < 0.5:
+        if abs(float(self.sign_agreement)) < MIN_SIGN_AGREEMENT:
             out.append(
                 f"relative sign of the hinge axes uncertain (vertical agreement {float(self.sign_agreement):.2f}): "
                 "the hinge axis stayed nearly horizontal during the calibration movement"

@@ -27,7 +27,7 @@ from jaxtyping import Array, Bool, Float
 from . import corrections, units
 from ._xla import stage, stage_token
 from .angles import decompose_xzy_soa, knee_rotation_soa
-from .calibration import Calibration
+from .calibration import MIN_IDENTIFIABILITY, MIN_SIGN_AGREEMENT, Calibration
 from .case2 import continuous_signs_soa, interpolate_corrections_soa
 from .corrections import hinge_axes_in_world_soa
 from .criteria import hinge_criteria
@@ -39,13 +39,31 @@ SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat
 
 
 class RESULTS(eqx.Enumeration):
-    """Result codes of :func:`estimate` (as ``optimistix.RESULTS``)."""
+    """Result codes of :func:`estimate_signals` (as ``optimistix.RESULTS``), one per recording or trial.
+
+    Computed inside the compiled estimate (:func:`result_code`), so a vmapped batch of trials
+    carries one code per trial (``result.result == RESULTS.successful`` is then an array);
+    ``RESULTS[code]`` is the message of a single code. Where several apply, the first of this
+    order wins: ``nonfinite``, ``ill_conditioned``, ``no_updates``, ``long_gap``. Like
+    optimistix's ``throw``, :func:`kneejax.api.estimate` can raise instead (``throw=True``,
+    ``RESULTS.error_if``).
+    """
 
     successful = ""
     no_updates = (
         "the hinge criteria (Eqs. 10-13) never held: no world-frame correction could be computed, "
         "the angles are the uncorrected Eq. 5"
     )
+    long_gap = (
+        "the longest stretch without a hinge update exceeds Params.max_gap_s (--max-gap): the correction "
+        "is interpolated over long drift"
+    )
+    ill_conditioned = (
+        "the calibration is poorly conditioned: the movement did not identify the hinge axes "
+        f"(identifiability below {MIN_IDENTIFIABILITY:g}) or their relative sign (sign agreement below "
+        f"{MIN_SIGN_AGREEMENT:g}); the angles may be wrong throughout"
+    )
+    nonfinite = "non-finite (NaN or inf) angles: the inputs or the calibration hold non-finite values"
 
 
 class Signals(eqx.Module):
@@ -84,7 +102,9 @@ class Result(eqx.Module):
         update_share: share of valid samples that are updates.
         longest_gap_s: longest stretch without an update, s.
         calibration_residual: the hinge fit's RMS residual, rad/s.
-        result: a :class:`RESULTS` code.
+        result: a :class:`RESULTS` code (one per trial when batched).
+        corrected: static; False where no correction was applied (``correction="none"``, Eq. 5):
+            :attr:`correction_wxyz` is then the identity, not a correction.
     """
 
     fe: Float[Array, "*B N"]
@@ -98,6 +118,7 @@ class Result(eqx.Module):
     longest_gap_s: Float[Array, "*B"]
     calibration_residual: Float[Array, "*B"]
     result: RESULTS
+    corrected: bool = eqx.field(static=True, default=True)
 
     @property
     def angles(self) -> Float[Array, "*B N 3"]:
@@ -170,17 +191,21 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
     states at the borders of a piece of a longer recording (:class:`~kneejax.case2.Case2State`)."""
     weight = u.weight
     token = stage_token(params)
+    applied = corrections.variant(params.correction).applied
     corr, tau_p, _ = interpolate_corrections_soa(u.measured, weight, before, after, u.valid, token=token)
+    if not applied:  # Eq. 5: what is reported is what was applied, the identity
+        one, zero = jnp.ones_like(corr[0]), jnp.zeros_like(corr[0])
+        corr = (one, zero, zero, zero)
     q = stage(knee_rotation_soa, u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
-              corr if corrections.variant(params.correction).applied else None, token=token)
-    fe, ie, aa = decompose_xzy_soa(q)
+              corr if applied else None, token=token)
+    fe, ie, aa = (units.rad2deg(x) for x in decompose_xzy_soa(q))
     n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
     share = jnp.sum(weight) / n_valid
     longest = jnp.max(tau_p * u.valid) / fs
     return Result(
-        fe=units.rad2deg(fe),
-        ie=units.rad2deg(ie),
-        aa=units.rad2deg(aa),
+        fe=fe,
+        ie=ie,
+        aa=aa,
         case1a=u.case1a,
         case1b=u.case1b,
         correction_wxyz=tuple(corr),
@@ -188,16 +213,46 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
         update_share=share,
         longest_gap_s=longest,
         calibration_residual=calibration.residual_rms,
-        result=RESULTS.where(jnp.sum(weight) > 0, RESULTS.successful, RESULTS.no_updates),
+        result=result_code((fe, ie, aa), u.valid, jnp.sum(weight), longest, calibration, params),
+        corrected=applied,
     )
+
+
+def result_code(
+    angles: tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]],
+    valid: Float[Array, " N"],
+    updates: Float[Array, ""],
+    longest_gap_s: Float[Array, ""],
+    calibration: Calibration,
+    params: Params,
+) -> RESULTS:
+    """The :class:`RESULTS` code of one recording (traceable: inside jit, vmapped per trial).
+
+    Args:
+        angles: FE, IE, AA per sample (any unit).
+        valid: 1 for real samples, 0 for padding (padding never makes a result non-finite).
+        updates: the summed update weight (Case 1a + Case 1b) over the recording.
+        longest_gap_s: the longest stretch without an update, s (against ``params.max_gap_s``).
+        calibration: its ``identifiability`` and ``sign_agreement`` against
+            :data:`~kneejax.calibration.MIN_IDENTIFIABILITY` / :data:`~kneejax.calibration.MIN_SIGN_AGREEMENT`
+            (a NaN in either counts as poorly conditioned).
+        params: ``max_gap_s``, and the variant: with no correction applied (Eq. 5) neither
+            ``no_updates`` nor ``long_gap`` applies.
+    """
+    real = valid > 0
+    finite = jnp.all(jnp.stack([jnp.isfinite(a) | ~real for a in angles]))
+    sound = (calibration.identifiability >= MIN_IDENTIFIABILITY) & (jnp.abs(calibration.sign_agreement) >= MIN_SIGN_AGREEMENT)
+    code = RESULTS.successful
+    if corrections.variant(params.correction).applied:
+        code = RESULTS.where(longest_gap_s > params.max_gap_s, RESULTS.long_gap, code)
+        code = RESULTS.where(updates > 0, code, RESULTS.no_updates)
+    code = RESULTS.where(sound, code, RESULTS.ill_conditioned)
+    return RESULTS.where(finite, code, RESULTS.nonfinite)
 
 
 def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
     """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
     return finish(measure_updates(signals, calibration, params).chained(), calibration, params, signals.fs)
-
-
-# plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
 
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a

@@ -13,7 +13,7 @@ from . import corrections
 from .batching import PIECE
 from .calibration import Calibration
 from .case2 import Case2State, case2_summary
-from .estimator import RESULTS, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, take
+from .estimator import SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
 from .params import Params
 from .soa import split
 
@@ -129,5 +129,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
         update_share=jnp.asarray(share, dtype),
         longest_gap_s=jnp.asarray(longest, dtype),
         calibration_residual=calibration.residual_rms,
-        result=RESULTS.where(jnp.asarray(np.sum(weight) > 0), RESULTS.successful, RESULTS.no_updates),
+        result=result_code(tuple(jnp.asarray(per_sample[k]) for k in ("fe", "ie", "aa")), jnp.asarray(v, dtype),
+                           jnp.asarray(np.sum(weight * v), dtype), jnp.asarray(longest, dtype), calibration, params),
+        corrected=corrections.variant(params.correction).applied,
     )

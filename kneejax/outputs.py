@@ -23,19 +23,13 @@ from .api import calibrate, estimate, for_knee, with_orientation
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
-from .params import Params, adjust_from_json, load_params
+from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
 
 
 class OutputError(ValueError):
     """A problem with a run's outputs or its result, reported in one line (nothing is written)."""
-
-
-#: default of ``--max-gap`` (s): the Case 2 interpolation bridges a linear heading drift exactly;
-#: what it misses grows with the gap (an Opal-like random walk of 0.05 deg/sqrt(s): about 0.15 deg
-#: in the middle of a 30 s gap; a consumer-grade 0.2 deg/sqrt(s): about 0.55 deg)
-MAX_GAP_S = 30.0
 
 
 def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
@@ -158,26 +152,22 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         given = calibration is not None
         if not given:
             calibration = calibrate(session)  # warns about a poor fit
-    max_gap = MAX_GAP_S if get("max_gap") is None else float(get("max_gap"))
-    problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
+    # the calibration's own warnings are the result code ill_conditioned (RESULTS), not repeated here
+    problems: list[str] = [str(w.message) for w in caught if str(w.message) not in calibration.warnings()]
     params = load_params(get("params")) if get("params") else Params()
     correction = "none" if get("no_correction") else (get("correction") or params.correction)
-    params = dataclasses.replace(params, correction=correction)
+    params = dataclasses.replace(params, correction=correction,
+                                 max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
     if get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
         calibration = adjust_from_json(get("params"), calibration)
     result = for_knee(estimate(session, calibration, params), get("knee") or "right")
+    problem = result_problem(result, calibration, params)
+    if result.result == RESULTS.nonfinite:
+        raise OutputError(f"{path}: {problem}; nothing written")
+    if problem:
+        problems.append(problem)
     angles = np.asarray(result.angles, dtype=np.float64)
-    if not np.all(np.isfinite(angles)):
-        bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
-        raise OutputError(f"{path}: non-finite angles from sample {bad} on; nothing written")
-    if not (result.result == RESULTS.successful):
-        problems.append(RESULTS[result.result])
-    elif float(result.longest_gap_s) > max_gap:
-        problems.append(
-            f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {max_gap:g} s): "
-            "the correction is interpolated over long drift"
-        )
-    if get("strict") and problems and correction != "none":
+    if get("strict") and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
     if out:
@@ -199,6 +189,21 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
     return lines, problems
+
+
+def result_problem(result, calibration, params: Params) -> str | None:
+    """The message of one recording's :class:`~kneejax.estimator.RESULTS` code with its figures, or ``None``
+    when it is ``successful`` (the code is the estimate's own; nothing is recomputed here)."""
+    code = result.result
+    if code == RESULTS.successful:
+        return None
+    detail = ""
+    if code == RESULTS.long_gap:
+        detail = f" (longest gap {float(result.longest_gap_s):.1f} s > {float(params.max_gap_s):g} s)"
+    elif code == RESULTS.ill_conditioned:
+        detail = (f" (identifiability {float(calibration.identifiability):.3g}, sign agreement "
+                  f"{float(calibration.sign_agreement):.2f})")
+    return RESULTS[code] + detail
 
 
 def left_out(paths) -> list[str]:

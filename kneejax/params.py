@@ -24,6 +24,8 @@ from .corrections import CORRECTIONS, PRESETS
 #: the stationary-case rate limit that ``correction="robust"`` uses where ``still_rate_max`` is
 #: left at ``inf`` (rad/s; applied to the window-averaged rate, see :mod:`kneejax.criteria`)
 ROBUST_STILL_RATE = float(units.deg2rad(8.0))
+#: default of :attr:`Params.max_gap_s` (``--max-gap``), s
+MAX_GAP_S = 30.0
 
 
 def _f(x) -> Float[Array, ""]:
@@ -47,6 +49,12 @@ class Params(eqx.Module):
             ``inf``.
         window_s: time constant of the exponential window (each side) of the ``"windowed"`` and
             ``"robust"`` corrections and of the rate condition, s.
+        max_gap_s: longest stretch without an update (s) that the Case 2 interpolation is trusted
+            to bridge; a longer one gives the result code ``RESULTS.long_gap``
+            (:mod:`kneejax.estimator`; ``--max-gap``). The Case 2 interpolation bridges a linear
+            heading drift exactly; what it misses grows with the gap (an Opal-like random walk of
+            0.05 deg/sqrt(s): about 0.15 deg in the middle of a 30 s gap; a consumer-grade
+            0.2 deg/sqrt(s): about 0.55 deg).
         correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
@@ -61,6 +69,7 @@ class Params(eqx.Module):
     temperature: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.0), converter=_f)
     still_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
     window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
+    max_gap_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(MAX_GAP_S), converter=_f)
     correction: str = eqx.field(default="paper", static=True)
 
     @property
@@ -86,6 +95,7 @@ class Params(eqx.Module):
             "temperature": float(self.temperature),
             "still_rate_max_dps": float(units.rad2deg(self.still_rate_max)),
             "window_s": float(self.window_s),
+            "max_gap_s": float(self.max_gap_s),
             "correction": self.correction,
         }
 
@@ -93,7 +103,7 @@ class Params(eqx.Module):
     def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
         """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
-                 "still_rate_max_dps", "window_s"}
+                 "still_rate_max_dps", "window_s", "max_gap_s"}
         if not isinstance(d, dict):
             raise ValueError(f"{source}: parameters must be a JSON object, got {type(d).__name__}")
         unknown = set(d) - known - {"calibration", "meta"}
@@ -116,6 +126,7 @@ class Params(eqx.Module):
             correction=correction,
             still_rate_max=units.deg2rad(num("still_rate_max_dps", float("inf"), allow_inf=True)),
             window_s=num("window_s", float(p.window_s)),
+            max_gap_s=num("max_gap_s", float(p.max_gap_s), allow_inf=True),
         )
 
 

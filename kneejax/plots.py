@@ -6,7 +6,8 @@
    ``hinge_cal`` calibration windows shaded;
 2. the update timeline: where Case 1a (knee still, Eqs. 10-11) and Case 1b (knee turning as a
    hinge, Eqs. 12-13) held, and the time since the last update (Case 2 interpolates across it);
-3. the correction angle: the rotation angle of ``C_WT/WS`` (shank world -> thigh world), deg;
+3. the correction angle: the rotation angle of ``C_WT/WS`` (shank world -> thigh world), deg
+   (none without a correction, Eq. 5);
 4. each IMU's yaw: the heading of the calibrated hinge axis in that IMU's own world frame
    (``atan2`` of the horizontal part of ``R_W/S n``), unwrapped, deg; their difference is what the
    correction removes, their slopes are the IMUs' heading drift.
@@ -127,7 +128,10 @@ def render_figure(session, result, calibration, fmt: str = "png", title: str | N
     b.set_ylabel("since update (s)", fontsize=8, color="0.4")
 
     a = ax[2]
-    a.plot(t, corr, color="C5", lw=1.0)
+    if result.corrected:
+        a.plot(t, corr, color="C5", lw=1.0)
+    else:  # Eq. 5: no correction was applied, there is no correction angle to draw
+        a.text(0.5, 0.5, "no correction applied (Eq. 5)", transform=a.transAxes, ha="center", va="center", fontsize=9)
     a.set_ylabel("correction\nangle (deg)")
     a.grid(alpha=0.3)
 

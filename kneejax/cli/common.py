@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..angles import KNEES
 from ..corrections import CORRECTIONS
-from ..outputs import MAX_GAP_S
+from ..params import MAX_GAP_S
 from ..readers import FORMATS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS
 
 
@@ -20,8 +20,9 @@ def add_result_arguments(p) -> None:
     p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
                    help="vendor: the session's quaternions (computed by kneejax's filter where absent); "
                    "recompute: kneejax's filter replaces them")
-    p.add_argument("--max-gap", type=float, default=MAX_GAP_S,
-                   help=f"warn (--strict: fail) when the longest time without an update exceeds this (s; default {MAX_GAP_S:g})")
+    p.add_argument("--max-gap", type=float,
+                   help="warn (--strict: fail) when the longest time without an update exceeds this (s; default: the "
+                   f"--params file's max_gap_s, else {MAX_GAP_S:g}; the result code long_gap)")
     p.add_argument("--knee", choices=KNEES, default="right",
                    help="which knee: left negates IE and AA, so that positive is internal rotation and abduction on "
                    "either side (default right: the angles as computed; docs/CONVENTIONS.md)")
