@@ -59,8 +59,10 @@ except ImportError:  # optional benchmark dependency
     _vqf = None
     _VQF_VERSION = None
 
-# kneejax's 9D world is x = magnetic north, z up (NWU); BROAD/VQF use east-north-up: q_ENU = Rz(90°) ⊗ q_NWU
+# kneejax's 9D world is east-north-up as BROAD's and VQF's; the simulation's truth is x = magnetic
+# north, z up (NWU): q_ENU = Rz(90°) ⊗ q_NWU
 _NWU_TO_ENU = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
+_ENU_TO_NWU = _NWU_TO_ENU * np.array([1, -1, -1, -1])
 
 
 def rms_deg(x, mask):
@@ -119,8 +121,7 @@ def evaluate(name, gyr, acc, mag, fs, q_ref, mask, dtype, repeat, ref_frame="ENU
     q6, sps6, first6 = run_kneejax(gyr, acc, None, fs, dtype, repeat)
     q9, sps9, first9 = run_kneejax(gyr, acc, mag, fs, dtype, repeat)
     row["kj6"] = errors(q6, q_ref, mask)
-    to_ref_kj = _NWU_TO_ENU if ref_frame == "ENU" else np.array([1.0, 0, 0, 0])
-    to_ref_vqf = np.array([1.0, 0, 0, 0]) if ref_frame == "ENU" else _NWU_TO_ENU * np.array([1, -1, -1, -1])
+    to_ref_kj = to_ref_vqf = np.array([1.0, 0, 0, 0]) if ref_frame == "ENU" else _ENU_TO_NWU
     row["kj9"] = errors(q9, q_ref, mask, enu_q=np.asarray(quat_mul(to_ref_kj, q9)))
     row["kj_sps6"], row["kj_sps9"] = sps6, sps9
     row["kj_first_call_s"] = first9
@@ -138,8 +139,7 @@ def evaluate(name, gyr, acc, mag, fs, q_ref, mask, dtype, repeat, ref_frame="ENU
         }
         # agreement of the two implementations (max angle between the quaternions)
         row["max_diff_deg_6d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q6 * v6, -1)), 0, 1))).max())
-        q9e = np.asarray(quat_mul(_NWU_TO_ENU, q9))
-        row["max_diff_deg_9d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q9e * v9, -1)), 0, 1))).max())
+        row["max_diff_deg_9d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q9 * v9, -1)), 0, 1))).max())
     return row
 
 
