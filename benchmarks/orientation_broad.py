@@ -51,8 +51,9 @@ from kneejax.orientation import estimate_orientation, orientation_errors  # noqa
 from kneejax.rotations import quat_mul  # noqa: E402
 
 try:
-    import vqf as _vqf
     from importlib.metadata import version as _version
+
+    import vqf as _vqf
 
     _VQF_VERSION = _version("vqf")
 except ImportError:  # optional benchmark dependency
@@ -335,8 +336,8 @@ def main(argv=None):
         print("worst BROAD ratio kneejax/vqf: " + ", ".join(f"{k} {v:.3f}" for k, v in worst.items()))
         ok = all(max(r["ratio"][k] for r in rows) <= 1.2 for k in ("incl6", "incl9", "head9"))
         print("done-when (6D/9D inclination and 9D heading ratios <= 1.2 on every trial):", "MET" if ok else "NOT MET")
-        print("max quaternion difference kneejax vs vqf (deg): 6D %.4f, 9D %.4f"
-              % (max(r["max_diff_deg_6d"] for r in rows), max(r["max_diff_deg_9d"] for r in rows)))
+        d6, d9 = max(r["max_diff_deg_6d"] for r in rows), max(r["max_diff_deg_9d"] for r in rows)
+        print(f"max quaternion difference kneejax vs vqf (deg): 6D {d6:.4f}, 9D {d9:.4f}")
     if batch:
         print()
         msg = (f"one vmapped 9D call over {batch['imus']} IMUs x {batch['n']} samples: "

@@ -64,7 +64,7 @@ def knee_rotation_soa(thigh_quat, shank_quat, q_at_t, q_as_s, correction):
     return soa.quat_mul(thigh_anat, shank_in_ws)
 
 
-def decompose_xzy(q: Float[Array, "N 4"]) -> tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]:
+def decompose_xzy(q: Float[Array, "*N 4"]) -> tuple[Float[Array, " *N"], Float[Array, " *N"], Float[Array, " *N"]]:
     """FE, IE, AA in rad from ``q_AT/AS`` with ``R = Rx(FE) Rz(IE) Ry(AA)``.
 
     Only the five needed DCM elements are formed. Returned as three separate arrays: stacking them

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import weakref
-from typing import Mapping
+from collections.abc import Mapping
 
 import equinox as eqx
 
@@ -16,7 +16,6 @@ from .long import estimate_long
 from .orientation import estimate_pair
 from .params import Params
 from .session import Session
-
 
 #: sessions given orientations by :func:`with_orientation`, by ``id`` of the session: ``(a weak
 #: reference to it, the session with orientations)``; an entry goes when its session is collected

@@ -42,8 +42,9 @@ exact in float32 (the direct form's DC gain is 1.014 with float32 coefficients a
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from functools import partial
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
