@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -31,15 +30,6 @@ from jaxtyping import Array, Float
 from . import soa
 from ._xla import stage
 from .recurrences import linear_recurrences
-from .soa import split
-
-
-class Interpolation(eqx.Module):
-    """The interpolated correction and its bookkeeping (for diagnostics and plots)."""
-
-    correction: Float[Array, "N 4"]  # C_WT/WS as unit quaternions
-    since_update: Float[Array, " N"]  # samples since the previous update (tau_p)
-    until_update: Float[Array, " N"]  # samples until the next update (tau_n)
 
 
 def continuous_signs_soa(measured, ref=None):
@@ -116,7 +106,14 @@ def case2_summary(measured, weight, valid=None) -> tuple[Case2State, Case2State]
 
 def interpolate_corrections_soa(measured, weight, before: Case2State | None = None, after: Case2State | None = None,
                               valid=None, token=None):
-    """:func:`interpolate_corrections` on a component tuple; returns ``(correction, tau_p, tau_n)``.
+    """Case 2: corrections between updates, interpolated on the rotation group, on component tuples.
+
+    ``measured``: ``C_WT/WS`` from Eqs. 6-8 at every sample as ``(w, x, y, z)`` (only used where
+    ``weight > 0``); ``weight``: update weight per sample in [0, 1] (0/1 on the hard path, 0 on
+    padding). Returns ``(correction, tau_p, tau_n)``: the correction at every sample (equal to
+    ``measured`` at hard updates, the slerp between the neighbouring updates in between, held before
+    the first and after the last update, the identity if there is no update at all), and the
+    samples since the previous and until the next update.
 
     ``before`` / ``after``: Case 2 states at the borders when these samples are one piece of a
     longer recording (:class:`Case2State`); the result then equals that of the whole recording.
@@ -133,22 +130,3 @@ def interpolate_corrections_soa(measured, weight, before: Case2State | None = No
     p, n = stage(lambda p, n: (soa.quat_normalize(p), soa.quat_normalize(n)), p, n, token=token)
     c = stage(soa.quat_slerp, p, n, frac, token=token)
     return c, tau_p, tau_n
-
-
-def interpolate_corrections(
-    measured: Float[Array, "N 4"],
-    weight: Float[Array, " N"],
-) -> Interpolation:
-    """Case 2: corrections between updates, interpolated on the rotation group.
-
-    Args:
-        measured: ``C_WT/WS`` from Eqs. 6-8 at every sample (only used where ``weight > 0``).
-        weight: update weight per sample in [0, 1]; 0/1 on the hard path; 0 on padding.
-
-    Returns:
-        The correction at every sample: equal to ``measured`` at hard updates, the slerp between
-        the neighbouring updates in between, held before the first and after the last update,
-        and the identity if there is no update at all.
-    """
-    c, tau_p, tau_n = interpolate_corrections_soa(split(measured), weight)
-    return Interpolation(correction=jnp.stack(c, axis=-1), since_update=tau_p, until_update=tau_n)

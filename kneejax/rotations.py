@@ -71,11 +71,6 @@ def quat_normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     return jnp.stack(soa.quat_normalize(split(q)), axis=-1)
 
 
-def quat_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Float[Array, "... 4"]:
-    """Identity quaternions of the given batch shape."""
-    return jnp.zeros(shape + (4,), dtype=dtype).at[..., 0].set(1.0)
-
-
 def quat_rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Rotate ``v`` by unit ``q``: ``q ⊗ (0, v) ⊗ q*`` (sensor -> world for an orientation).
 

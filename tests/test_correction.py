@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.case2 import continuous_signs_soa, interpolate_corrections, interpolate_corrections_soa
+from kneejax.case2 import continuous_signs_soa, interpolate_corrections_soa
 from kneejax.corrections import aligned_correction, heading_alignment
 
 Z = jnp.array([0.0, 0.0, 1.0])
@@ -14,6 +14,12 @@ Z = jnp.array([0.0, 0.0, 1.0])
 
 def _qz(deg):
     return R.quat_from_axis_angle(Z, jnp.radians(jnp.asarray(deg, jnp.float32)))
+
+
+def interpolate(measured, weight):
+    """Case 2 on (N, 4) quaternions: ``(correction (N, 4), since_update, until_update)``."""
+    c, tau_p, tau_n = interpolate_corrections_soa(R.split(measured), weight)
+    return jnp.stack(c, axis=-1), tau_p, tau_n
 
 
 def _deg(q):
@@ -24,23 +30,23 @@ def test_interpolation_hand_case():
     # updates at samples 2 (0 deg) and 6 (80 deg about z): linear in between, held outside
     w = jnp.array([0, 0, 1, 0, 0, 0, 1, 0, 0], jnp.float32)
     meas = jnp.stack([_qz(0.0)] * 6 + [_qz(80.0)] * 3)
-    out = interpolate_corrections(meas, w)
-    yaw = np.degrees(np.asarray(R.quat_to_rotvec(out.correction))[:, 2])
+    correction, since, until = interpolate(meas, w)
+    yaw = np.degrees(np.asarray(R.quat_to_rotvec(correction))[:, 2])
     np.testing.assert_allclose(yaw, [0, 0, 0, 20, 40, 60, 80, 80, 80], atol=1e-4)
-    np.testing.assert_allclose(out.since_update, [1, 2, 0, 1, 2, 3, 0, 1, 2])
-    np.testing.assert_allclose(out.until_update[2:7], [0, 3, 2, 1, 0])
+    np.testing.assert_allclose(since, [1, 2, 0, 1, 2, 3, 0, 1, 2])
+    np.testing.assert_allclose(until[2:7], [0, 3, 2, 1, 0])
 
 
 def test_interpolation_without_updates_is_identity():
-    out = interpolate_corrections(jnp.tile(_qz(30.0), (5, 1)), jnp.zeros(5))
-    np.testing.assert_allclose(out.correction, np.tile([1, 0, 0, 0], (5, 1)), atol=1e-7)
+    correction, _, _ = interpolate(jnp.tile(_qz(30.0), (5, 1)), jnp.zeros(5))
+    np.testing.assert_allclose(correction, np.tile([1, 0, 0, 0], (5, 1)), atol=1e-7)
 
 
 def test_interpolation_gradient_in_weights_is_finite():
     meas = jnp.stack([_qz(d) for d in (0.0, 10, 20, 30, 40, 50)])
 
     def f(w):
-        return jnp.sum(interpolate_corrections(meas, w).correction[:, 3])
+        return jnp.sum(interpolate(meas, w)[0][:, 3])
 
     for w in (jnp.zeros(6), jnp.ones(6), jnp.array([0, 1, 0, 0, 1, 0.0]), jnp.full(6, 0.3)):
         assert np.all(np.isfinite(jax.grad(f)(w)))

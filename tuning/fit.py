@@ -72,7 +72,7 @@ def _init(solver, diff, static, data):
 @eqx.filter_jit
 def _step(solver, diff, state, static, data):
     diff, state, _ = solver.step(_fn, diff, (static, data), _OPTIONS, state, _TAGS)
-    done, result = solver.terminate(_fn, diff, (static, data), _OPTIONS, state, _TAGS)
+    done, _ = solver.terminate(_fn, diff, (static, data), _OPTIONS, state, _TAGS)
     return diff, state, done, state.f_info.f
 
 

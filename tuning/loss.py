@@ -29,7 +29,6 @@ in range:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import warnings
 
@@ -49,8 +48,6 @@ from kneejax.params import offsets_from_json, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
-#: names of the four thresholds, in the order of ``Tunable.thresholds``
-THRESHOLDS = ("acc_tol", "tilt_max", "rate_min", "align_min")
 _PAPER = kneejax.Params()
 #: the paper's values in the fitted coordinates (``1 - align_min`` for Eq. 13)
 _CENTRE = np.array([float(_PAPER.acc_tol), float(_PAPER.tilt_max), float(_PAPER.rate_min), 1.0 - float(_PAPER.align_min)])
@@ -322,10 +319,6 @@ def hard_rms(tunable: Tunable, data: TrainingSet) -> tuple[float, np.ndarray]:
     """Hard-path (paper's comparisons) mean RMS and the per-session (S, 3) table, host values."""
     val, per = evaluate(tunable, data, jnp.float32(0.0))
     return float(val), np.asarray(per)
-
-
-def paper_params() -> kneejax.Params:
-    return dataclasses.replace(kneejax.Params())
 
 
 
