@@ -1,4 +1,4 @@
-"""kneejax speed benchmark (issue 6): one run, one table.
+"""kneejax speed benchmark: one run, one table.
 
     .venv/bin/python benchmarks/bench_pipeline.py [--json PATH] [--quick] [--no-qmt]
 

@@ -1,9 +1,9 @@
-"""RMS error per axis, per scenario, for each correction variant and qmt's heading correction (issue 9).
+"""RMS error per axis, per scenario, for each correction variant and qmt's heading correction (docs/corrections.md).
 
     .venv/bin/python benchmarks/corrections.py [--trials N] [--seeds 1 2] [--no-qmt] [--write-docs]
 
 Scenarios: :mod:`kneejax.scenarios` (the paper's own conditions and the four failure modes of
-issue 9). kneejax: ``reproduce.evaluate_session(session, params=kneejax.Params(correction=NAME))``
+docs/corrections.md). kneejax: ``kneejax.evaluation.evaluate_session(session, params=kneejax.Params(correction=NAME))``
 (RMS over the trial windows, pooled over the trials). qmt: the knee pipeline of
 ``benchmarks/qmt_side_by_side.py`` (Olsson's hinge fit on ``hinge_cal``, ``headingCorrection``
 with the 1D joint, Laidig et al. 2017) on the same sessions, scored on the same samples.
@@ -160,7 +160,7 @@ def main(argv=None):
     text, _ = table(res, a.scenarios, methods)
     crit = criteria(res, a.scenarios)
     cmd = "python benchmarks/corrections.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    block = f"{text}\n\nSeeds {a.seeds}, pooled (root mean square over the seeds). Made by `{cmd.strip()}`.\n\nCriteria of issue 9 (best variant: `robust`):\n\n{crit}"
+    block = f"{text}\n\nSeeds {a.seeds}, pooled (root mean square over the seeds). Made by `{cmd.strip()}`.\n\nCriteria (docs/corrections.md; best variant: `robust`):\n\n{crit}"
     print(block)
     if a.write_docs:
         doc = open(DOC).read()

@@ -1,4 +1,4 @@
-"""Hour-long simulated recordings: peak memory and angles, in pieces against one call (issue 8).
+"""Hour-long simulated recordings: peak memory and angles, in pieces against one call.
 
     .venv/bin/python benchmarks/long_recording.py --hours 1 2 [--correction paper robust] [--json PATH]
 

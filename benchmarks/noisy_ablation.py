@@ -1,4 +1,4 @@
-"""Where the ``noisy`` scenario's error comes from: one error source at a time (issue 9, failure 4).
+"""Where the ``noisy`` scenario's error comes from: one error source at a time (failure 4 of docs/corrections.md).
 
     .venv/bin/python benchmarks/noisy_ablation.py [--seeds 1 2] [--factors NAME ...]
 

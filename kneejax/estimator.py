@@ -129,7 +129,7 @@ class Result(eqx.Module):
     def correction(self) -> Float[Array, "*B N 4"]:
         """``C_WT/WS`` per sample as unit quaternions ``(w, x, y, z)``, stacked outside the compiled
         function: a stacked output inside it makes XLA recompute the Case 2 slerp once per
-        component and again for Eq. 9 (about a third of the hard path's time, docs/performance.md)."""
+        component and again for Eq. 9 (docs/performance.md)."""
         return jnp.stack(self.correction_wxyz, axis=-1)
 
     @property

@@ -1,4 +1,4 @@
-"""Simulated sessions for the correction's failure modes (issue 9) and for the paper's own conditions.
+"""Simulated sessions for the correction's failure modes (docs/corrections.md) and for the paper's own conditions.
 
 Each scenario is a function ``(n_trials, seed) -> session dict`` built from
 :func:`kneejax.sim.simulate_session` options only (nothing is added to the simulator); two of them
@@ -98,7 +98,7 @@ def noisy_filter(n_trials=4, seed=0):
     return out
 
 
-#: name -> (builder, what it is, failure mode of issue 9 or "paper")
+#: name -> (builder, what it is, failure mode (docs/corrections.md) or "paper")
 SCENARIOS = {
     "paper_fe": (paper_fe, "pure FE, Opal-like sensors", "paper"),
     "paper_ie": (paper_ie, "pure IE, Opal-like sensors", "paper"),

@@ -50,7 +50,7 @@ def _atan_unit(t):
 def atan2(y: Float[ArrayLike, "..."], x: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """``jnp.arctan2`` to a few ulp, from multiplications, one or two divisions and selects.
 
-    XLA's CPU ``atan2`` costs about 27 ns per element (50x an addition); this vectorises. Same
+    XLA's CPU ``atan2`` is a scalar library call per element; this vectorises (docs/performance.md). Same
     derivative as ``jnp.arctan2`` (exact, via ``custom_jvp``), same signed zeros and quadrants.
     """
     y, x = jnp.asarray(y), jnp.asarray(x)
@@ -165,7 +165,7 @@ def quat_from_rotvec(rv):
 def _sin_cos_half_pi(x):
     """``(sin x, cos x)`` for ``x`` in [0, pi/2] by their Taylor series (error below 1 ulp there).
 
-    XLA's CPU ``sin`` and ``cos`` cost 5-7 ns per element; these are multiply-adds that vectorise.
+    XLA's CPU ``sin`` and ``cos`` are scalar library calls; these are multiply-adds that vectorise.
     """
     n_terms = 11 if x.dtype == jnp.float64 else 7
     x2 = x * x

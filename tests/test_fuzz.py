@@ -121,7 +121,7 @@ def soft_loss_grad():
 def test_soft_gradient_finite_on_random_sessions_and_parameters(
     base, base_calibration, soft_loss_grad, start, gyr_noise, still, temperature, acc_tol, tilt_deg, rate_dps, align, still_rate_dps, axes, seed
 ):
-    """Gradient safety (issue 8): random stretches of a session, perturbed or frozen still (zero
+    """Gradient safety: random stretches of a session, perturbed or frozen still (zero
     rates), random thresholds and temperatures, hinge axes at the singular points."""
     import jax
     import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""Tests of the tuning package (issue 5): soft -> hard convergence, gradients against finite
+"""Tests of the tuning package: soft -> hard convergence, gradients against finite
 differences, a few optimiser steps, the search baseline, PARAMS.json round trips, the human-like
 simulator profile. Tiny sessions, module-scoped, so that each function compiles once."""
 

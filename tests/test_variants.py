@@ -1,4 +1,4 @@
-"""Correction variants of issue 9 (``heading``, ``windowed``, ``robust``) and the rate condition."""
+"""Correction variants (``heading``, ``windowed``, ``robust``) and the rate condition."""
 
 import dataclasses
 
