@@ -26,7 +26,7 @@ from . import readers, windows  # readers (kneejax.readers), automatic calibrati
 from .readers import load_recording, read_recording
 from .windows import fill_windows
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 __all__ = [
     "Calibration",

@@ -18,11 +18,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
+from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
@@ -90,8 +91,6 @@ def check_outputs(outputs, inputs) -> None:
 
 
 def figure_format_of(path: str, source: str) -> str:
-    from .plots import figure_format  # matplotlib
-
     try:
         return figure_format(path)
     except RuntimeError as e:  # matplotlib missing
@@ -177,8 +176,6 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
             rec = json.dumps(run_record(path, options), indent=1) + "\n"
             files.append((record_path(out), lambda f: f.write(rec), False))
     if plot:
-        from .plots import render_figure  # matplotlib
-
         figure = render_figure(session, result, calibration, fmt)
         files.append((plot, lambda f: f.write(figure), True))
     try:

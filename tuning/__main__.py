@@ -5,6 +5,7 @@ import argparse
 import os
 import sys
 
+from kneejax import sim
 from kneejax.cli.tune import add_arguments, cli_tune
 
 
@@ -16,8 +17,6 @@ SEED_OFFSET = {"gait": 0, "vertical_ie": 100}
 
 
 def population(argv) -> int:
-    from kneejax import sim
-
     p = argparse.ArgumentParser(prog="python -m tuning population", description="simulate human-like labelled sessions (docs/tuning.md)")
     p.add_argument("--out-dir", required=True)
     p.add_argument("--movement", nargs="+", default=["gait", "vertical_ie"], choices=sim.MOVEMENTS + sim.EXTRA_MOVEMENTS,

@@ -7,6 +7,7 @@ import os
 
 from .. import sim
 from ..evaluation import DATA_DIR, MOVEMENTS, format_tables, load_sessions, results_json, evaluate_session
+from ..figures import write_figures  # matplotlib is imported when figures are made
 from ..files import atomic_write
 
 
@@ -26,8 +27,6 @@ def run_reproduce(args) -> int:
         atomic_write(args.json, lambda f: f.write(text))
         print(f"\nwrote {args.json}")
     if args.figures:
-        from ..figures import write_figures  # matplotlib
-
         paths = write_figures(sessions, results, args.figures)
         print(f"wrote {len(paths)} figures to {args.figures}")
     return 0
