@@ -43,7 +43,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from . import units
 from .params import Params
@@ -64,7 +64,7 @@ class HingeCriteria(eqx.Module):
         return self.case1a + self.case1b
 
 
-def gate(value: Float[Array, "..."], threshold: Float[Array, ""], temperature: Float[Array, ""], *, upper: bool) -> Float[Array, "..."]:
+def gate(value: Float[Array, "..."], threshold: Float[ArrayLike, ""], temperature: Float[ArrayLike, ""], *, upper: bool) -> Float[Array, "..."]:
     """Weight of ``value <= threshold`` (``upper=True``) or ``value >= threshold`` (``upper=False``).
 
     Hard (``temperature == 0``): the paper's comparison as 0/1. Soft: ``sigmoid(margin / (T * |threshold|))``
