@@ -20,7 +20,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
@@ -153,12 +153,12 @@ def _calibrate_fixed(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mas
 
 
 def calibrate_windows(
-    thigh_acc_still: Float[Array, "N 3"],
-    shank_acc_still: Float[Array, "N 3"],
-    thigh_gyr_cal: Float[Array, "M 3"],
-    shank_gyr_cal: Float[Array, "M 3"],
-    thigh_quat_cal: Float[Array, "M 4"],
-    shank_quat_cal: Float[Array, "M 4"],
+    thigh_acc_still: Float[ArrayLike, "N 3"],
+    shank_acc_still: Float[ArrayLike, "N 3"],
+    thigh_gyr_cal: Float[ArrayLike, "M 3"],
+    shank_gyr_cal: Float[ArrayLike, "M 3"],
+    thigh_quat_cal: Float[ArrayLike, "M 4"],
+    shank_quat_cal: Float[ArrayLike, "M 4"],
     seed: int = 0,
     fs: float | None = None,
     hinge_method: str = "auto",
