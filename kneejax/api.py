@@ -3,32 +3,47 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping
+import weakref
+from collections.abc import Mapping
 
 import equinox as eqx
 
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
 from .calibration import Calibration, calibrate_windows
-from .estimator import Result, Signals, estimate_batch, estimate_one
+from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
 from .long import estimate_long
 from .orientation import estimate_pair
 from .params import Params
 from .session import Session
 
+#: sessions given orientations by :func:`with_orientation`, by ``id`` of the session: ``(a weak
+#: reference to it, the session with orientations)``; an entry goes when its session is collected
+_ORIENTED: dict[int, tuple[weakref.ref, Session]] = {}
+
 
 def with_orientation(session: Session, recompute: bool = False) -> Session:
-    """The session with orientation quaternions from :func:`kneejax.orientation.estimate_orientation`.
+    """The session with orientation quaternions from kneejax's filter (:func:`kneejax.orientation.estimate_pair`).
 
     Only where the session has none, or for both IMUs when ``recompute`` (``estimate
-    --orientation recompute``): 9D (heading from the magnetometer) when both IMUs have one, 6D
-    otherwise. Each IMU's world frame is its own; the correction aligns them.
+    --orientation recompute``): 9D (heading from the magnetometer, east-north-up) when both IMUs
+    have one, 6D otherwise. Each IMU's world frame is its own; the correction aligns them.
+
+    The filter runs once per session object: :func:`calibrate` and :func:`estimate` both call this,
+    and a second call with the same session (as ``estimate(session, calibrate(session))``) reuses
+    the first one's quaternions. A :class:`Session` is treated as immutable (change it with
+    ``dataclasses.replace``, which gives a new object, not by writing into its arrays).
     """
     if not recompute and session.thigh_quat is not None and session.shank_quat is not None:
         return session
-    q_t, q_s = estimate_pair(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
-                             session.fs, session.thigh_mag, session.shank_mag)
-    return dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
+    key = id(session)
+    hit = _ORIENTED.get(key)
+    if hit is not None and hit[0]() is session:
+        return hit[1]
+    q_t, q_s = estimate_pair(session)
+    oriented = dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
+    _ORIENTED[key] = (weakref.ref(session, lambda _, key=key: _ORIENTED.pop(key, None)), oriented)
+    return oriented
 
 
 def calibrate(session: Session) -> Calibration:
@@ -56,6 +71,7 @@ def estimate(
     calibration: Calibration | None = None,
     params: Params | None = None,
     piece: int | None = PIECE,
+    throw: bool = False,
 ) -> Result:
     """FE, IE, AA (degrees) of a session or of a batch of trials.
 
@@ -68,6 +84,9 @@ def estimate(
         piece: a single recording longer than this many samples is processed in pieces by
             :func:`estimate_long`, a batch of trials in groups of at most this many samples
             (bounded memory, the same result); ``None``: always in one call.
+        throw: raise (``equinox``'s runtime error, as optimistix's ``throw=True``) unless every
+            recording or trial is :attr:`RESULTS.successful`; by default the codes are returned
+            in ``result.result``, one per trial when batched.
 
     Compiled once per input shape (and correction variant); later calls with the same shapes
     reuse the compiled function.
@@ -83,15 +102,22 @@ def estimate(
         raise TypeError(f"estimate() takes a Session (kneejax.load_session / validate_session) or Signals, got {type(session).__name__}{hint}")
     elif calibration is None:
         raise ValueError("estimate(Signals, ...) needs a calibration (kneejax.calibrate(session))")
-    if session.thigh_gyr.ndim == 3:
-        trials, n = session.valid.shape
+    result = _estimate(session, calibration, params, piece)
+    if throw:
+        result = result.result.error_if(result, result.result != RESULTS.successful)
+    return result
+
+
+def _estimate(signals: Signals, calibration: Calibration, params: Params, piece: int | None) -> Result:
+    if signals.thigh_gyr.ndim == 3:
+        trials, n = signals.valid.shape
         group = trials if piece is None else max(1, piece // n)
         if trials <= group:
-            return estimate_batch(session, calibration, params)
-        return estimate_groups(session, calibration, params, group)
-    if piece is not None and session.valid.shape[-1] > piece:
-        return estimate_long(session, calibration, params, piece)
-    return estimate_one(session, calibration, params)
+            return estimate_batch(signals, calibration, params)
+        return estimate_groups(signals, calibration, params, group)
+    if piece is not None and signals.valid.shape[-1] > piece:
+        return estimate_long(signals, calibration, params, piece)
+    return estimate_one(signals, calibration, params)
 
 
 def for_knee(result, knee: str):

@@ -20,13 +20,20 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
 from .frames import anatomical_frame
 from .hinge_fit import FIT_SAMPLES, _fit_fixed, _fit_inputs, rate_from_quaternions  # noqa: F401
 from .rotations import matrix_to_quat, quat_rotate
+
+
+#: below this identifiability the calibration movement does not identify the hinge axes, and below
+#: this sign agreement their relative sign is uncertain: :meth:`Calibration.warnings`, and the
+#: estimate's result code ``ill_conditioned`` (:class:`kneejax.estimator.RESULTS`)
+MIN_IDENTIFIABILITY = 0.02
+MIN_SIGN_AGREEMENT = 0.5
 
 
 class Calibration(eqx.Module):
@@ -73,13 +80,13 @@ class Calibration(eqx.Module):
     def warnings(self) -> list[str]:
         """Plain-language problems with this calibration (empty when it looks sound)."""
         out = []
-        if float(self.identifiability) < 0.02:
+        if float(self.identifiability) < MIN_IDENTIFIABILITY:
             out.append(
                 f"hinge-axis fit poorly conditioned (identifiability {float(self.identifiability):.3g}): "
                 "the calibration movement does not identify the axes (the thigh must also turn about "
                 "axes other than the hinge)"
             )
-        if abs(float(self.sign_agreement)) < 0.5:
+        if abs(float(self.sign_agreement)) < MIN_SIGN_AGREEMENT:
             out.append(
                 f"relative sign of the hinge axes uncertain (vertical agreement {float(self.sign_agreement):.2f}): "
                 "the hinge axis stayed nearly horizontal during the calibration movement"
@@ -146,12 +153,12 @@ def _calibrate_fixed(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mas
 
 
 def calibrate_windows(
-    thigh_acc_still: Float[Array, "N 3"],
-    shank_acc_still: Float[Array, "N 3"],
-    thigh_gyr_cal: Float[Array, "M 3"],
-    shank_gyr_cal: Float[Array, "M 3"],
-    thigh_quat_cal: Float[Array, "M 4"],
-    shank_quat_cal: Float[Array, "M 4"],
+    thigh_acc_still: Float[ArrayLike, "N 3"],
+    shank_acc_still: Float[ArrayLike, "N 3"],
+    thigh_gyr_cal: Float[ArrayLike, "M 3"],
+    shank_gyr_cal: Float[ArrayLike, "M 3"],
+    thigh_quat_cal: Float[ArrayLike, "M 4"],
+    shank_quat_cal: Float[ArrayLike, "M 4"],
     seed: int = 0,
     fs: float | None = None,
     hinge_method: str = "auto",
