@@ -9,58 +9,71 @@ The paper's method as one jit-compiled, vmappable JAX pipeline::
 
 Conventions (quaternions scalar-first, sensor -> world; SI units inside, degrees at the boundary)
 are in ``docs/CONVENTIONS.md``.
+
+``import kneejax`` imports nothing heavy: each public name below is imported from its module on
+first use (module ``__getattr__``), so a command line or a script that needs only part of the
+package does not pay for JAX, equinox and optimistix until it computes (docs/performance.md).
 """
 
-from .api import calibrate, estimate, for_knee, with_orientation
-from .batching import batch_windows
-from .calibration import Calibration
-from .criteria import HingeCriteria, gate, hinge_criteria
-from .estimator import RESULTS, Result, Signals, estimate_signals
-from .frames import anatomical_frame, superior_axis
-from .hinge_fit import HingeFit, fit_hinge_axes
-from .long import estimate_long
-from .orientation import OrientationParams, OrientationResult, estimate_orientation, orientation_errors, validate_imu
-from .params import Params, load_params
-from .session import Session, SessionError, load_session, validate_session
-from . import readers, windows  # readers (kneejax.readers), automatic calibration windows
-from .readers import load_recording, read_recording
-from .windows import fill_windows
+from __future__ import annotations
+
+import importlib
+import importlib.util
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "Calibration",
-    "HingeCriteria",
-    "HingeFit",
-    "OrientationParams",
-    "OrientationResult",
-    "Params",
-    "RESULTS",
-    "Result",
-    "Session",
-    "SessionError",
-    "Signals",
-    "anatomical_frame",
-    "batch_windows",
-    "calibrate",
-    "estimate",
-    "estimate_long",
-    "estimate_orientation",
-    "estimate_signals",
-    "fill_windows",
-    "fit_hinge_axes",
-    "for_knee",
-    "gate",
-    "hinge_criteria",
-    "load_params",
-    "load_recording",
-    "load_session",
-    "read_recording",
-    "readers",
-    "windows",
-    "orientation_errors",
-    "superior_axis",
-    "validate_imu",
-    "validate_session",
-    "with_orientation",
-]
+#: public name -> the module that defines it
+_NAMES = {
+    "calibrate": "api",
+    "estimate": "api",
+    "for_knee": "api",
+    "with_orientation": "api",
+    "batch_windows": "batching",
+    "estimate_cohort": "batching",
+    "Calibration": "calibration",
+    "HingeCriteria": "criteria",
+    "gate": "criteria",
+    "hinge_criteria": "criteria",
+    "RESULTS": "estimator",
+    "Result": "estimator",
+    "Signals": "estimator",
+    "estimate_signals": "estimator",
+    "anatomical_frame": "frames",
+    "superior_axis": "frames",
+    "HingeFit": "hinge_fit",
+    "fit_hinge_axes": "hinge_fit",
+    "estimate_long": "long",
+    "OrientationParams": "orientation",
+    "OrientationResult": "orientation",
+    "estimate_orientation": "orientation",
+    "orientation_errors": "orientation",
+    "validate_imu": "orientation",
+    "Params": "params",
+    "load_params": "params",
+    "Session": "session",
+    "SessionError": "session",
+    "load_session": "session",
+    "validate_session": "session",
+    "load_recording": "readers",
+    "read_recording": "readers",
+    "fill_windows": "windows",
+}
+#: submodules reachable as attributes (``kneejax.readers``, ``kneejax.windows``)
+_SUBMODULES = ("readers", "windows")
+
+__all__ = sorted([*_NAMES, *_SUBMODULES])
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        value = getattr(importlib.import_module(f".{_NAMES[name]}", __name__), name)
+    elif name in _SUBMODULES or (not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None):
+        value = importlib.import_module(f".{name}", __name__)  # any submodule, as an eager import made them
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # later lookups are plain attribute reads
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

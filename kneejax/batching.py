@@ -1,4 +1,5 @@
-"""Batches of trials: padded windows of a session, and groups of bounded size."""
+"""Batches: padded windows of a session (trials), groups of bounded size, and cohorts of
+recordings of assorted lengths in a handful of padded shapes (length buckets), split over devices."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import cache
 from .calibration import Calibration
-from .estimator import Result, Signals, estimate_batch, session_fields, take
+from .estimator import Result, Signals, estimate_batch, estimate_signals, session_fields, take
 from .params import Params
 from .session import Session
 
@@ -56,3 +58,133 @@ def batch_windows(session: Session, windows: np.ndarray, length: int | None = No
     fields = session_fields(session)
     idx = windows[:, :1] + np.minimum(np.arange(m)[None, :], lengths[:, None] - 1)
     return take(fields, idx, np.arange(m)[None, :] < lengths[:, None], session.fs), lengths
+
+
+# --------------------------------------------------------------------------- cohorts of recordings
+#: shortest padded length of a recording in a cohort (samples; 64 s at 128 Hz)
+BUCKET_BASE = 1 << 13
+#: ratio of consecutive padded lengths: recordings of 1.5-10 min at 100-128 Hz fall into 4 buckets
+#: (4 compiled shapes), and the padding costs at most half the work of a call, on average a third
+#: (the estimator runs at millions of samples per second; a compilation takes seconds)
+BUCKET_FACTOR = 2
+
+
+def bucket_length(n: int, base: int = BUCKET_BASE, factor: int = BUCKET_FACTOR) -> int:
+    """The padded length of a recording of ``n`` samples in a cohort: the smallest ``base * factor**k >= n``."""
+    length = base
+    while length < n:
+        length *= factor
+    return length
+
+
+def group_size(length: int, n_devices: int = 1, budget: int = PIECE) -> int:
+    """Recordings of one padded ``length`` per compiled call: about ``budget`` samples (bounded
+    memory, as :func:`estimate_groups`), a multiple of ``n_devices`` (each device gets whole
+    recordings)."""
+    per_call = max(1, budget // length)
+    return n_devices * -(-per_call // n_devices)
+
+
+def padded_fields(session: Session, length: int) -> dict[str, np.ndarray]:
+    """A recording's signals as float32 host arrays padded to ``length`` samples (copies of the last
+    sample), with ``valid`` (False on the padding) and ``fs``: one row of a cohort's batch."""
+    fields = session_fields(session)
+    n = session.n
+    if n > length:
+        raise ValueError(f"{session.source}: {n} samples do not fit a padded length of {length}")
+    out = {}
+    for k, v in fields.items():
+        row = np.empty((length,) + v.shape[1:], np.float32)
+        row[:n] = v
+        row[n:] = v[-1]
+        out[k] = row
+    out["valid"] = np.arange(length) < n
+    out["fs"] = np.float32(session.fs)
+    return out
+
+
+def recording_sharding():
+    """``(NamedSharding, device count)``: a cohort's batch split over all JAX devices along its
+    first (recording) axis, on a 1-D mesh; the rest of each array stays whole on its device."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devices = np.asarray(jax.devices())
+    return NamedSharding(Mesh(devices, ("recording",)), PartitionSpec("recording")), len(devices)
+
+
+#: the estimator over a batch of recordings, each with its own calibration (Params shared)
+estimate_recordings = jax.jit(jax.vmap(estimate_signals, in_axes=(0, 0, None)))
+
+
+def _stack_rows(rows: list, size: int):
+    """Stack ``rows`` (pytrees of host arrays) into one batch of ``size``, repeating the last row."""
+    rows = list(rows) + [rows[-1]] * (size - len(rows))
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *rows)
+
+
+def estimate_padded(rows: list[dict], calibrations: list[Calibration], params: Params, size: int,
+                    lengths: list[int]) -> list[Result]:
+    """Recordings padded to one length (:func:`padded_fields`) in one vmapped call of ``size`` rows,
+    split over the devices (:func:`recording_sharding`); each recording's :class:`Result`, cut back
+    to its own ``lengths[i]`` samples.
+
+    Rows beyond ``len(rows)`` repeat the last recording with no valid samples. Padding never
+    triggers an update and Case 2 holds the last correction over it, so each recording's angles
+    equal its unpadded estimate to float rounding (tests/test_batching.py).
+    """
+    k = len(rows)
+    batch = _stack_rows(rows, size)
+    batch["valid"] &= (np.arange(size) < k)[:, None]
+    signals = Signals(**batch)
+    cal = _stack_rows([jax.tree_util.tree_map(np.asarray, c) for c in calibrations], size)
+    sharding, n_devices = recording_sharding()
+    if n_devices > 1:
+        signals, cal = jax.device_put((signals, cal), sharding)
+    result = jax.tree_util.tree_map(np.asarray, estimate_recordings(signals, cal, params))
+    out = []
+    for i, n in enumerate(lengths):
+        one = jax.tree_util.tree_map(lambda x: x[i], result)
+        out.append(jax.tree_util.tree_map(lambda x: jnp.asarray(x[:n] if x.ndim else x), one))
+    return out
+
+
+def estimate_cohort(sessions: list[Session], calibrations, params: Params | None = None,
+                    base: int = BUCKET_BASE, factor: int = BUCKET_FACTOR) -> list[Result]:
+    """FE, IE, AA of many recordings of assorted lengths, each with its own calibration.
+
+    Recordings are padded to a handful of lengths (:func:`bucket_length`) and estimated in
+    vmapped calls of :func:`group_size` recordings per length, split over all devices, so a
+    cohort compiles one shape per length bucket, not one per recording; a recording longer than
+    :data:`PIECE` goes through :func:`kneejax.long.estimate_long` on its own. Each result equals
+    ``kneejax.estimate(session, calibration, params)`` to float rounding.
+
+    Args:
+        sessions: recordings with orientations (:func:`kneejax.api.with_orientation`).
+        calibrations: one :class:`Calibration` per recording, or one for all.
+        params: shared by all recordings; the paper's defaults if ``None``.
+    """
+    from .long import estimate_long  # here, not above: kneejax.long takes PIECE from this module
+
+    cache.ensure()
+    params = Params() if params is None else params
+    if isinstance(calibrations, Calibration):
+        calibrations = [calibrations] * len(sessions)
+    if len(calibrations) != len(sessions):
+        raise ValueError(f"{len(sessions)} sessions but {len(calibrations)} calibrations")
+    _, n_devices = recording_sharding()
+    results: list = [None] * len(sessions)
+    buckets: dict[int, list[int]] = {}
+    for i, s in enumerate(sessions):
+        if s.n > PIECE:
+            results[i] = estimate_long(Signals.from_session(s), calibrations[i], params)
+        else:
+            buckets.setdefault(bucket_length(s.n, base, factor), []).append(i)
+    for length, members in sorted(buckets.items()):
+        size = group_size(length, n_devices)
+        for start in range(0, len(members), size):
+            idx = members[start:start + size]
+            rows = [padded_fields(sessions[i], length) for i in idx]
+            done = estimate_padded(rows, [calibrations[i] for i in idx], params, size, [sessions[i].n for i in idx])
+            for i, r in zip(idx, done):
+                results[i] = r
+    return results

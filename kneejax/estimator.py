@@ -16,6 +16,7 @@ long recordings) are in :mod:`kneejax.api`.
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import equinox as eqx
@@ -67,9 +68,24 @@ class Signals(eqx.Module):
     @classmethod
     def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> "Signals":
         """The samples ``[start, stop)`` of a session with orientations (:func:`kneejax.api.with_orientation`
-        gives them to one without), as float32 JAX arrays."""
-        idx = np.arange(session.n)[start:stop]
-        return take(session_fields(session), idx, np.ones(len(idx), bool), session.fs)
+        gives them to one without), as float32 JAX arrays.
+
+        Slices, not gathers: one float32 cast and one transfer per field. The whole session's
+        signals are kept while the session lives (a session is immutable), so estimating the same
+        session again (other parameters, a tuning loop, a benchmark) converts nothing.
+        """
+        whole = start in (0, None) and (stop is None or stop >= session.n)
+        if whole:
+            cached = _FROM_SESSION.get(id(session))
+            if cached is not None and cached[0]() is session:
+                return cached[1]
+        fields = session_fields(session)
+        out = {k: jnp.asarray(v[start:stop]) for k, v in fields.items()}
+        n = out["thigh_gyr"].shape[0]
+        signals = cls(valid=jnp.asarray(np.ones(n, bool)), fs=jnp.asarray(np.float32(session.fs)), **out)
+        if whole:
+            _remember(session, signals)
+        return signals
 
 
 class Result(eqx.Module):
@@ -204,6 +220,19 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
 # static field), and its dispatch is cheaper than eqx.filter_jit's
 estimate_one = jax.jit(estimate_signals)
 estimate_batch = jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None)))
+
+
+#: id(session) -> (weak reference to the session, its Signals): :meth:`Signals.from_session`
+_FROM_SESSION: dict[int, tuple] = {}
+
+
+def _remember(session: Session, signals: Signals) -> None:
+    key = id(session)
+    try:
+        ref = weakref.ref(session, lambda _, key=key: _FROM_SESSION.pop(key, None))
+    except TypeError:  # not weakly referenceable: no cache
+        return
+    _FROM_SESSION[key] = (ref, signals)
 
 
 def session_fields(session: Session) -> dict[str, np.ndarray]:

@@ -9,23 +9,28 @@ together, atomically, once all are ready; batch helpers decide which outputs are
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import io
 import json
 import os
+import threading
 import warnings
-from typing import Any, Mapping
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from . import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
+from .batching import BUCKET_BASE, BUCKET_FACTOR, PIECE, bucket_length, estimate_padded, group_size, padded_fields, recording_sharding
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
 from .params import Params, adjust_from_json, load_params
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
+from .session import SessionError
 
 
 class OutputError(ValueError):
@@ -38,14 +43,25 @@ class OutputError(ValueError):
 MAX_GAP_S = 30.0
 
 
+#: one CSV row: t (s), FE, IE, AA (deg), Case 1a, Case 1b, update (0/1)
+_ROW = "%.6f,%.4f,%.4f,%.4f,%d,%d,%d"
+CSV_HEADER = "t,fe,ie,aa,case1a,case1b,update\n"
+
+
 def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
-    buf = io.StringIO()
-    buf.write("t,fe,ie,aa,case1a,case1b,update\n")
-    c1a = (case1a > 0.5).astype(int)
-    c1b = (case1b > 0.5).astype(int)
-    data = np.column_stack([t, angles, c1a, c1b, c1a | c1b])
-    np.savetxt(buf, data, fmt=["%.6f", "%.4f", "%.4f", "%.4f", "%d", "%d", "%d"], delimiter=",")
-    return buf.getvalue()
+    """The angles CSV (header ``t,fe,ie,aa,case1a,case1b,update``; t in s, angles in degrees).
+
+    The bytes of ``np.savetxt`` with the same formats (Python's ``%`` formatting of each value),
+    built from plain Python lists: about twice as fast, which counts in batch mode (a 10-minute
+    recording is 77,000 rows).
+    """
+    c1a = (np.asarray(case1a) > 0.5).astype(np.int64)
+    c1b = (np.asarray(case1b) > 0.5).astype(np.int64)
+    angles = np.asarray(angles, dtype=np.float64)
+    columns = (np.asarray(t, dtype=np.float64), angles[:, 0], angles[:, 1], angles[:, 2], c1a, c1b, c1a | c1b)
+    rows = map(_ROW.__mod__, zip(*(c.tolist() for c in columns)))
+    body = "\n".join(rows)
+    return CSV_HEADER + body + ("\n" if body else "")
 
 
 def summary_lines(session, calibration, result, correction: str, options: Mapping[str, Any], angles) -> list[str]:
@@ -105,7 +121,8 @@ def figure_format_of(path: str, source: str) -> str:
 
 
 #: options that do not change what ``estimate`` writes (left out of :func:`run_record`)
-_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "plot", "func", "command"})
+_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "plot", "func", "command",
+                           "no_cache", "quiet", "scheduler"})
 
 
 def run_record(path: str, options: Mapping[str, Any]) -> dict:
@@ -153,19 +170,59 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     fmt = figure_format_of(plot, path) if plot else None
     with warnings.catch_warnings(record=True) as caught:  # the input's and the calibration's warnings
         warnings.simplefilter("always")
-        session, windows = load_with_options(path, options)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
-        session = with_orientation(session, recompute=get("orientation") == "recompute")
+        session, windows = load_file(path, options)
         given = calibration is not None
         if not given:
             calibration = calibrate(session)  # warns about a poor fit
-    max_gap = MAX_GAP_S if get("max_gap") is None else float(get("max_gap"))
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
+    params, correction, calibration = file_method(options, calibration)
+    result = estimate(session, calibration, params)
+    lines, problems, files = finish_file(path, out, options, session, windows, calibration, result, correction, problems, record)
+    if plot:
+        from .plots import render_figure  # matplotlib
+
+        figure = render_figure(session, for_knee(result, get("knee") or "right"), calibration, fmt)
+        files.append((plot, figure))
+    write_files(files)
+    return lines, problems
+
+
+def load_file(path: str, options: Mapping[str, Any]):
+    """``(Session, WindowReport or None)`` of one recording with orientations: read, windows filled,
+    validated (:func:`kneejax.readers.load_with_options`), and :func:`kneejax.api.with_orientation`
+    (``options["orientation"]``); warnings as they come."""
+    session, windows = load_with_options(path, options)  # NPZ, APDM .h5, CSV or qmt .mat; windows detected if missing
+    return with_orientation(session, recompute=options.get("orientation") == "recompute"), windows
+
+
+def file_method(options: Mapping[str, Any], calibration):
+    """``(params, correction name, calibration)`` for ``options``: the PARAMS.json's thresholds with the
+    chosen correction, and its population calibration offsets fitted by ``kneejax tune`` applied."""
+    params, correction = method(options)
+    if options.get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
+        calibration = adjust_from_json(options["params"], calibration)
+    return params, correction, calibration
+
+
+def method(options: Mapping[str, Any]) -> tuple[Params, str]:
+    """``(params, correction name)``: the PARAMS.json's thresholds (or the paper's) with the chosen correction."""
+    get = options.get
     params = load_params(get("params")) if get("params") else Params()
     correction = "none" if get("no_correction") else (get("correction") or params.correction)
-    params = dataclasses.replace(params, correction=correction)
-    if get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
-        calibration = adjust_from_json(get("params"), calibration)
-    result = for_knee(estimate(session, calibration, params), get("knee") or "right")
+    return dataclasses.replace(params, correction=correction), correction
+
+
+def finish_file(path: str, out: str | None, options: Mapping[str, Any], session, windows, calibration, result,
+                correction: str, problems: list[str], record: bool = False):
+    """After the estimate of one recording: the checks, the CSV text (and the run record), the summary.
+
+    Returns ``(summary lines, warnings, files)`` with ``files`` a list of ``(path, text or bytes)`` to
+    write together (:func:`write_files`). :class:`OutputError` on non-finite angles, or with
+    ``strict`` where there are warnings (nothing to write).
+    """
+    get = options.get
+    max_gap = MAX_GAP_S if get("max_gap") is None else float(get("max_gap"))
+    result = for_knee(result, get("knee") or "right")
     angles = np.asarray(result.angles, dtype=np.float64)
     if not np.all(np.isfinite(angles)):
         bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
@@ -181,24 +238,22 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
     if out:
-        text = format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))
-        files.append((out, lambda f: f.write(text), False))
+        files.append((out, format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))))
         if record:
-            rec = json.dumps(run_record(path, options), indent=1) + "\n"
-            files.append((record_path(out), lambda f: f.write(rec), False))
-    if plot:
-        from .plots import render_figure  # matplotlib
-
-        figure = render_figure(session, result, calibration, fmt)
-        files.append((plot, lambda f: f.write(figure), True))
-    try:
-        atomic_write_all(files)
-    except OSError as e:
-        raise OutputError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
+            files.append((record_path(out), json.dumps(run_record(path, options), indent=1) + "\n"))
     lines = summary_lines(session, calibration, result, correction, options, angles)
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
-    return lines, problems
+    return lines, problems, files
+
+
+def write_files(files) -> None:
+    """``(path, text or bytes)`` items written together, each atomically (:func:`kneejax.files.atomic_write_all`)."""
+    items = [(p, (lambda f, c=c: f.write(c)), isinstance(c, bytes)) for p, c in files]
+    try:
+        atomic_write_all(items)
+    except OSError as e:
+        raise OutputError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
 
 
 def left_out(paths) -> list[str]:
@@ -220,3 +275,169 @@ def batch_outputs(files, out_dir: str) -> list[str]:
     return outs
 
 
+
+
+# --------------------------------------------------------------------------- batch mode
+class FileOutcome(NamedTuple):
+    """What batch mode reports for one recording: ``status`` ``"ok"`` (its files written, or in
+    ``files`` where the caller writes them) or ``"FAILED"`` (``detail``: the one-line error)."""
+
+    index: int
+    path: str
+    out: str
+    status: str
+    lines: list
+    problems: list
+    detail: str
+    files: list
+
+
+class _ThreadLog(threading.local):
+    log: list | None = None
+
+
+_thread_log = _ThreadLog()
+
+
+@contextlib.contextmanager
+def _warnings_per_thread():
+    """While active, warnings go to the list of the thread that raised them (:func:`_collect`).
+
+    ``warnings.catch_warnings`` swaps process-wide state, so a reader thread and the main thread
+    that each caught their own would swap each other's filters; one router for the whole batch,
+    with a thread-local list, keeps each file's warnings with that file.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        previous = warnings.showwarning
+
+        def route(message, category, filename, lineno, file=None, line=None):
+            log = _thread_log.log
+            if log is None:
+                previous(message, category, filename, lineno, file, line)
+            else:
+                log.append(str(message))
+
+        warnings.showwarning = route
+        yield
+
+
+@contextlib.contextmanager
+def _collect():
+    """This thread's warnings, in a list, while active (inside :func:`_warnings_per_thread`)."""
+    outer = _thread_log.log
+    _thread_log.log = log = []
+    try:
+        yield log
+    finally:
+        _thread_log.log = outer
+
+
+def _read(path: str, out: str, options: Mapping[str, Any], inputs):
+    """The reader thread's part of a file: output checks, read, windows, orientations."""
+    deps = [options.get(k) for k in ("calibration", "params", "columns")]
+    check_outputs([out], [path, *inputs, *deps])
+    with _collect() as log:
+        session, windows = load_file(path, options)
+    return session, windows, log
+
+
+def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=(), write: bool = True,
+                   prefetch: int = 2, bucket_base: int = BUCKET_BASE, bucket_factor: int = BUCKET_FACTOR):
+    """Batch mode: recordings into their CSVs and run records; yields a :class:`FileOutcome` per job
+    as soon as its files are written (``write``; else they are in ``outcome.files``).
+
+    ``jobs``: ``(input path, output CSV)`` pairs (those batch mode does not skip, :func:`up_to_date`).
+    Each output is what :func:`estimate_file` writes with ``record=True`` (the same checks,
+    warnings, summary and record), but the work is shared:
+
+    * a reader thread reads, validates and orients the next ``prefetch`` recordings while the
+      main thread computes (NumPy and the file reads release the GIL);
+    * recordings are padded to a handful of lengths (:func:`kneejax.batching.bucket_length`) and
+      estimated in vmapped calls of several recordings, split over all JAX devices
+      (:func:`kneejax.batching.estimate_padded`); a call runs once a bucket has
+      :func:`~kneejax.batching.group_size` recordings, and the rest at the end.
+
+    A file that fails is reported and the others go on; an output is written only once it is
+    complete, so a batch that is stopped loses only the recordings in flight, and a rerun redoes
+    exactly those (:func:`up_to_date`).
+    """
+    jobs = list(jobs)
+    _, n_devices = recording_sharding()
+    pending: dict[int, list] = {}  # padded length -> [(job index, session, windows, calibration, problems), ...]
+    params, correction = method(options)
+
+    def failed(k, message):
+        path, out = jobs[k]
+        return FileOutcome(k, path, out, "FAILED", [], [], message, [])
+
+    def finish(k, session, windows, cal, result, problems):
+        path, out = jobs[k]
+        try:
+            lines, problems, files = finish_file(path, out, options, session, windows, cal, result, correction, problems, True)
+            if write:
+                write_files(files)
+                files = []
+            return FileOutcome(k, path, out, "ok", lines, problems, "; ".join(problems) if problems else f"-> {out}", files)
+        except (SessionError, ValueError) as e:
+            return failed(k, str(e))
+        except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+            return failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
+
+    def run(length):
+        members = pending.pop(length)
+        try:
+            rows = [padded_fields(m[1], length) for m in members]
+            results = estimate_padded(rows, [m[3] for m in members], params, group_size(length, n_devices),
+                                      [m[1].n for m in members])
+        except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
+            for m in members:
+                yield failed(m[0], f"{jobs[m[0]][0]}: unexpected {type(e).__name__}: {e}")
+            return
+        for (k, session, windows, cal, problems), result in zip(members, results):
+            yield finish(k, session, windows, cal, result, problems)
+
+    with _warnings_per_thread(), ThreadPoolExecutor(1, thread_name_prefix="kneejax-read") as reader:
+        ahead: deque = deque()
+        queue = iter(enumerate(jobs))
+
+        def top_up():
+            while len(ahead) < max(1, prefetch):
+                nxt = next(queue, None)
+                if nxt is None:
+                    return
+                k, (path, out) = nxt
+                ahead.append((k, reader.submit(_read, path, out, options, inputs)))
+
+        top_up()
+        while ahead:
+            k, future = ahead.popleft()
+            top_up()
+            path = jobs[k][0]
+            try:
+                session, windows, problems = future.result()
+                with _collect() as log:
+                    cal = calibration if calibration is not None else calibrate(session)  # warns about a poor fit
+                problems = problems + log + (calibration.warnings() if calibration is not None else [])
+                if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
+                    cal = adjust_from_json(options["params"], cal)
+            except (SessionError, ValueError) as e:
+                yield failed(k, str(e))
+                continue
+            except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+                yield failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
+                continue
+            if session.n > PIECE:  # a long recording: in pieces, on its own (kneejax.long)
+                try:
+                    result = estimate(session, cal, params)
+                except Exception as e:
+                    yield failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
+                    continue
+                yield finish(k, session, windows, cal, result, problems)
+                continue
+            length = bucket_length(session.n, bucket_base, bucket_factor)
+            pending.setdefault(length, []).append((k, session, windows, cal, problems))
+            if len(pending[length]) >= group_size(length, n_devices):
+                yield from run(length)
+        for length in sorted(pending):
+            yield from run(length)

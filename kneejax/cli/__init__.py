@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .. import cache, progress
 from ..session import SessionError
 from . import estimate, plot, reproduce, tune
 from .common import CliError
@@ -25,12 +26,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for command in (estimate, plot, reproduce, tune):
         command.add_command(sub)
+    for command in sub.choices.values():  # options of every command
+        command.add_argument("--no-cache", action="store_true",
+                             help="no persistent compilation cache (also KNEEJAX_NO_CACHE=1; docs/performance.md)")
+        command.add_argument("--quiet", action="store_true", help="no progress bars (none either where stderr is not a terminal)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.no_cache:
+        cache.disable()
+    else:
+        cache.enable()  # compiled functions from earlier runs are loaded, not compiled again
+    progress.set_quiet(args.quiet)
     try:
         return args.func(args)
     except (SessionError, CliError, ValueError) as e:

@@ -8,9 +8,9 @@ import warnings
 
 from ..api import calibrate, with_orientation
 from ..files import session_files
-from ..outputs import batch_outputs, check_outputs, estimate_file, figure_format_of, left_out, up_to_date
+from .. import progress
+from ..outputs import batch_outputs, check_outputs, estimate_file, estimate_files, figure_format_of, left_out, up_to_date
 from ..readers import load_with_options
-from ..session import SessionError
 from .common import CliError, add_reader_arguments, add_result_arguments
 
 
@@ -25,6 +25,9 @@ def add_command(sub) -> None:
     add_result_arguments(e)
     e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
     add_reader_arguments(e)
+    e.add_argument("--scheduler", metavar="ADDRESS",
+                   help="batch mode on a Dask cluster (tcp://HOST:PORT of its scheduler; needs kneejax[dask]); the "
+                   "workers read the inputs, this process writes the outputs (docs/performance.md)")
     e.set_defaults(func=run_estimate)
 
 
@@ -67,20 +70,32 @@ def run_estimate(args) -> int:
 
     deps = [p for p in (args.calibration, args.params) if p]
     outs = batch_outputs(files, args.out_dir)
-    rows = []
+    options = vars(args)
+    rows: list = [None] * len(files)
+    jobs, todo = [], []
     for k, (path, out) in enumerate(zip(files, outs)):
-        if not args.force and up_to_date(path, out, deps, vars(args)):
-            rows.append((path, "skipped", "output up to date (--force to redo)"))
-            continue
-        print(f"[{k + 1}/{len(files)}] {path}", flush=True)
-        try:
-            lines, problems = estimate_file(path, out, vars(args), calibration, files, record=True)
-            print("\n".join(lines))
-            rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
-        except (SessionError, ValueError) as e:
-            _failed(rows, path, str(e))
-        except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
-            _failed(rows, path, f"{path}: unexpected {type(e).__name__}: {e}")
+        if not args.force and up_to_date(path, out, deps, options):
+            rows[k] = (path, "skipped", "output up to date (--force to redo)")
+        else:
+            jobs.append((path, out))
+            todo.append(k)
+    if getattr(args, "scheduler", None):
+        from ..distributed import estimate_files_dask  # dask, distributed
+
+        outcomes = estimate_files_dask(args.scheduler, jobs, options, calibration, files)
+    else:
+        outcomes = estimate_files(jobs, options, calibration, files)
+    with progress.bar(len(jobs), "kneejax estimate", unit="file") as bar:
+        for done in outcomes:
+            k = todo[done.index]
+            bar.update(1)
+            progress.write(f"[{k + 1}/{len(files)}] {done.path}")
+            if done.status == "ok":
+                progress.write("\n".join(done.lines))
+                rows[k] = (done.path, "ok", done.detail)
+            else:
+                _failed(rows, k, done.path, done.detail)
+    rows = [r for r in rows if r is not None]
     width = max(len(r[0]) for r in rows)
     print("\nsummary:")
     for path, status, detail in rows:
@@ -91,12 +106,11 @@ def run_estimate(args) -> int:
     return 1 if failed else 0
 
 
-
-def _failed(rows: list, path: str, message: str) -> None:
+def _failed(rows: list, k: int, path: str, message: str) -> None:
     """Batch mode: record a failed file, and say so on stdout (the progress) and stderr."""
-    rows.append((path, "FAILED", message))
-    print(f"  error: {message}", flush=True)
-    print(f"kneejax estimate: error: {message}", file=sys.stderr, flush=True)
+    rows[k] = (path, "FAILED", message)
+    progress.write(f"  error: {message}")
+    progress.write(f"kneejax estimate: error: {message}", file=sys.stderr)
 
 
 

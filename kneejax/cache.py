@@ -1,0 +1,192 @@
+"""JAX's persistent compilation cache for kneejax: on by default, in the user's cache folder.
+
+kneejax's compiled functions (the estimator per input shape, the calibration) take seconds to
+compile and milliseconds to run. JAX can keep the compiled executables on disk and load them in a
+later process instead of compiling again; this module switches that on for kneejax:
+
+* where: :func:`cache_dir`, the platform's usual place for caches: ``$KNEEJAX_CACHE_DIR`` if
+  set, else ``$XDG_CACHE_HOME/kneejax`` (``~/.cache/kneejax``) on Linux and other Unix systems,
+  ``~/Library/Caches/kneejax`` on macOS, ``%LOCALAPPDATA%\\kneejax\\Cache`` on Windows; one
+  sub-folder per JAX version (executables of another version are never read back);
+* what: every compiled function, however small or quick to compile (JAX's default thresholds
+  skip programs that compile in under a second, which is most of the calibration's);
+* off: ``KNEEJAX_NO_CACHE=1`` in the environment, ``--no-cache`` on the command line, or
+  :func:`enable` never called (the library calls it on its first compilation, :func:`ensure`).
+  A cache folder the user gave JAX themselves (``JAX_COMPILATION_CACHE_DIR`` or
+  ``jax.config.update("jax_compilation_cache_dir", ...)``) is used as it is.
+
+Concurrent processes: JAX names an entry by a hash of the program, the compile options, the
+backend and the JAX version, and never replaces an entry that exists. Its file cache (jax 0.10,
+``jax._src.lru_cache.LRUCache`` without a size limit) writes an entry in place, so a process that
+reads while another writes, or a process killed mid-write, sees a truncated file: JAX then warns
+and compiles again, but the truncated entry stays and every later process recompiles. kneejax's
+:class:`AtomicFileCache` writes each entry into a temporary file in the same folder and renames
+it (``os.replace``, atomic on POSIX and Windows), so an entry is either absent or complete;
+two processes that compile the same program at once each write a complete file and the second
+rename replaces the first with the same bytes. Readers never need a lock. Temporary files of a
+killed writer (``.tmp-*``) are not entries and are removed by :func:`clear`.
+
+The cache is trusted input (JAX executes what it loads): keep it in a folder only you can write.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+
+#: environment variable that switches the cache off (any value but "", "0", "false", "no")
+NO_CACHE_ENV = "KNEEJAX_NO_CACHE"
+#: environment variable that moves the cache folder
+CACHE_DIR_ENV = "KNEEJAX_CACHE_DIR"
+
+_state: dict = {"enabled": None}  # None: not decided yet; else the folder in use, or "" (off)
+
+
+def _falsy(value: str | None) -> bool:
+    return value is None or value.strip().lower() in ("", "0", "false", "no", "off")
+
+
+def disabled_by_env() -> bool:
+    """True where ``KNEEJAX_NO_CACHE`` asks for no cache."""
+    return not _falsy(os.environ.get(NO_CACHE_ENV))
+
+
+def user_cache_root() -> str:
+    """The platform's folder for per-user caches (no kneejax part)."""
+    if sys.platform == "win32":
+        return os.environ.get("LOCALAPPDATA") or os.path.join(os.path.expanduser("~"), "AppData", "Local")
+    if sys.platform == "darwin":
+        return os.path.join(os.path.expanduser("~"), "Library", "Caches")
+    return os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+
+
+def cache_dir() -> str:
+    """The folder of kneejax's compilation cache (see the module docstring), one per JAX version."""
+    import jax
+
+    base = os.environ.get(CACHE_DIR_ENV)
+    if not base:
+        root = user_cache_root()
+        base = os.path.join(root, "kneejax", "Cache") if sys.platform == "win32" else os.path.join(root, "kneejax")
+    return os.path.join(base, f"jax-{jax.__version__}")
+
+
+def enable(path: str | None = None) -> str | None:
+    """Switch JAX's persistent compilation cache on for this process; returns its folder, or
+    ``None`` where it stays off (``KNEEJAX_NO_CACHE``, or the folder cannot be created).
+
+    ``path``: the folder (default :func:`cache_dir`). A folder the user gave JAX is kept. Takes
+    effect for compilations after the call; idempotent.
+    """
+    import jax
+
+    if disabled_by_env():
+        return disable()
+    own = jax.config.jax_compilation_cache_dir
+    if own and _state["enabled"] is None:  # the user's own JAX cache: leave it, only make it atomic
+        path = own
+    path = path or cache_dir()
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return disable()
+    jax.config.update("jax_compilation_cache_dir", path)
+    # every program: the calibration's are small and compile in well under JAX's default 1 s
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    _install_atomic(path)
+    _state["enabled"] = path
+    return path
+
+
+def disable() -> None:
+    """Switch the persistent cache off for the rest of this process (``--no-cache``)."""
+    import jax
+
+    _state["enabled"] = ""
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:  # forget a cache opened earlier in this process
+        from jax._src import compilation_cache as cc
+
+        cc.reset_cache()
+    except (ImportError, AttributeError):
+        pass
+    return None
+
+
+def ensure() -> str | None:
+    """:func:`enable` once, unless the cache was switched on or off already (the library's entry
+    points call this before they compile)."""
+    if _state["enabled"] is None:
+        return enable()
+    return _state["enabled"] or None
+
+
+def active() -> str | None:
+    """The folder in use, or ``None``."""
+    return _state["enabled"] or None
+
+
+def clear(path: str | None = None) -> int:
+    """Delete kneejax's cached executables (and leftover temporary files); returns how many files."""
+    path = path or cache_dir()
+    count = 0
+    if os.path.isdir(path):
+        for name in os.listdir(path):
+            if name.endswith(("-cache", "-atime")) or name.startswith(".tmp-"):
+                os.unlink(os.path.join(path, name))
+                count += 1
+    return count
+
+
+def _atomic_cache_class():
+    from jax._src import lru_cache
+
+    class AtomicFileCache(lru_cache.LRUCache):
+        """JAX's file cache with atomic writes (temporary file + ``os.replace``)."""
+
+        def put(self, key: str, value: bytes) -> None:
+            if not key:
+                raise ValueError("key cannot be empty")
+            target = os.path.join(str(self.path), key + lru_cache._CACHE_SUFFIX)
+            if os.path.exists(target):
+                return
+            fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=str(self.path))
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(value)
+                os.replace(tmp, target)
+            except BaseException:
+                try:
+                    os.unlink(tmp)
+                except FileNotFoundError:
+                    pass
+                raise
+
+    return AtomicFileCache
+
+
+def _install_atomic(path: str) -> bool:
+    """Put :class:`AtomicFileCache` in place of JAX's file cache (an unbounded cache on a local
+    folder only: a size limit makes JAX's cache lock its files itself). ``False`` where this
+    JAX's internals differ: then JAX's own cache is used as it is."""
+    import jax
+
+    try:
+        from jax._src import compilation_cache as cc
+
+        if jax.config.jax_compilation_cache_max_size != -1 or "://" in path:
+            return False
+        with cc._cache_initialized_mutex:
+            cc._cache = _atomic_cache_class()(path, max_size=-1)
+            cc._cache_initialized = True
+        return True
+    except (ImportError, AttributeError, TypeError):
+        return False
+
+
+def __getattr__(name):
+    if name == "AtomicFileCache":
+        return _atomic_cache_class()
+    raise AttributeError(name)

@@ -1,0 +1,159 @@
+"""Cohorts of recordings: length buckets, padding, vmapped calls over recordings, sharding over
+devices, and the batch pipeline (reader thread, records, resume) give the plain path's angles."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import kneejax
+from kneejax import batching, sim
+from kneejax.calibration import Calibration
+from kneejax.outputs import estimate_file, estimate_files, record_path, up_to_date
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: the equality the issue asks of every batched path against the plain one (deg)
+TOL_DEG = 1e-4
+
+
+def truth_calibration(d) -> Calibration:
+    """The simulator's own hinge axes and still-period gravity: a sound calibration without the fit."""
+    a, b = d["still"]
+    f = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    return Calibration(a0_thigh=f(np.mean(d["thigh_acc"][a:b], axis=0)), a0_shank=f(np.mean(d["shank_acc"][a:b], axis=0)),
+                       n_thigh=f(d["sim_hinge_thigh"]), n_shank=f(d["sim_hinge_shank"]))
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory):
+    """Three short recordings of different lengths at 100 and 128 Hz, saved, with calibrations."""
+    folder = tmp_path_factory.mktemp("cohort")
+    out = []
+    for i, (n_trials, fs) in enumerate([(1, 100.0), (2, 128.0), (1, 128.0)]):
+        d = sim.simulate_session("combined", n_trials=n_trials, seed=40 + i, fs=fs, still_s=4.0, cal_s=8.0)
+        path = folder / f"rec{i}.npz"
+        sim.save_session(path, d)
+        s = kneejax.load_session(path)
+        out.append((str(path), s, truth_calibration(d)))
+    return out
+
+
+def test_bucket_lengths_and_group_sizes():
+    assert batching.bucket_length(1) == batching.BUCKET_BASE
+    assert batching.bucket_length(batching.BUCKET_BASE) == batching.BUCKET_BASE
+    assert batching.bucket_length(batching.BUCKET_BASE + 1) == 2 * batching.BUCKET_BASE
+    # 1.5-10 min at 100-128 Hz: four shapes
+    lengths = {batching.bucket_length(int(m * 60 * fs)) for m in np.linspace(1.5, 10, 50) for fs in (100, 128)}
+    assert len(lengths) == 4 and max(lengths) <= batching.PIECE
+    assert batching.group_size(1 << 14) == batching.PIECE >> 14
+    assert batching.group_size(batching.PIECE) == 1
+    assert batching.group_size(batching.PIECE, n_devices=2) == 2 and batching.group_size(1 << 15, n_devices=3) == 6
+
+
+def test_padded_fields_mark_the_padding_invalid(cohort):
+    _, s, _ = cohort[0]
+    row = batching.padded_fields(s, batching.bucket_length(s.n))
+    assert row["valid"].sum() == s.n and not row["valid"][s.n:].any()
+    np.testing.assert_array_equal(row["thigh_gyr"][s.n:], np.broadcast_to(row["thigh_gyr"][s.n - 1], row["thigh_gyr"][s.n:].shape))
+    with pytest.raises(ValueError, match="do not fit"):
+        batching.padded_fields(s, s.n - 1)
+
+
+@pytest.fixture(scope="module")
+def plain(cohort):
+    return [kneejax.estimate(s, c) for _, s, c in cohort]
+
+
+def _max_diff(a, b) -> float:
+    return max(float(np.max(np.abs(np.asarray(getattr(a, k)) - np.asarray(getattr(b, k))))) for k in ("fe", "ie", "aa"))
+
+
+def test_cohort_equals_plain_path(cohort, plain):
+    sessions = [s for _, s, _ in cohort]
+    results = kneejax.estimate_cohort(sessions, [c for _, _, c in cohort])
+    for s, r, r0 in zip(sessions, results, plain):
+        assert r.fe.shape == (s.n,)
+        assert _max_diff(r, r0) < TOL_DEG
+        np.testing.assert_array_equal(np.asarray(r.case1a), np.asarray(r0.case1a))
+        assert float(r.longest_gap_s) == pytest.approx(float(r0.longest_gap_s))
+        assert float(r.update_share) == pytest.approx(float(r0.update_share))
+        assert bool(r.result == r0.result)
+
+
+def test_sharded_over_two_devices_equals_unsharded(cohort, plain, tmp_path):
+    """Two host devices (XLA_FLAGS) in a fresh process: the batch is split over both, same angles."""
+    paths = [p for p, _, _ in cohort]
+    cals = {f"{i}_{k}": np.asarray(getattr(c, k)) for i, (_, _, c) in enumerate(cohort) for k in ("a0_thigh", "a0_shank", "n_thigh", "n_shank")}
+    np.savez(tmp_path / "cal.npz", **cals)
+    want = {f"{i}_{k}": np.asarray(getattr(r, k)) for i, r in enumerate(plain) for k in ("fe", "ie", "aa")}
+    np.savez(tmp_path / "want.npz", **want)
+    script = textwrap.dedent(f"""
+        import numpy as np, jax, kneejax
+        from kneejax import batching
+        from kneejax.calibration import Calibration
+        assert jax.device_count() == 2, jax.devices()
+        sharding, n = batching.recording_sharding()
+        assert n == 2 and len(sharding.mesh.devices) == 2
+        paths = {paths!r}
+        c = np.load({str(tmp_path / "cal.npz")!r}); w = np.load({str(tmp_path / "want.npz")!r})
+        cals = [Calibration(**{{k: c[f"{{i}}_{{k}}"] for k in ("a0_thigh", "a0_shank", "n_thigh", "n_shank")}}) for i in range(len(paths))]
+        results = kneejax.estimate_cohort([kneejax.load_session(p) for p in paths], cals)
+        worst = max(float(np.max(np.abs(np.asarray(getattr(r, k)) - w[f"{{i}}_{{k}}"]))) for i, r in enumerate(results) for k in ("fe", "ie", "aa"))
+        print("worst", worst)
+        assert worst < {TOL_DEG}, worst
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", PYTHONPATH=ROOT, JAX_PLATFORMS="cpu")
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
+def _options(**extra):
+    from kneejax.cli import build_parser
+
+    return vars(build_parser().parse_args(["estimate", "x", "--out-dir", "y", *extra.get("argv", [])]))
+
+
+def test_batch_pipeline_equals_single_file_path_and_resumes(cohort, tmp_path):
+    """estimate_files writes what estimate_file writes (same records, angles to 1e-4 deg), keeps
+    going past a bad file, and a batch stopped after its first output loses nothing on a rerun."""
+    cal = cohort[0][2]
+    options = _options()
+    files = [p for p, _, _ in cohort]
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in files]
+    jobs.insert(1, (str(bad), str(tmp_path / "batch" / "bad.csv")))
+    inputs = [p for p, _ in jobs]
+
+    # stopped right after its first output: that output is complete, nothing else half-written
+    for first in estimate_files(jobs, options, cal, inputs):
+        if first.status == "ok":
+            break
+    written = sorted(os.listdir(tmp_path / "batch"))
+    assert written == sorted([os.path.basename(first.out), os.path.basename(first.out) + ".json"]), written
+    # the rerun does the rest: up_to_date skips what is there
+    deps = []
+    todo = [(p, o) for p, o in jobs if not up_to_date(p, o, deps, options)]
+    assert [p for p, _ in todo] == [p for p, _ in jobs if p != first.path]
+    outcomes = {o.path: o for o in estimate_files(todo, options, cal, inputs)}
+    assert outcomes[str(bad)].status == "FAILED" and "bad.npz" in outcomes[str(bad)].detail
+    assert not (tmp_path / "batch" / "bad.csv").exists()
+    for path, out in jobs:
+        if path == str(bad):
+            continue
+        assert up_to_date(path, out, deps, options)
+        single = tmp_path / "single" / os.path.basename(out)
+        estimate_file(path, str(single), options, cal, inputs, record=True)
+        a = np.loadtxt(out, delimiter=",", skiprows=1)
+        b = np.loadtxt(single, delimiter=",", skiprows=1)
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
+        assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9  # the CSV's last digit at most
+        with open(record_path(out)) as f1, open(record_path(str(single))) as f2:
+            assert json.load(f1) == json.load(f2)
