@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import corrections
+from . import corrections, progress
 from .batching import PIECE
 from .calibration import Calibration
 from .case2 import Case2State, case2_summary
@@ -91,7 +91,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     starts = range(0, n, piece)
     first = []
     ref = tuple(jnp.zeros((), signals.thigh_quat.dtype) for _ in range(4))  # no correction before the first piece
-    for start in starts:  # in order: each piece's signs are chained from the previous piece's last correction
+    for start in progress.iterate(starts, desc="long recording: pass 1/2", unit="piece"):  # in order: each piece's signs are chained from the previous piece's last correction
         updates, summary, ref = _piece_updates(piece_at(start, ctx), calibration, params, ctx, ref)
         first.append((updates, summary))
     # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
@@ -106,7 +106,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     after.reverse()
     # second pass, streamed into the outputs (each piece's intermediates are dropped as it is done)
     per_sample: dict[str, np.ndarray] = {}
-    for i, (start, b, a) in enumerate(zip(starts, before, after)):
+    for i, (start, b, a) in enumerate(progress.iterate(zip(starts, before, after), total=len(starts), desc="long recording: pass 2/2", unit="piece")):
         r = _piece_result(piece_at(start, 0), first[i][0], calibration, params, b, a)
         first[i] = None
         stop = min(start + piece, n)

@@ -90,8 +90,8 @@ def iterate(iterable, total: int | None = None, desc: str = "", unit: str = "it"
             b.update(1)
 
 
-def write(line: str, file=None) -> None:
-    """Print ``line`` (default to stdout) without breaking an active bar."""
+def write(line: str, file=None, flush: bool = True) -> None:
+    """Print ``line`` (default to stdout) without breaking an active bar (a drop-in ``print_fn``)."""
     file = sys.stdout if file is None else file
     if _active:
         from tqdm.auto import tqdm

@@ -157,3 +157,29 @@ def test_batch_pipeline_equals_single_file_path_and_resumes(cohort, tmp_path):
         assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9  # the CSV's last digit at most
         with open(record_path(out)) as f1, open(record_path(str(single))) as f2:
             assert json.load(f1) == json.load(f2)
+
+
+def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
+    import io
+
+    from kneejax import progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(progress, "_settings", {"quiet": None})
+    monkeypatch.delenv("KNEEJAX_QUIET", raising=False)
+    assert not progress.shown(io.StringIO())
+    assert progress.shown(Tty())
+    monkeypatch.setenv("KNEEJAX_QUIET", "1")
+    assert not progress.shown(Tty())
+    monkeypatch.delenv("KNEEJAX_QUIET")
+    progress.set_quiet(True)
+    assert not progress.shown(Tty())
+    assert list(progress.iterate(range(3))) == [0, 1, 2]  # no bar: the plain iterable
+    tty = Tty()
+    monkeypatch.setattr(progress.sys, "stderr", tty)
+    progress.set_quiet(False)
+    assert list(progress.iterate(range(3), desc="x")) == [0, 1, 2]
+    assert "0/3" in tty.getvalue() and "?" in tty.getvalue()  # a tqdm bar was drawn, with a count and its ETA

@@ -132,3 +132,12 @@ def test_cli_options(tmp_path):
     # neither changes what is written, so neither is in the run record
     assert "no_cache" not in run_record("a.npz", vars(args))["options"]
     assert "quiet" not in run_record("a.npz", vars(args))["options"]
+
+
+def test_import_kneejax_imports_no_jax():
+    """``import kneejax`` is cheap: JAX, equinox and the stages load on first use of a name."""
+    code = ("import sys, kneejax; assert 'jax' not in sys.modules and 'equinox' not in sys.modules, sorted(sys.modules); "
+            "kneejax.Params; assert 'jax' in sys.modules; print(sorted(set(kneejax.__all__) - set(dir(kneejax))))")
+    run = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=ROOT), capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"

@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from kneejax import progress
+
 from .loss import STILL_RATE_START, TrainingSet, Tunable, hard_rms, loss
 
 
@@ -174,7 +176,7 @@ def fit(
         diff, static = eqx.partition(tunable, spec)
         state = _init(solver, diff, static, data)
         stale = 0
-        for k in range(steps):
+        for k in progress.iterate(range(steps), desc=f"tune: stage {stage + 1}/{len(temperatures)}", unit="step"):
             diff, state, done, soft = _step(solver, diff, state, static, data)
             n_grad += 1
             cand = eqx.combine(diff, static)

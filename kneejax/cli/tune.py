@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from .. import progress
 from ..files import session_files
 from ..session import load_session
 from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
@@ -65,7 +66,8 @@ def cli_tune(args) -> int:
     paper = Tunable.paper()
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
-              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen)
+              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
+              print_fn=progress.write)
     sets = {"training": train} if hold is None else {"training": train, "held-out": hold}
     columns = {"paper's defaults": paper, "gradient fit": res.tunable}
     searches = {}
