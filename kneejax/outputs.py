@@ -299,27 +299,45 @@ class _ThreadLog(threading.local):
 _thread_log = _ThreadLog()
 
 
+_router_lock = threading.Lock()
+_router: dict = {"depth": 0, "saved": None}
+
+
 @contextlib.contextmanager
 def _warnings_per_thread():
     """While active, warnings go to the list of the thread that raised them (:func:`_collect`).
 
     ``warnings.catch_warnings`` swaps process-wide state, so a reader thread and the main thread
-    that each caught their own would swap each other's filters; one router for the whole batch,
-    with a thread-local list, keeps each file's warnings with that file.
+    that each caught their own would swap each other's filters; one router for the process,
+    installed by the first batch that runs and removed by the last (batches may run in several
+    threads at once, e.g. on a Dask worker), with a thread-local list, keeps each file's warnings
+    with that file. Warnings outside :func:`_collect` go where they went before.
     """
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")
-        previous = warnings.showwarning
+    with _router_lock:
+        if _router["depth"] == 0:
+            saved = warnings.catch_warnings()
+            saved.__enter__()
+            warnings.simplefilter("always")
+            previous = warnings.showwarning
 
-        def route(message, category, filename, lineno, file=None, line=None):
-            log = _thread_log.log
-            if log is None:
-                previous(message, category, filename, lineno, file, line)
-            else:
-                log.append(str(message))
+            def route(message, category, filename, lineno, file=None, line=None):
+                log = _thread_log.log
+                if log is None:
+                    previous(message, category, filename, lineno, file, line)
+                else:
+                    log.append(str(message))
 
-        warnings.showwarning = route
+            warnings.showwarning = route
+            _router["saved"] = saved
+        _router["depth"] += 1
+    try:
         yield
+    finally:
+        with _router_lock:
+            _router["depth"] -= 1
+            if _router["depth"] == 0:
+                _router.pop("saved").__exit__(None, None, None)
+                _router["saved"] = None
 
 
 @contextlib.contextmanager
@@ -331,6 +349,16 @@ def _collect():
         yield log
     finally:
         _thread_log.log = outer
+
+
+@contextlib.contextmanager
+def _reader():
+    """The batch's reader thread; reads not started yet are dropped when the batch stops early."""
+    pool = ThreadPoolExecutor(1, thread_name_prefix="kneejax-read")
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _read(path: str, out: str, options: Mapping[str, Any], inputs):
@@ -397,7 +425,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         for (k, session, windows, cal, problems), result in zip(members, results):
             yield finish(k, session, windows, cal, result, problems)
 
-    with _warnings_per_thread(), ThreadPoolExecutor(1, thread_name_prefix="kneejax-read") as reader:
+    with _warnings_per_thread(), _reader() as reader:
         ahead: deque = deque()
         queue = iter(enumerate(jobs))
 
