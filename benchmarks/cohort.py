@@ -111,9 +111,12 @@ def estimate_rate(n: int = 86_400, repeats: int = 20) -> dict:
     d = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(d["thigh_gyr"]) else v) for k, v in d.items()}
     d["trials"] = np.asarray([t for t in d["trials"] if t[1] <= n])
     s = kneejax.validate_session(d, "sim")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cal = kneejax.calibrate(s)
+    # the simulator's own hinge axes and still gravity: the estimator's speed does not depend on
+    # the calibration, and this keeps the hinge fit out of this row
+    a, b = d["still"]
+    cal = kneejax.Calibration(a0_thigh=np.mean(d["thigh_acc"][a:b], axis=0).astype(np.float32),
+                              a0_shank=np.mean(d["shank_acc"][a:b], axis=0).astype(np.float32),
+                              n_thigh=np.asarray(d["sim_hinge_thigh"], np.float32), n_shank=np.asarray(d["sim_hinge_shank"], np.float32))
     t0 = time.perf_counter()
     kneejax.estimate(s, cal).fe.block_until_ready()
     first = time.perf_counter() - t0
