@@ -107,9 +107,11 @@ def qmt_rate(files: list[dict]) -> tuple[float, int] | None:
 
 def estimate_rate(n: int = 86_400, repeats: int = 20) -> dict:
     """kneejax.estimate(session, calibration) on one ``n``-sample session: median and best ms."""
-    d = sim.simulate_session("combined", n_trials=_trials_for(n / 128.0 / 60) + 3, seed=7)  # a little longer, then cut
+    d = sim.simulate_session("combined", n_trials=int(n / 128.0 / 17) + 2, seed=7)  # a little longer than n, then cut
     d = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(d["thigh_gyr"]) else v) for k, v in d.items()}
     d["trials"] = np.asarray([t for t in d["trials"] if t[1] <= n])
+    if len(d["thigh_gyr"]) < n:
+        raise RuntimeError(f"simulated {len(d['thigh_gyr'])} samples, fewer than {n}")
     s = kneejax.validate_session(d, "sim")
     # the simulator's own hinge axes and still gravity: the estimator's speed does not depend on
     # the calibration, and this keeps the hinge fit out of this row
