@@ -24,6 +24,7 @@ import numpy as np
 from . import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
 from .batching import BUCKET_BASE, BUCKET_FACTOR, PIECE, bucket_length, estimate_padded, group_size, padded_fields, recording_sharding
+from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
@@ -234,6 +235,8 @@ def finish_file(path: str, out: str | None, options: Mapping[str, Any], session,
             f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {max_gap:g} s): "
             "the correction is interpolated over long drift"
         )
+    strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
+    problems += strap_warnings
     if get("strict") and problems and correction != "none":
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
@@ -242,6 +245,7 @@ def finish_file(path: str, out: str | None, options: Mapping[str, Any], session,
         if record:
             files.append((record_path(out), json.dumps(run_record(path, options), indent=1) + "\n"))
     lines = summary_lines(session, calibration, result, correction, options, angles)
+    lines.append(f"  straps       {strap_line}")
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
     return lines, problems, files
