@@ -103,9 +103,9 @@ def run_estimate(args) -> int:
     if getattr(args, "scheduler", None):
         from ..distributed import estimate_files_dask  # dask, distributed
 
-        outcomes = estimate_files_dask(args.scheduler, jobs, options, calibration, files)
+        outcomes = estimate_files_dask(args.scheduler, jobs, options, calibration, [*files, *shank_file])
     else:
-        outcomes = estimate_files(jobs, options, calibration, files)
+        outcomes = estimate_files(jobs, options, calibration, [*files, *shank_file])
     with progress.bar(len(jobs), "kneejax estimate", unit="file") as bar:
         for done in outcomes:
             k = todo[done.index]
