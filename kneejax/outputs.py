@@ -375,7 +375,7 @@ def _read(path: str, out: str, options: Mapping[str, Any], inputs):
 
 
 def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=(), write: bool = True,
-                   prefetch: int = 2, bucket_base: int = BUCKET_BASE, bucket_factor: int = BUCKET_FACTOR):
+                   prefetch: int = 4, bucket_base: int = BUCKET_BASE, bucket_factor: int = BUCKET_FACTOR):
     """Batch mode: recordings into their CSVs and run records; yields a :class:`FileOutcome` per job
     as soon as its files are written (``write``; else they are in ``outcome.files``).
 
@@ -385,10 +385,10 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
 
     * a reader thread reads, validates and orients the next ``prefetch`` recordings while the
       main thread computes (NumPy and the file reads release the GIL);
-    * recordings are padded to a handful of lengths (:func:`kneejax.batching.bucket_length`) and
-      estimated in vmapped calls of several recordings, split over all JAX devices
-      (:func:`kneejax.batching.estimate_padded`); a call runs once a bucket has
-      :func:`~kneejax.batching.group_size` recordings, and the rest at the end.
+    * recordings are padded to a handful of lengths (:func:`kneejax.batching.bucket_length`);
+      once a bucket has :func:`~kneejax.batching.group_size` recordings (the rest at the end),
+      the group is calibrated and estimated in one vmapped call, split over all JAX devices
+      (:func:`kneejax.batching.estimate_padded`).
 
     A file that fails is reported and the others go on; an output is written only once it is
     complete, so a batch that is stopped loses only the recordings in flight, and a rerun redoes
@@ -396,7 +396,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
     """
     jobs = list(jobs)
     _, n_devices = recording_sharding()
-    pending: dict[int, list] = {}  # padded length -> [(job index, session, windows, calibration, problems), ...]
+    pending: dict[int, list] = {}  # padded length -> [(job index, session, windows, warnings so far), ...]
     params, correction = method(options)
 
     def failed(k, message):
@@ -416,8 +416,29 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
             return failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
 
+    def calibrated(members):
+        """``(k, session, windows, calibration, warnings)`` per member that calibrates, and the
+        outcomes of those that fail; the one place a group's recordings are calibrated."""
+        good, bad = [], []
+        for k, session, windows, problems in members:
+            try:
+                with _collect() as log:
+                    cal = calibration if calibration is not None else calibrate(session)  # warns about a poor fit
+                problems = problems + log + (calibration.warnings() if calibration is not None else [])
+                if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
+                    cal = adjust_from_json(options["params"], cal)
+                good.append((k, session, windows, cal, problems))
+            except (SessionError, ValueError) as e:
+                bad.append(failed(k, str(e)))
+            except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+                bad.append(failed(k, f"{jobs[k][0]}: unexpected {type(e).__name__}: {e}"))
+        return good, bad
+
     def run(length):
-        members = pending.pop(length)
+        members, bad = calibrated(pending.pop(length))
+        yield from bad
+        if not members:
+            return
         try:
             rows = [padded_fields(m[1], length) for m in members]
             results = estimate_padded(rows, [m[3] for m in members], params, group_size(length, n_devices),
@@ -427,6 +448,18 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
                 yield failed(m[0], f"{jobs[m[0]][0]}: unexpected {type(e).__name__}: {e}")
             return
         for (k, session, windows, cal, problems), result in zip(members, results):
+            yield finish(k, session, windows, cal, result, problems)
+
+    def run_long(member):
+        """A recording longer than one call: in pieces, on its own (:func:`kneejax.long.estimate_long`)."""
+        good, bad = calibrated([member])
+        yield from bad
+        for k, session, windows, cal, problems in good:
+            try:
+                result = estimate(session, cal, params)
+            except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
+                yield failed(k, f"{jobs[k][0]}: unexpected {type(e).__name__}: {e}")
+                continue
             yield finish(k, session, windows, cal, result, problems)
 
     with _warnings_per_thread(), _reader() as reader:
@@ -445,30 +478,19 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         while ahead:
             k, future = ahead.popleft()
             top_up()
-            path = jobs[k][0]
             try:
                 session, windows, problems = future.result()
-                with _collect() as log:
-                    cal = calibration if calibration is not None else calibrate(session)  # warns about a poor fit
-                problems = problems + log + (calibration.warnings() if calibration is not None else [])
-                if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
-                    cal = adjust_from_json(options["params"], cal)
             except (SessionError, ValueError) as e:
                 yield failed(k, str(e))
                 continue
             except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
-                yield failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
+                yield failed(k, f"{jobs[k][0]}: unexpected {type(e).__name__}: {e}")
                 continue
-            if session.n > PIECE:  # a long recording: in pieces, on its own (kneejax.long)
-                try:
-                    result = estimate(session, cal, params)
-                except Exception as e:
-                    yield failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
-                    continue
-                yield finish(k, session, windows, cal, result, problems)
+            if session.n > PIECE:
+                yield from run_long((k, session, windows, problems))
                 continue
             length = bucket_length(session.n, bucket_base, bucket_factor)
-            pending.setdefault(length, []).append((k, session, windows, cal, problems))
+            pending.setdefault(length, []).append((k, session, windows, problems))
             if len(pending[length]) >= group_size(length, n_devices):
                 yield from run(length)
         for length in sorted(pending):
