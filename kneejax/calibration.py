@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import warnings as _warnings
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -25,8 +26,15 @@ from jaxtyping import Array, Float
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
 from .frames import anatomical_frame
-from .hinge_fit import FIT_SAMPLES, _fit_fixed, _fit_inputs, rate_from_quaternions  # noqa: F401
+from .hinge_fit import (  # noqa: F401
+    FIT_RESULTS,
+    FIT_SAMPLES,
+    _fit_inputs,
+    _fit_window,
+    rate_from_quaternions,
+)
 from .rotations import matrix_to_quat, quat_rotate
+from .session import Session, SessionError
 
 
 class Calibration(eqx.Module):
@@ -47,6 +55,12 @@ class Calibration(eqx.Module):
         vertical_rms: RMS mismatch of the hinge axis' vertical component seen from the two
             segments (unitless, about rad); a few hundredths for a sound fit.
         gyro_only_relative_residual: the gyro-only fit's RMS residual over the RMS rate.
+        fit_result: the hinge fit's :class:`~kneejax.hinge_fit.FIT_RESULTS` code: ``successful``,
+            ``not_converged`` (no start converged within the step limit) or ``nonfinite`` (no start
+            gave a finite cost: the axes are not usable).
+
+    A batch from :func:`calibrate_windows_batch` / :func:`calibrate_many` has a leading axis on
+    every field; :func:`unstack` splits it into single calibrations.
     """
 
     a0_thigh: Float[Array, "3"]
@@ -59,6 +73,7 @@ class Calibration(eqx.Module):
     hinge_aided: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     vertical_rms: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     gyro_only_relative_residual: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
+    fit_result: FIT_RESULTS = eqx.field(default_factory=lambda: FIT_RESULTS.successful)
 
     @property
     def q_at_t(self) -> Float[Array, "4"]:
@@ -71,8 +86,10 @@ class Calibration(eqx.Module):
         return matrix_to_quat(anatomical_frame(self.a0_shank, self.n_shank))
 
     def warnings(self) -> list[str]:
-        """Plain-language problems with this calibration (empty when it looks sound)."""
+        """Plain-language problems with this calibration (empty when it looks sound); unbatched only."""
         out = []
+        if not bool(self.fit_result == FIT_RESULTS.successful):
+            out.append(FIT_RESULTS[self.fit_result])
         if float(self.identifiability) < 0.02:
             out.append(
                 f"hinge-axis fit poorly conditioned (identifiability {float(self.identifiability):.3g}): "
@@ -124,9 +141,9 @@ def mean_flexion_sign(
     return jnp.where(jnp.sum(fe * m) >= 0, 1.0, -1.0)
 
 
-@jax.jit
-def _calibrate_fixed(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode, key) -> Calibration:
-    fit = _fit_fixed(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode, key)
+def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode) -> Calibration:
+    """The calibration from fixed-length inputs (:func:`kneejax.hinge_fit._fit_inputs`); traceable."""
+    fit = _fit_window(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode)
     agree = relative_sign(fit.n_thigh, fit.n_shank, q_t, q_s, mask)
     rel = jnp.where(agree >= 0, 1.0, -1.0)
     cal = Calibration(
@@ -140,9 +157,19 @@ def _calibrate_fixed(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mas
         hinge_aided=fit.aided,
         vertical_rms=fit.vertical_rms,
         gyro_only_relative_residual=fit.gyro_only_relative_residual,
+        fit_result=fit.result,
     )
     s = mean_flexion_sign(cal, q_t, q_s, mask)
     return eqx.tree_at(lambda c: (c.n_thigh, c.n_shank), cal, (s * cal.n_thigh, s * cal.n_shank))
+
+
+_calibrate_fixed = jax.jit(_calibrate_window)
+_calibrate_batch = jax.jit(jax.vmap(_calibrate_window))
+
+
+def _still_mean(acc_still) -> np.ndarray:
+    """Mean specific force of a still period (float64 sum, float32 result), m/s^2."""
+    return np.mean(np.asarray(acc_still, np.float64), axis=0).astype(np.float32)
 
 
 def calibrate_windows(
@@ -158,20 +185,109 @@ def calibrate_windows(
 ) -> Calibration:
     """Calibration from the still-period accelerations and the flexion-only movement.
 
-    Superior axes from the still period, hinge axes by :func:`kneejax.hinge_fit.fit_hinge_axes` (Seel et al. 2014's
-    gyro fit, or the gravity-aided robust fit where the gyro fit does not explain the rates),
-    relative sign from the shared vertical, overall sign from positive flexion (see the module
-    docstring). ``fs`` (Hz) sets the aided fit's low-pass; ``None`` infers it from the
-    orientations (:func:`kneejax.hinge_fit.rate_from_quaternions`). ``hinge_method``: see :func:`kneejax.hinge_fit.fit_hinge_axes`. The movement is brought to :data:`FIT_SAMPLES`
-    samples, so this compiles once per process.
+    Superior axes from the still period, hinge axes by :func:`kneejax.hinge_fit.fit_hinge_axes`
+    (Seel et al. 2014's gyro fit, or the gravity-aided robust fit where the gyro fit does not
+    explain the rates), relative sign from the shared vertical, overall sign from positive flexion
+    (see the module docstring). ``fs`` (Hz) sets the aided fit's low-pass; ``None`` infers it from
+    the orientations (:func:`kneejax.hinge_fit.rate_from_quaternions`). ``hinge_method``: see
+    :func:`kneejax.hinge_fit.fit_hinge_axes`. ``seed`` is unused (deterministic starting points)
+    and kept for existing calls. The movement is brought to :data:`FIT_SAMPLES` samples, so this
+    compiles once per process whatever the window lengths. Warns about a poor calibration
+    (:meth:`Calibration.warnings`).
     """
-    a0_t = jnp.asarray(np.mean(np.asarray(thigh_acc_still, np.float64), axis=0), jnp.float32)
-    a0_s = jnp.asarray(np.mean(np.asarray(shank_acc_still, np.float64), axis=0), jnp.float32)
+    del seed
     inputs = _fit_inputs(thigh_gyr_cal, shank_gyr_cal, thigh_quat_cal, shank_quat_cal, fs, hinge_method)
-    cal = _calibrate_fixed(a0_t, a0_s, *inputs, jax.random.PRNGKey(seed))
+    cal = _calibrate_fixed(_still_mean(thigh_acc_still), _still_mean(shank_acc_still), *inputs)
     for w in cal.warnings():
         _warnings.warn(w, stacklevel=2)
     return cal
+
+
+def _batch_size(n: int) -> int:
+    """``n`` rounded up to a power of two: a cohort of any size compiles a handful of batch shapes."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def calibrate_windows_batch(
+    thigh_acc_still: Sequence[Float[Array, "_ 3"]],
+    shank_acc_still: Sequence[Float[Array, "_ 3"]],
+    thigh_gyr_cal: Sequence[Float[Array, "_ 3"]],
+    shank_gyr_cal: Sequence[Float[Array, "_ 3"]],
+    thigh_quat_cal: Sequence[Float[Array, "_ 4"]],
+    shank_quat_cal: Sequence[Float[Array, "_ 4"]],
+    fs: float | Sequence[float | None] | None = None,
+    hinge_method: str = "auto",
+    names: Sequence[str] | None = None,
+) -> Calibration:
+    """Many recordings' calibrations in one vmapped, jitted call; equal to :func:`calibrate_windows` on each.
+
+    Each argument is a sequence with one array per recording (windows of any lengths, as for
+    :func:`calibrate_windows`); ``fs`` is one rate for all or one per recording (Hz, ``None``:
+    inferred from the orientations). Every recording's movement is brought to :data:`FIT_SAMPLES`
+    samples on the host and the batch is padded (by repeating the first recording) to a power of
+    two, so cohorts compile one program per power of two, never one per recording.
+
+    Returns:
+        A :class:`Calibration` whose every field has a leading axis of the number of recordings,
+        in order (``jax.tree.map(lambda x: x[i], cal)`` or :func:`unstack` for one of them; it can
+        also go straight into a vmapped estimate). Each recording's warnings are issued with its
+        entry of ``names`` (default: its index).
+    """
+    n = len(thigh_gyr_cal)
+    lengths = {len(x) for x in (thigh_acc_still, shank_acc_still, shank_gyr_cal, thigh_quat_cal, shank_quat_cal)}
+    if lengths != {n} or n == 0:
+        raise ValueError(f"calibrate_windows_batch: every argument needs one array per recording, got lengths {sorted(lengths | {n})}")
+    rates = list(fs) if isinstance(fs, Sequence) else [fs] * n
+    if len(rates) != n:
+        raise ValueError(f"calibrate_windows_batch: fs: {len(rates)} rates for {n} recordings")
+    rows = [
+        (_still_mean(thigh_acc_still[i]), _still_mean(shank_acc_still[i]))
+        + _fit_inputs(thigh_gyr_cal[i], shank_gyr_cal[i], thigh_quat_cal[i], shank_quat_cal[i], rates[i], hinge_method)
+        for i in range(n)
+    ]
+    rows += [rows[0]] * (_batch_size(n) - n)
+    stacked = [np.stack(col) for col in zip(*rows)]
+    cal = jax.tree.map(lambda x: x[:n], _calibrate_batch(*stacked))
+    labels = list(names) if names is not None else [f"recording {i}" for i in range(n)]
+    for i, one in enumerate(unstack(cal)):
+        for w in one.warnings():
+            _warnings.warn(f"{labels[i]}: {w}", stacklevel=2)
+    return cal
+
+
+def calibrate_many(sessions: Sequence[Session], hinge_method: str = "auto") -> Calibration:
+    """The calibrations of many sessions (their ``still`` and ``hinge_cal`` windows) in one call.
+
+    Equal to ``kneejax.calibrate`` on each session, batched as :func:`calibrate_windows_batch`
+    (leading axis: the sessions, in order). The sessions need orientations (``thigh_quat``,
+    ``shank_quat``); ``kneejax.with_orientation`` computes them where a recording has none.
+    """
+    for s in sessions:
+        for field in ("thigh_quat", "shank_quat"):
+            if getattr(s, field) is None:
+                raise SessionError(
+                    f"{s.source}: field '{field}': missing; calibrate_many needs the orientations "
+                    "(kneejax.with_orientation(session) computes them)"
+                )
+    still = [s.window("still") for s in sessions]
+    cal = [s.window("hinge_cal") for s in sessions]
+    return calibrate_windows_batch(
+        [s.thigh_acc[w] for s, w in zip(sessions, still)],
+        [s.shank_acc[w] for s, w in zip(sessions, still)],
+        [s.thigh_gyr[w] for s, w in zip(sessions, cal)],
+        [s.shank_gyr[w] for s, w in zip(sessions, cal)],
+        [s.thigh_quat[w] for s, w in zip(sessions, cal)],
+        [s.shank_quat[w] for s, w in zip(sessions, cal)],
+        fs=[s.fs for s in sessions],
+        hinge_method=hinge_method,
+        names=[s.source for s in sessions],
+    )
+
+
+def unstack(calibration: Calibration) -> list[Calibration]:
+    """The single calibrations of a batched one (leading axis on every field), in order."""
+    n = calibration.n_thigh.shape[0]
+    return [jax.tree.map(lambda x, i=i: x[i], calibration) for i in range(n)]
 
 
 def _rotate(v, axis, angle):

@@ -2,12 +2,27 @@
 
 The unit vectors ``j_T``, ``j_S`` that minimise ``sum_t (|w_T x j_T| - |w_S x j_S|)^2`` (a hinge
 joint's rates perpendicular to its axis have equal magnitude in both segments), solved with
-optimistix' Levenberg-Marquardt from several starting points (the cost has local minima) in one
-vmapped, jitted call. Where that gyro-only fit does not explain the rates, or its axes break the
-vertical constraint (the hinge's vertical component is the same seen from both segments), a
-gravity-aided robust fit is used instead: low-passed rates, the vertical constraint from the
-orientations, a Cauchy loss (:func:`fit_hinge_axes`; real thigh IMUs that wobble on the skin).
-The axes come out up to sign; :mod:`kneejax.calibration` resolves the signs.
+optimistix' Levenberg-Marquardt in one vmapped, jitted call. Where that gyro-only fit does not
+explain the rates, or its axes break the vertical constraint (the hinge's vertical component is the
+same seen from both segments), a gravity-aided robust fit is used instead: low-passed rates, the
+vertical constraint from the orientations, a Cauchy loss (:func:`fit_hinge_axes`; real thigh IMUs
+that wobble on the skin). The axes come out up to sign; :mod:`kneejax.calibration` resolves the
+signs.
+
+Starting points. The cost has local minima, so the solver starts from a few points that are
+already close to the answer rather than from many blind ones (:func:`hinge_starts`):
+
+* the closed-form axes of :func:`closed_form_axes`: squaring the constraint,
+  ``|w x j|^2 = |w|^2 - (w . j)^2``, makes it *linear* in the two rank-one matrices ``j j^T``, so
+  a 10-unknown linear least-squares problem gives both axes (exact on a noise-free hinge);
+* the same on the low-passed rates for the aided fit, with both relative signs (its vertical
+  term sees the sign).
+
+The gyro-only fit runs first; the aided fit only where it is needed. Each solve stops at
+convergence (:data:`FIT_RTOL`, :data:`FIT_ATOL`) or after :data:`FIT_MAX_STEPS`; the solver's
+result is kept and the best start is chosen NaN-safely among the converged ones
+(:func:`select_start`), so a start that diverges or gives NaN is never taken over a sound one,
+and :attr:`HingeFit.result` says when no start converged or none was finite.
 """
 
 from __future__ import annotations
@@ -15,9 +30,10 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from .rotations import cross, normalize, quat_conj, quat_normalize, quat_rotate
 from .session import quat_step_angles
@@ -37,6 +53,25 @@ HINGE_METHODS = ("auto", "gyro", "aided")
 AIDED_CUTOFF_HZ = 5.0
 AIDED_VERTICAL_WEIGHT = 3.0
 AIDED_CAUCHY_SCALE = 0.2
+#: Levenberg-Marquardt termination: a step is final when it changes the axis components by less
+#: than ``FIT_ATOL + FIT_RTOL |x|`` and the residuals by less than ``FIT_ATOL + FIT_RTOL |r|``,
+#: both in RMS over the components (optimistix' Cauchy test with ``rms_norm``; rad/s for the gyro
+#: residuals, about 1e-5 rad ~ 6e-4 deg for the axes, near float32's resolution); at most
+#: ``FIT_MAX_STEPS`` steps per start
+FIT_RTOL = 1e-5
+FIT_ATOL = 1e-5
+FIT_MAX_STEPS = 48
+
+
+class FIT_RESULTS(eqx.Enumeration):
+    """Result codes of the hinge fit (:attr:`HingeFit.result`, :attr:`~kneejax.Calibration.fit_result`)."""
+
+    successful = ""
+    not_converged = (
+        "the hinge-axis fit did not converge within its step limit from any starting point: the "
+        "axes are the best unconverged estimate"
+    )
+    nonfinite = "the hinge-axis fit gave no finite cost from any starting point (NaN or inf in the rates?)"
 
 
 class HingeFit(eqx.Module):
@@ -49,6 +84,7 @@ class HingeFit(eqx.Module):
     vertical_rms: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))  # RMS of v_T.j_T - v_S.j_S (unitless)
     aided: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))  # 1: gravity-aided robust fit, 0: gyro only
     gyro_only_relative_residual: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))  # fit 1's residual / RMS rate
+    result: FIT_RESULTS = eqx.field(default_factory=lambda: FIT_RESULTS.successful)  # of the chosen fit's solve
 
 
 # --------------------------------------------------------------------------- Seel et al. 2014
@@ -101,11 +137,6 @@ def _tangent_basis(j):
     return u, cross(j, u)
 
 
-def _principal_axes(gyr):
-    """Eigenvectors of ``sum w w^T`` (columns, ascending eigenvalue)."""
-    return jnp.linalg.eigh(gyr.T @ gyr)[1]
-
-
 def _identifiability(j_t, j_s, args):
     """Smallest / largest singular value of the residuals' Jacobian in the spheres' tangent space."""
     u_t, v_t = _tangent_basis(j_t)
@@ -124,8 +155,177 @@ def _rms_rate(gyr_t, gyr_s, n_used):
     return jnp.sqrt((jnp.sum(gyr_t * gyr_t) + jnp.sum(gyr_s * gyr_s)) / (2 * n_used))
 
 
-@jax.jit
-def _fit_fixed(
+# --------------------------------------------------------------------------- starting points
+def _sym_features(w: Float[Array, "M 3"]) -> Float[Array, "M 5"]:
+    """Rows ``f(w)`` with ``w^T D w = f(w) . d`` for a traceless symmetric ``D`` given by
+    ``d = (D_xx, D_yy, D_xy, D_xz, D_yz)`` (``D_zz = -D_xx - D_yy``)."""
+    x, y, z = w[..., 0], w[..., 1], w[..., 2]
+    return jnp.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=-1)
+
+
+def _sym_from(d: Float[Array, "5"]) -> Float[Array, "3 3"]:
+    """The traceless symmetric matrix of :func:`_sym_features`' parameters."""
+    a, b, xy, xz, yz = d[0], d[1], d[2], d[3], d[4]
+    return jnp.stack([jnp.stack([a, xy, xz]), jnp.stack([xy, b, yz]), jnp.stack([xz, yz, -a - b])])
+
+
+def closed_form_axes(
+    gyr_t: Float[Array, "M 3"], gyr_s: Float[Array, "M 3"], mask: Float[Array, " M"]
+) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+    """Hinge axes (each up to sign) from the squared gyro constraint, in closed form.
+
+    For a hinge ``|w_T x j_T| = |w_S x j_S|``; squared, with ``|w x j|^2 = |w|^2 - w^T J w`` and
+    ``J = j j^T``, this is ``w_T^T J_T w_T - w_S^T J_S w_S = |w_T|^2 - |w_S|^2``: linear in
+    ``J_T, J_S``. Writing ``J = D + I/3`` (``tr J = 1``; ``D`` traceless, 5 unknowns) leaves
+    ``w_T^T D_T w_T - w_S^T D_S w_S = (2/3)(|w_T|^2 - |w_S|^2)``, an ordinary linear least-squares
+    problem in 10 unknowns (normal equations, a tiny ridge for movements that leave some unknowns
+    free). Each axis is the top eigenvector of its ``J``. Exact for noise-free hinge rates; otherwise
+    a starting point for the least-squares fit of the unsquared constraint. Rates in rad/s (any
+    common scale), sensor frames; ``mask`` 1 for used rows.
+    """
+    scale = jnp.maximum(_rms_rate(gyr_t, gyr_s, jnp.maximum(jnp.sum(mask), 1.0)), 1e-6)
+    wt, ws = gyr_t / scale, gyr_s / scale  # the equation is homogeneous in the rates
+    a = jnp.concatenate([_sym_features(wt), -_sym_features(ws)], axis=-1) * mask[:, None]
+    b = (2.0 / 3.0) * (jnp.sum(wt * wt, -1) - jnp.sum(ws * ws, -1)) * mask
+    n = a.T @ a
+    ridge = 1e-6 * jnp.trace(n) / 10 + jnp.finfo(n.dtype).tiny
+    d = jnp.linalg.solve(n + ridge * jnp.eye(10, dtype=n.dtype), a.T @ b)
+    third = jnp.eye(3, dtype=n.dtype) / 3
+    j_t = jnp.linalg.eigh(_sym_from(d[:5]) + third)[1][:, -1]
+    j_s = jnp.linalg.eigh(_sym_from(d[5:]) + third)[1][:, -1]
+    return j_t, j_s
+
+
+def hinge_starts(
+    gyr_t: Float[Array, "M 3"],
+    gyr_s: Float[Array, "M 3"],
+    gyr_t_lp: Float[Array, "M 3"],
+    gyr_s_lp: Float[Array, "M 3"],
+    mask: Float[Array, " M"],
+) -> tuple[Float[Array, "1 6"], Float[Array, "2 6"]]:
+    """Starting points ``(j_T, j_S)`` of the gyro-only fit and of the aided fit.
+
+    Gyro-only fit: the closed form on the raw rates (:func:`closed_form_axes`). Aided fit: the
+    closed form on the low-passed rates (the rates that fit uses) with both relative signs (the
+    gyro term ignores signs, the vertical term does not).
+    """
+    cf = jnp.concatenate(closed_form_axes(gyr_t, gyr_s, mask))
+    cf_lp = jnp.concatenate(closed_form_axes(gyr_t_lp, gyr_s_lp, mask))
+    flip = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0], cf.dtype)
+    return cf[None], jnp.stack([cf_lp, cf_lp * flip])
+
+
+# --------------------------------------------------------------------------- solve and choose
+def _gyro_lm_residuals(x: Float[Array, "6"], args) -> Float[Array, " Mp2"]:
+    """The gyro-only fit's residuals (:func:`_seel_residuals`) plus :func:`_radial`."""
+    return jnp.concatenate([_seel_residuals(x, args), _radial(x)])
+
+
+def _aided_lm_residuals(x: Float[Array, "6"], args) -> Float[Array, " M2p2"]:
+    """The aided fit's residuals (:func:`_hinge_residuals`) plus :func:`_radial`."""
+    return jnp.concatenate([_hinge_residuals(x, args), _radial(x)])
+
+
+def _radial(x: Float[Array, "6"]) -> Float[Array, "2"]:
+    """``|j_T|^2 - 1`` and ``|j_S|^2 - 1``.
+
+    The hinge residuals normalise each axis, so they do not change along the axes' own directions
+    and the normal equations of a step would be singular there; these two rows remove that
+    freedom and vanish on unit axes, where every start begins.
+    """
+    return jnp.stack([jnp.sum(x[:3] * x[:3]) - 1.0, jnp.sum(x[3:] * x[3:]) - 1.0])
+
+
+def select_start(costs: Float[Array, " K"], converged: Bool[Array, " K"]) -> tuple[Int[Array, ""], FIT_RESULTS]:
+    """NaN-safe choice of the best start: the lowest finite cost among the converged starts, else
+    among the finite ones; and the result code of the choice (``nonfinite`` when no cost is
+    finite, then index 0). ``costs`` may hold NaN or inf (a start that diverged); ``jnp.argmin``
+    alone would pick a NaN."""
+    finite = jnp.isfinite(costs)
+    good = finite & converged
+    pool = jnp.where(jnp.any(good), good, finite)
+    index = jnp.argmin(jnp.where(pool, jnp.where(finite, costs, 0.0), jnp.inf))
+    code = FIT_RESULTS.where(
+        jnp.any(good),
+        FIT_RESULTS.successful,
+        FIT_RESULTS.where(jnp.any(finite), FIT_RESULTS.not_converged, FIT_RESULTS.nonfinite),
+    )
+    return index, code
+
+
+def _best_of(residuals, starts: Float[Array, "K 6"], args) -> tuple[Float[Array, "6"], FIT_RESULTS]:
+    """Levenberg-Marquardt from each start (vmapped); the best solution (:func:`select_start`).
+
+    The damped step is solved by its normal equations (6 unknowns, a Cholesky factorisation)
+    rather than by a QR of the (M + 6) x 6 system every step; the radial rows keep them positive
+    definite. Termination: optimistix' Cauchy test on the RMS of the relative changes.
+    """
+    solver = optx.LevenbergMarquardt(
+        rtol=FIT_RTOL, atol=FIT_ATOL, norm=optx.rms_norm, linear_solver=lx.Normal(lx.Cholesky())
+    )
+
+    def solve(x0):
+        sol = optx.least_squares(residuals, solver, x0, args, max_steps=FIT_MAX_STEPS, throw=False)
+        r = residuals(sol.value, args)
+        return sol.value, jnp.sum(r * r), sol.result == optx.RESULTS.successful
+
+    xs, costs, converged = jax.vmap(solve)(starts)
+    index, result = select_start(costs, converged)
+    return xs[index], result
+
+
+def _fit_from_starts(
+    gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided
+) -> HingeFit:
+    """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts.
+
+    The gyro-only fit runs first; the aided fit only where it is chosen (``lax.cond``: skipped
+    when the gyro-only fit is kept; under ``vmap`` both run and the choice is made per element).
+    """
+    n_used = jnp.maximum(jnp.sum(mask), 1.0)
+    m = mask[:, None]
+    e_z = jnp.array([0.0, 0.0, 1.0], dtype=gyr_t.dtype)
+    v_t = quat_rotate(quat_conj(quat_normalize(quat_t)), e_z) * m * has_vertical
+    v_s = quat_rotate(quat_conj(quat_normalize(quat_s)), e_z) * m * has_vertical
+    zero = jnp.zeros((), gyr_t.dtype)
+    one = jnp.ones((), gyr_t.dtype)
+    # fit 1: gyro only on the raw rates (Seel 2014); fit 2: gravity-aided, robust, low-passed rates
+    rate_lp = jnp.maximum(_rms_rate(gyr_t_lp, gyr_s_lp, n_used), 1e-6)
+    args_g = (gyr_t, gyr_s, v_t, v_s, one, zero, zero)
+    args_a = (gyr_t_lp, gyr_s_lp, v_t, v_s, 1.0 / rate_lp, one * AIDED_VERTICAL_WEIGHT, one * AIDED_CAUCHY_SCALE)
+
+    def rms(r):
+        return jnp.sqrt(jnp.sum(r * r) / n_used)
+
+    def vertical_rms(x):  # the gyro-only fit leaves the relative sign open: the better one
+        a, b = v_t @ normalize(x[:3]), v_s @ normalize(x[3:])
+        return jnp.minimum(rms(a - b), rms(a + b))
+
+    best_g, result_g = _best_of(_gyro_lm_residuals, starts_gyro, args_g)
+    res_g = rms(_seel_residuals(best_g, args_g))
+    rel_g = res_g / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
+    gyro_ok = (rel_g <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(best_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
+    aided = (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
+    best, result = jax.lax.cond(
+        aided,
+        lambda: _best_of(_aided_lm_residuals, starts_aided, args_a),
+        lambda: (best_g, result_g),
+    )
+    j_t, j_s = normalize(best[:3]), normalize(best[3:])
+    args = jax.tree.map(lambda a, g: jnp.where(aided, a, g), args_a, args_g)
+    return HingeFit(
+        n_thigh=j_t,
+        n_shank=j_s,
+        residual_rms=rms(_seel_residuals(best, args)),
+        identifiability=_identifiability(j_t, j_s, args),
+        vertical_rms=vertical_rms(best) * has_vertical,
+        aided=aided.astype(gyr_t.dtype),
+        gyro_only_relative_residual=rel_g,
+        result=result,
+    )
+
+
+def _fit_window(
     gyr_t: Float[Array, "M 3"],
     gyr_s: Float[Array, "M 3"],
     gyr_t_lp: Float[Array, "M 3"],
@@ -135,74 +335,17 @@ def _fit_fixed(
     mask: Float[Array, " M"],
     has_vertical: Float[Array, ""],
     mode: Int[Array, ""],
-    key,
 ) -> HingeFit:
-    """Both hinge fits (see :func:`fit_hinge_axes`) from all starting points in one vmapped LM solve.
+    """Both hinge fits from :func:`hinge_starts` (traceable: vmap it for many recordings).
 
-    Fixed shapes (:data:`FIT_SAMPLES` rows, padding rows zero with ``mask = 0``), so this compiles
-    once per process.
+    Fixed shapes (:data:`FIT_SAMPLES` rows, padding rows zero with ``mask = 0``), so a jitted
+    caller compiles once per process.
     """
-    n_used = jnp.maximum(jnp.sum(mask), 1.0)
-    m = mask[:, None]
-    e_z = jnp.array([0.0, 0.0, 1.0], dtype=gyr_t.dtype)
-    v_t = quat_rotate(quat_conj(quat_normalize(quat_t)), e_z) * m * has_vertical
-    v_s = quat_rotate(quat_conj(quat_normalize(quat_s)), e_z) * m * has_vertical
-    zero = jnp.zeros((), gyr_t.dtype)
-    one = jnp.ones((), gyr_t.dtype)
-    # family 0: gyro only on the raw rates (Seel 2014); family 1: gravity-aided, robust, low-passed rates
-    rate_lp = jnp.maximum(_rms_rate(gyr_t_lp, gyr_s_lp, n_used), 1e-6)
-    args_g = (gyr_t, gyr_s, v_t, v_s, one, zero, zero)
-    args_a = (gyr_t_lp, gyr_s_lp, v_t, v_s, 1.0 / rate_lp, one * AIDED_VERTICAL_WEIGHT, one * AIDED_CAUCHY_SCALE)
+    starts_gyro, starts_aided = hinge_starts(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, mask)
+    return _fit_from_starts(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided)
 
-    def grid_of(gt, gs):
-        ev_t, ev_s = _principal_axes(gt).T, _principal_axes(gs).T  # rows: axes
-        return jnp.concatenate([jnp.repeat(ev_t, 3, axis=0), jnp.tile(ev_s, (3, 1))], axis=1)  # 9 pairs
 
-    rand = normalize(jax.random.normal(key, (7, 2, 3))).reshape(7, 6)
-    starts_g = jnp.concatenate([grid_of(gyr_t, gyr_s), rand], axis=0)  # 16; the gyro cost ignores signs
-    grid_a = grid_of(gyr_t_lp, gyr_s_lp)
-    flip = jnp.concatenate([jnp.ones(3), -jnp.ones(3)])
-    starts_a = jnp.concatenate([grid_a, grid_a * flip], axis=0)  # 18: the vertical term sees the relative sign
-    starts = jnp.concatenate([starts_g, starts_a], axis=0)
-    family = jnp.concatenate([jnp.zeros(len(starts_g), jnp.int32), jnp.ones(len(starts_a), jnp.int32)])
-    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), args_g, args_a)
-    solver = optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9)
-
-    def solve(x0, f):
-        args = jax.tree.map(lambda s: s[f], stacked)
-        sol = optx.least_squares(_hinge_residuals, solver, x0, args, max_steps=100, throw=False)
-        r = _hinge_residuals(sol.value, args)
-        return sol.value, jnp.sum(r * r)
-
-    xs, costs = jax.vmap(solve)(starts, family)
-    best_g = xs[jnp.argmin(jnp.where(family == 0, costs, jnp.inf))]
-    best_a = xs[jnp.argmin(jnp.where(family == 1, costs, jnp.inf))]
-
-    def rms(r):
-        return jnp.sqrt(jnp.sum(r * r) / n_used)
-
-    def vertical_rms(x):  # the gyro-only fit leaves the relative sign open: the better one
-        a, b = v_t @ normalize(x[:3]), v_s @ normalize(x[3:])
-        return jnp.minimum(rms(a - b), rms(a + b))
-
-    res_g = rms(_seel_residuals(best_g, args_g))
-    rel_g = res_g / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
-    gyro_ok = (rel_g <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(best_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
-    aided = (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
-    best = jnp.where(aided, best_a, best_g)
-    j_t, j_s = normalize(best[:3]), normalize(best[3:])
-    res = jnp.where(aided, rms(_seel_residuals(best_a, args_a)), res_g)
-    vert = vertical_rms(best)
-    ident = jnp.where(aided, _identifiability(j_t, j_s, args_a), _identifiability(j_t, j_s, args_g))
-    return HingeFit(
-        n_thigh=j_t,
-        n_shank=j_s,
-        residual_rms=res,
-        identifiability=ident,
-        vertical_rms=vert * has_vertical,
-        aided=aided.astype(gyr_t.dtype),
-        gyro_only_relative_residual=rel_g,
-    )
+_fit_fixed = jax.jit(_fit_window)
 
 
 def _to_fixed_length(x: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -226,7 +369,7 @@ def lowpass(x: Float[np.ndarray, "N 3"], fs: float, cutoff_hz: float = AIDED_CUT
     n = len(x)
     if n < 4 or 1.3 * cutoff_hz >= fs / 2:
         return x
-    pad = min(int(round(fs)), n - 1)
+    pad = min(int(round(fs)), n - 1)  # noqa: RUF046  (fs may be a NumPy float32)
     xp = np.pad(x, ((pad, pad), (0, 0)), mode="reflect", reflect_type="odd")  # value and slope continue
     f = np.fft.rfftfreq(len(xp), 1.0 / fs)
     lo, hi = 0.7 * cutoff_hz, 1.3 * cutoff_hz
@@ -250,7 +393,8 @@ def rate_from_quaternions(gyr: Float[np.ndarray, "N 3"], quat: Float[np.ndarray,
 
 
 def _fit_inputs(gyr_thigh, gyr_shank, thigh_quat, shank_quat, fs, method="auto"):
-    """The fixed-length arrays of :func:`_fit_fixed` (NumPy; low-pass at the original rate first)."""
+    """The fixed-length arguments of :func:`_fit_window`, as NumPy arrays (low-pass at the original
+    rate first); NumPy so that a batch of recordings stacks on the host before one transfer."""
     if method not in HINGE_METHODS:
         raise ValueError(f"hinge-fit method must be one of {HINGE_METHODS}, got {method!r}")
     has_q = thigh_quat is not None and shank_quat is not None
@@ -269,10 +413,10 @@ def _fit_inputs(gyr_thigh, gyr_shank, thigh_quat, shank_quat, fs, method="auto")
         gs_lp, _ = _to_fixed_length(lowpass(gyr_shank, fs), FIT_SAMPLES)
     else:
         gt_lp, gs_lp = gt, gs
-    return tuple(jnp.asarray(a) for a in (gt, gs, gt_lp, gs_lp, qt, qs)) + (
-        jnp.asarray(mask, jnp.float32),
-        jnp.asarray(1.0 if aided_ok else 0.0, jnp.float32),
-        jnp.asarray(HINGE_METHODS.index(method), jnp.int32),
+    return tuple(np.asarray(a, np.float32) for a in (gt, gs, gt_lp, gs_lp, qt, qs)) + (
+        np.asarray(mask, np.float32),
+        np.asarray(1.0 if aided_ok else 0.0, np.float32),
+        np.asarray(HINGE_METHODS.index(method), np.int32),
     )
 
 
@@ -308,7 +452,8 @@ def fit_hinge_axes(
 
     Args:
         gyr_thigh, gyr_shank: angular rates in rad/s (sensor frames) during the movement.
-        seed: seed of the random starting points (besides the principal-axis pairs).
+        seed: unused (the starting points are deterministic, :func:`hinge_starts`); kept so
+            that existing calls keep working.
         thigh_quat, shank_quat: orientations (scalar first, sensor -> each IMU's world frame, z up)
             over the same samples; without them only fit 1 runs.
         fs: sample rate in Hz (for the low-pass); if ``None`` it is inferred from how the
@@ -319,6 +464,8 @@ def fit_hinge_axes(
     Returns:
         The axes (each up to sign; the aided fit also fixes the relative sign), the RMS gyro
         residual in rad/s (of the rates the chosen fit used), an identifiability measure, the RMS
-        vertical mismatch, whether the aided fit was chosen, and fit 1's relative residual.
+        vertical mismatch, whether the aided fit was chosen, fit 1's relative residual, and the
+        solver's :data:`FIT_RESULTS` code of the chosen fit.
     """
-    return _fit_fixed(*_fit_inputs(gyr_thigh, gyr_shank, thigh_quat, shank_quat, fs, method), jax.random.PRNGKey(seed))
+    del seed
+    return _fit_fixed(*_fit_inputs(gyr_thigh, gyr_shank, thigh_quat, shank_quat, fs, method))

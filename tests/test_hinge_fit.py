@@ -1,0 +1,133 @@
+"""The hinge fit's starting points, its NaN-safe choice of start, its result codes, and the batched calibration."""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kneejax import calibration as C
+from kneejax import hinge_fit as H
+from kneejax import rotations as R
+
+
+def _angle(u, v):
+    u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    return np.degrees(np.arccos(np.clip(abs(np.dot(u, v)) / np.linalg.norm(u) / np.linalg.norm(v), 0, 1)))
+
+
+def _exact_hinge(seed: int, n: int = 600):
+    """Noise-free hinge rates: thigh rates ``w_T`` anything, the shank turned from the thigh by
+    ``Rot(j_T, theta) M``, so ``w_S = (Rot M)^T (w_T + theta' j_T)`` and ``j_S = M^T j_T``."""
+    rng = np.random.default_rng(seed)
+    j_t = rng.standard_normal(3)
+    j_t /= np.linalg.norm(j_t)
+    mount = np.asarray(R.quat_to_matrix(jnp.asarray(R.normalize(jnp.asarray(rng.standard_normal(4))))), np.float64)
+    w_t = rng.standard_normal((n, 3))
+    theta, dtheta = rng.uniform(0, 2, n), rng.standard_normal(n)
+    k = np.array([[0, -j_t[2], j_t[1]], [j_t[2], 0, -j_t[0]], [-j_t[1], j_t[0], 0]])
+    rot = np.eye(3) + np.sin(theta)[:, None, None] * k + (1 - np.cos(theta))[:, None, None] * (k @ k)
+    rel = rot @ mount  # shank sensor -> thigh sensor
+    w_s = np.einsum("nji,nj->ni", rel, w_t + dtheta[:, None] * j_t)
+    return w_t.astype(np.float32), w_s.astype(np.float32), j_t, mount.T @ j_t
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closed_form_axes_exact_on_a_noise_free_hinge(seed):
+    w_t, w_s, j_t, j_s = _exact_hinge(seed)
+    est_t, est_s = H.closed_form_axes(jnp.asarray(w_t), jnp.asarray(w_s), jnp.ones(len(w_t)))
+    assert _angle(est_t, j_t) < 0.01 and _angle(est_s, j_s) < 0.01
+    # a padding row of zeros (mask 0) changes nothing
+    pad = np.zeros((40, 3), np.float32)
+    est2 = H.closed_form_axes(jnp.asarray(np.vstack([w_t, pad])), jnp.asarray(np.vstack([w_s, pad + 5.0])),
+                              jnp.asarray(np.r_[np.ones(len(w_t)), np.zeros(40)]))
+    assert _angle(est2[0], j_t) < 0.01 and _angle(est2[1], j_s) < 0.01
+
+
+def test_select_start_is_nan_safe():
+    costs = jnp.array([3.0, jnp.nan, 1.0])
+    i, code = H.select_start(costs, jnp.array([True, True, True]))
+    assert int(i) == 2 and code == H.FIT_RESULTS.successful  # jnp.argmin(costs) is 1, the NaN
+    # an unconverged start is not chosen over a converged one, even with a lower cost
+    i, code = H.select_start(jnp.array([3.0, 0.5, jnp.inf]), jnp.array([True, False, True]))
+    assert int(i) == 0 and code == H.FIT_RESULTS.successful
+    # none converged: the lowest finite cost, flagged
+    i, code = H.select_start(jnp.array([jnp.nan, 2.0, 1.0]), jnp.array([False, False, False]))
+    assert int(i) == 2 and code == H.FIT_RESULTS.not_converged
+    # nothing finite: flagged as such
+    _, code = H.select_start(jnp.array([jnp.nan, jnp.inf]), jnp.array([True, True]))
+    assert code == H.FIT_RESULTS.nonfinite
+
+
+@pytest.fixture(scope="module")
+def fe_inputs(fe_session):
+    d, s, _ = fe_session
+    sl = s.window("hinge_cal")
+    return d, H._fit_inputs(s.thigh_gyr[sl], s.shank_gyr[sl], s.thigh_quat[sl], s.shank_quat[sl], s.fs)
+
+
+def test_a_start_that_gives_nan_is_never_chosen(fe_inputs):
+    """One gyro start and one aided start made NaN (as a diverging start would end): the fit is
+    the same as without them; ``jnp.argmin`` over the costs would have taken the NaN start."""
+    d, inputs = fe_inputs
+    starts = H.hinge_starts(*inputs[:4], inputs[6])
+    family = jnp.asarray(H.START_FAMILY, jnp.int32)
+    bad = starts.at[0].set(jnp.nan).at[2].set(jnp.nan)
+    fit = jax.jit(H._fit_from_starts)(*inputs, bad, family)
+    ref = H._fit_fixed(*inputs)
+    assert np.all(np.isfinite(np.asarray(fit.n_thigh))) and np.all(np.isfinite(np.asarray(fit.n_shank)))
+    assert fit.result == H.FIT_RESULTS.successful
+    assert _angle(fit.n_thigh, d["sim_hinge_thigh"]) < 1.0 and _angle(fit.n_shank, d["sim_hinge_shank"]) < 1.0
+    assert _angle(fit.n_thigh, ref.n_thigh) < 0.05 and _angle(fit.n_shank, ref.n_shank) < 0.05
+
+
+def test_rates_with_nan_give_a_nonfinite_result_and_a_warning(fe_session):
+    _, s, cal = fe_session
+    st, sl = s.window("still"), s.window("hinge_cal")
+    gyr = np.array(s.thigh_gyr[sl])
+    gyr[10] = np.nan
+    with pytest.warns(UserWarning, match="no finite cost"):
+        c = C.calibrate_windows(s.thigh_acc[st], s.shank_acc[st], gyr, s.shank_gyr[sl], s.thigh_quat[sl], s.shank_quat[sl], fs=s.fs)
+    assert c.fit_result == H.FIT_RESULTS.nonfinite
+    assert cal.fit_result == H.FIT_RESULTS.successful and cal.warnings() == []
+
+
+def test_calibration_compiles_once_whatever_the_window_length(fe_session):
+    s = fe_session[1]
+    st, sl = s.window("still"), s.window("hinge_cal")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for stop in (sl.stop, sl.stop - 300, sl.start + 900):
+            part = slice(sl.start, stop)
+            C.calibrate_windows(s.thigh_acc[st], s.shank_acc[st], s.thigh_gyr[part], s.shank_gyr[part],
+                                s.thigh_quat[part], s.shank_quat[part], fs=s.fs)
+    assert C._calibrate_fixed._cache_size() == 1
+
+
+def test_calibrate_many_equals_one_by_one(fe_session, combined_session):
+    """Three recordings (two of them windows of different lengths) in one batched call."""
+    sessions = [fe_session[1], combined_session[1]]
+    s = fe_session[1]
+    st, sl = s.window("still"), s.window("hinge_cal")
+    short = slice(sl.start, sl.stop - 500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        batch = C.calibrate_many(sessions)
+        windows = C.calibrate_windows_batch(
+            [s.thigh_acc[st]] * 2, [s.shank_acc[st]] * 2, [s.thigh_gyr[sl], s.thigh_gyr[short]], [s.shank_gyr[sl], s.shank_gyr[short]],
+            [s.thigh_quat[sl], s.thigh_quat[short]], [s.shank_quat[sl], s.shank_quat[short]], fs=s.fs)
+        one = C.calibrate_windows(s.thigh_acc[st], s.shank_acc[st], s.thigh_gyr[short], s.shank_gyr[short],
+                                  s.thigh_quat[short], s.shank_quat[short], fs=s.fs)
+    assert batch.n_thigh.shape == (2, 3) and windows.n_thigh.shape == (2, 3)
+    singles = [fe_session[2], combined_session[2], fe_session[2], one]
+    for got, want in zip(C.unstack(batch) + C.unstack(windows), singles):
+        for field in ("a0_thigh", "a0_shank", "n_thigh", "n_shank"):
+            np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(want, field)), atol=2e-5)
+        for field in ("residual_rms", "identifiability", "sign_agreement", "hinge_aided", "vertical_rms"):
+            np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(want, field)), rtol=1e-3, atol=1e-6)
+        assert got.fit_result == want.fit_result
+    with pytest.raises(ValueError, match="field 'thigh_quat'"):
+        import dataclasses
+
+        C.calibrate_many([dataclasses.replace(s, thigh_quat=None)])
