@@ -24,6 +24,7 @@ import numpy as np
 from . import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
 from .batching import BUCKET_BASE, BUCKET_FACTOR, PIECE, bucket_length, estimate_padded, group_size, padded_fields, recording_sharding
+from .calibration import calibrate_many, unstack
 from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
@@ -418,13 +419,27 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
 
     def calibrated(members):
         """``(k, session, windows, calibration, warnings)`` per member that calibrates, and the
-        outcomes of those that fail; the one place a group's recordings are calibrated."""
-        good, bad = [], []
-        for k, session, windows, problems in members:
+        outcomes of those that fail: the group in one vmapped call (:func:`kneejax.calibration.calibrate_many`),
+        each file with the warnings :func:`kneejax.api.calibrate` would give it; one by one where
+        the group's call fails, so that only the bad recording fails."""
+        cals = None
+        if calibration is None and len(members) > 1:
             try:
-                with _collect() as log:
-                    cal = calibration if calibration is not None else calibrate(session)  # warns about a poor fit
-                problems = problems + log + (calibration.warnings() if calibration is not None else [])
+                with _collect():  # its warnings carry the file names; each file gets its own below
+                    cals = unstack(calibrate_many([m[1] for m in members]))
+            except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
+                cals = None
+        good, bad = [], []
+        for i, (k, session, windows, problems) in enumerate(members):
+            try:
+                if calibration is not None:
+                    cal, new = calibration, calibration.warnings()
+                elif cals is not None:
+                    cal, new = cals[i], cals[i].warnings()
+                else:
+                    with _collect() as new:
+                        cal = calibrate(session)  # warns about a poor fit
+                problems = problems + new
                 if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
                     cal = adjust_from_json(options["params"], cal)
                 good.append((k, session, windows, cal, problems))
