@@ -34,6 +34,15 @@ How the paper's formulas are read:
   see, while a common turn of both segments (the assembly or the body turning, which moves both
   world frames alike) and slow hinge motion keep their Case 1a updates. The window keeps the slow
   turning points of a rotation out as well.
+* Tilt-rate condition (an extension, off by default: ``Params.still_tilt_rate_max = inf``; on for
+  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s): Eq. 11 lets each segment tilt
+  by up to 3 deg, and an AA movement with the leg near the vertical stays within that, so it
+  passes as "stationary" too, and the rate condition above does not see it (it is a turn about the
+  horizontal). Case 1a then also needs the relative turn about the third axis,
+  ``|w_T . m_T - w_S . m_S|`` with ``m = n x z / |n x z|`` (the axis perpendicular to the hinge and
+  the superior axis: anterior-posterior in the still pose, the axis of AA there), averaged by the
+  same window, to be at most that limit. A common tilt of both segments and flexion about the
+  hinge keep their updates.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -126,6 +135,10 @@ def hinge_criteria(
     # rate condition (off by default): the relative turn about the superior axes (the vertical)
     zt, zs = soa.normalize(a0t), soa.normalize(a0s)
     case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, zt) - soa.dot(sw, zs)), params, fs, valid)
+    # tilt-rate condition (off by default): the relative turn about m = n x z (AA in the still pose)
+    mt, ms = soa.normalize(soa.cross(nt, zt)), soa.normalize(soa.cross(ns, zs))
+    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, mt) - soa.dot(sw, ms)), params, fs, valid,
+                                      limit=params.still_tilt_rate_limit)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
@@ -140,7 +153,7 @@ def hinge_criteria(
     return HingeCriteria(case1a=case1a, case1b=case1b)
 
 
-def still_rate_gate(turn, params: Params, fs=None, valid=None):
+def still_rate_gate(turn, params: Params, fs=None, valid=None, limit=None):
     """The rate condition of the stationary case (1 everywhere while it is off).
 
     ``turn`` (rad/s, per sample) is the relative turn about the vertical (:func:`hinge_criteria`);
@@ -148,9 +161,10 @@ def still_rate_gate(turn, params: Params, fs=None, valid=None):
     most the limit ``params.still_rate_limit`` (``still_rate_max``, or for the ``"robust"`` preset
     ``ROBUST_STILL_RATE`` where that field is ``inf``). An infinite limit gives exactly 1 (and zero
     gradients), so the paper's path is unchanged. ``valid`` (1 for real samples, 0 for padding)
-    weights the window, so padding does not enter it.
+    weights the window, so padding does not enter it. ``limit``: another limit (rad/s) for the same
+    window and gate (the tilt-rate condition's, ``params.still_tilt_rate_limit``).
     """
-    limit = params.still_rate_limit
+    limit = params.still_rate_limit if limit is None else limit
     on = jnp.isfinite(limit)
     safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
 

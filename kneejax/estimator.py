@@ -28,7 +28,7 @@ from . import corrections, units
 from ._xla import stage, stage_token
 from .angles import decompose_xzy_soa, knee_rotation_soa
 from .calibration import Calibration
-from .case2 import continuous_signs_soa, interpolate_corrections_soa
+from .case2 import continuous_signs_soa
 from .corrections import hinge_axes_in_world_soa
 from .criteria import hinge_criteria
 from .params import Params
@@ -138,10 +138,14 @@ class Updates(NamedTuple):
         cut = lambda x: x[context:-context]  # noqa: E731
         return Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
 
-    def chained(self, ref=None) -> "Updates":
+    def chained(self, ref=None, variant=None) -> "Updates":
         """With the measured corrections' signs chained, each in its predecessor's hemisphere
-        (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece)."""
-        return self._replace(measured=continuous_signs_soa(self.measured, ref))
+        (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece;
+        ``variant``: the correction variant, whose :meth:`~kneejax.corrections.base.AbstractCorrection.chain`
+        is used, default the Case 2 chaining)."""
+        if variant is None:
+            return self._replace(measured=continuous_signs_soa(self.measured, ref))
+        return self._replace(measured=variant.chain(self.measured, ref))
 
 
 def measure_updates(signals: Signals, calibration: Calibration, params: Params) -> Updates:
@@ -161,7 +165,7 @@ def measure_updates(signals: Signals, calibration: Calibration, params: Params) 
     thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
     a, b = stage(hinge_axes_in_world_soa, thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank),
                  token=token)
-    measured = corrections.variant(params.correction).measure(a, b, case1a + case1b, params.window_s * signals.fs, token)
+    measured = corrections.variant(params.correction).measure_signals(a, b, case1a + case1b, signals, calibration, params, token)
     return Updates(case1a, case1b, measured, thigh_quat, shank_quat, valid)
 
 
@@ -170,9 +174,10 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
     states at the borders of a piece of a longer recording (:class:`~kneejax.case2.Case2State`)."""
     weight = u.weight
     token = stage_token(params)
-    corr, tau_p, _ = interpolate_corrections_soa(u.measured, weight, before, after, u.valid, token=token)
+    variant = corrections.variant(params.correction)
+    corr, tau_p = variant.interpolate(u.measured, weight, u.valid, fs, params, before, after, token=token)
     q = stage(knee_rotation_soa, u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
-              corr if corrections.variant(params.correction).applied else None, token=token)
+              corr if variant.applied else None, token=token)
     fe, ie, aa = decompose_xzy_soa(q)
     n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
     share = jnp.sum(weight) / n_valid
@@ -194,7 +199,8 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
 
 def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
     """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
-    return finish(measure_updates(signals, calibration, params).chained(), calibration, params, signals.fs)
+    u = measure_updates(signals, calibration, params).chained(variant=corrections.variant(params.correction))
+    return finish(u, calibration, params, signals.fs)
 
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a

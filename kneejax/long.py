@@ -13,6 +13,7 @@ from . import corrections
 from .batching import PIECE
 from .calibration import Calibration
 from .case2 import Case2State, case2_summary
+from .corrections.smoother import Smoother, SmootherState, piece_state
 from .estimator import RESULTS, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, take
 from .params import Params
 from .soa import split
@@ -29,7 +30,7 @@ def context_samples(params: Params, fs: float) -> int:
     ``window_s``; the windows nest, so their reaches add. 0 for the paper's path, whose only
     long-range dependence (Case 2) is carried exactly by :class:`~kneejax.case2.Case2State`.
     """
-    windows = int(bool(np.isfinite(float(params.still_rate_limit))))
+    windows = int(bool(np.isfinite(float(params.still_rate_limit)) or np.isfinite(float(params.still_tilt_rate_limit))))
     windows += corrections.variant(params.correction).windows
     return int(math.ceil(windows * _CONTEXT_TAUS * float(params.window_s) * fs))
 
@@ -39,9 +40,32 @@ def _piece_updates(signals: Signals, calibration: Calibration, params: Params, c
     """First pass over a piece (with ``context`` samples either side): the criteria and Eqs. 6-8
     on its own samples, their signs chained from ``ref`` (the previous piece's last measured
     correction; zeros for the first piece), its Case 2 summary, and its own last correction."""
-    u = measure_updates(signals, calibration, params).trim(context).chained(ref)
-    last = tuple(m[-1] for m in u.measured)
-    return (u.case1a, u.case1b, u.measured), case2_summary(u.measured, u.weight, u.valid), last
+    variant = corrections.variant(params.correction)
+    u = measure_updates(signals, calibration, params).trim(context).chained(ref, variant=variant)
+    last = tuple(m[-1] for m in u.measured[:4])
+    summary = None if isinstance(variant, Smoother) else case2_summary(u.measured, u.weight, u.valid)
+    return (u.case1a, u.case1b, u.measured), summary, last
+
+
+@eqx.filter_jit
+def _smoother_state(measured, params: Params, fs, state: SmootherState, reverse: bool):
+    """The ``"smoother"``'s filter state across a piece (:func:`~kneejax.corrections.smoother.piece_state`)."""
+    return piece_state(measured, params, fs, state, reverse)
+
+
+def _smoother_borders(first, params: Params, fs, dtype):
+    """The ``"smoother"``'s exact filter states at every border: the forward filter run over the
+    pieces' stored measurements in order, the backward one in reverse (each piece's own samples;
+    its context does not enter, as in one call)."""
+    fs = jnp.asarray(fs, dtype)
+    before = [SmootherState.empty(dtype)]
+    for (_, _, measured), _ in first[:-1]:
+        before.append(_smoother_state(measured, params, fs, before[-1], False))
+    after = [SmootherState.empty(dtype)]
+    for (_, _, measured), _ in first[:0:-1]:
+        after.append(_smoother_state(measured, params, fs, after[-1], True))
+    after.reverse()
+    return before, after
 
 
 @eqx.filter_jit
@@ -68,6 +92,13 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     of a call is set by ``piece``; what is kept between the passes is the update weights and the
     measured corrections (6 numbers per sample). The result equals the one-call result to float
     rounding (tests/test_long.py).
+
+    The ``"smoother"`` correction reaches across the whole recording too, through its two Kalman
+    filters; their states at a border follow from the state at the other end of the piece and the
+    piece's measurements, so after the first pass the filters are run over the stored
+    measurements (8 numbers per sample) once in order and once in reverse
+    (:class:`~kneejax.corrections.smoother.SmootherState`), and the second pass smooths each piece
+    with the exact states at its borders.
     """
     params = Params() if params is None else params
     if signals.thigh_gyr.ndim != 2:
@@ -94,16 +125,19 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     for start in starts:  # in order: each piece's signs are chained from the previous piece's last correction
         updates, summary, ref = _piece_updates(piece_at(start, ctx), calibration, params, ctx, ref)
         first.append((updates, summary))
-    # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
-    first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
-    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))
-    before = [empty]
-    for _, (fwd, _) in first[:-1]:
-        before.append(before[-1].then(fwd))
-    after = [empty]
-    for _, (_, bwd) in first[:0:-1]:
-        after.append(after[-1].then(bwd))
-    after.reverse()
+    if isinstance(corrections.variant(params.correction), Smoother):
+        before, after = _smoother_borders(first, params, signals.fs, signals.thigh_acc.dtype)
+    else:
+        # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
+        first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
+        empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))
+        before = [empty]
+        for _, (fwd, _) in first[:-1]:
+            before.append(before[-1].then(fwd))
+        after = [empty]
+        for _, (_, bwd) in first[:0:-1]:
+            after.append(after[-1].then(bwd))
+        after.reverse()
     # second pass, streamed into the outputs (each piece's intermediates are dropped as it is done)
     per_sample: dict[str, np.ndarray] = {}
     for i, (start, b, a) in enumerate(zip(starts, before, after)):

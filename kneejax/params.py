@@ -24,6 +24,17 @@ from .corrections import CORRECTIONS, PRESETS
 #: the stationary-case rate limit that ``correction="robust"`` uses where ``still_rate_max`` is
 #: left at ``inf`` (rad/s; applied to the window-averaged rate, see :mod:`kneejax.criteria`)
 ROBUST_STILL_RATE = float(units.deg2rad(8.0))
+#: the tilt-rate limit that ``correction="smoother"`` uses where ``still_tilt_rate_max`` is ``inf``
+#: (rad/s, window-averaged): AA moved with the leg near the vertical turns at 3-7 deg/s there
+#: (the ``vertical_aa`` scenario), a still knee at under 1 deg/s (docs/corrections.md)
+ROBUST_TILT_RATE = float(units.deg2rad(2.0))
+#: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``
+STATIONARY_RATE_ON = ("smoother",)
+
+
+#: the ``"smoother"`` correction's noise and weight parameters (SI units; PARAMS.json keys as named)
+SMOOTHER_FIELDS = ("smoother_heading_rw", "smoother_tilt_rw", "smoother_update_sd", "smoother_hinge_sd",
+                   "smoother_residual", "smoother_tilt_share")
 
 
 def _f(x) -> Float[Array, ""]:
@@ -47,6 +58,23 @@ class Params(eqx.Module):
             ``inf``.
         window_s: time constant of the exponential window (each side) of the ``"windowed"`` and
             ``"robust"`` corrections and of the rate condition, s.
+        still_tilt_rate_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
+            relative turn about the axis perpendicular to the hinge and the superior axis (AA in the
+            still pose), window-averaged as the rate condition's, at most this, rad/s
+            (:mod:`kneejax.criteria`). ``correction="smoother"`` uses ``ROBUST_TILT_RATE`` while it
+            is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``).
+        smoother_heading_rw: ``"smoother"``: random walk of the heading between the world frames,
+            rad/sqrt(s) (its variance grows by the square per second).
+        smoother_tilt_rw: ``"smoother"``: random walk of the tilt between the world frames, rad/sqrt(s).
+        smoother_update_sd: ``"smoother"``: measurement noise at an update of Eqs. 10-13 (per
+            sample), rad.
+        smoother_hinge_sd: ``"smoother"``: measurement noise density of the heading between
+            updates where the hinge holds well (quality 1), rad sqrt(s): one second of such samples
+            measures the heading to this; the noise grows as the quality falls.
+        smoother_residual: ``"smoother"``: scale of the relative hinge residual in the quality
+            ``1 / (1 + (r / scale)^2)`` (dimensionless; ``r`` = Seel's residual over the rates).
+        smoother_tilt_share: ``"smoother"``: share of the between-update information that the tilt
+            receives (the heading receives all of it).
         correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
@@ -61,15 +89,30 @@ class Params(eqx.Module):
     temperature: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.0), converter=_f)
     still_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
     window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
+    still_tilt_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
+    smoother_heading_rw: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.1), converter=_f)
+    smoother_tilt_rw: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.05), converter=_f)
+    smoother_update_sd: Float[Array, ""] = eqx.field(default_factory=lambda: _f(units.deg2rad(0.5)), converter=_f)
+    smoother_hinge_sd: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.35), converter=_f)
+    smoother_residual: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.3), converter=_f)
+    smoother_tilt_share: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.1), converter=_f)
     correction: str = eqx.field(default="paper", static=True)
 
     @property
     def still_rate_limit(self) -> Float[Array, ""]:
         """The stationary rate condition's limit, rad/s: ``still_rate_max``, or for a preset that
         switches the condition on (``"robust"``) :data:`ROBUST_STILL_RATE` where that is ``inf``."""
-        if self.correction in PRESETS:
+        if self.correction in PRESETS or self.correction in STATIONARY_RATE_ON:
             return jnp.where(jnp.isinf(self.still_rate_max), ROBUST_STILL_RATE, self.still_rate_max)
         return self.still_rate_max
+
+    @property
+    def still_tilt_rate_limit(self) -> Float[Array, ""]:
+        """The tilt-rate condition's limit, rad/s: ``still_tilt_rate_max``, or for a variant that
+        switches it on (``"smoother"``) :data:`ROBUST_TILT_RATE` where that is ``inf``."""
+        if self.correction in STATIONARY_RATE_ON:
+            return jnp.where(jnp.isinf(self.still_tilt_rate_max), ROBUST_TILT_RATE, self.still_tilt_rate_max)
+        return self.still_tilt_rate_max
 
     def __check_init__(self):
         if self.correction not in CORRECTIONS:
@@ -77,7 +120,14 @@ class Params(eqx.Module):
 
     # -- user-facing (degrees) serialisation -------------------------------------------------
     def to_json_dict(self) -> dict:
-        """Human-readable form: angles in degrees, rates in deg/s."""
+        """Human-readable form: angles in degrees, rates in deg/s (the tilt-rate limit and the
+        smoother's parameters only where they are in use: the paper's files stay as they were)."""
+        extra = {}
+        if np.isfinite(float(self.still_tilt_rate_max)):
+            extra["still_tilt_rate_max_dps"] = float(units.rad2deg(self.still_tilt_rate_max))
+        default = Params()
+        if self.correction == "smoother" or any(float(getattr(self, k)) != float(getattr(default, k)) for k in SMOOTHER_FIELDS):
+            extra.update({k: float(getattr(self, k)) for k in SMOOTHER_FIELDS})
         return {
             "acc_tol_g": float(self.acc_tol),
             "tilt_max_deg": float(units.rad2deg(self.tilt_max)),
@@ -87,13 +137,14 @@ class Params(eqx.Module):
             "still_rate_max_dps": float(units.rad2deg(self.still_rate_max)),
             "window_s": float(self.window_s),
             "correction": self.correction,
+            **extra,
         }
 
     @classmethod
     def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
         """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
-                 "still_rate_max_dps", "window_s"}
+                 "still_rate_max_dps", "window_s", "still_tilt_rate_max_dps", *SMOOTHER_FIELDS}
         if not isinstance(d, dict):
             raise ValueError(f"{source}: parameters must be a JSON object, got {type(d).__name__}")
         unknown = set(d) - known - {"calibration", "meta"}
@@ -116,6 +167,8 @@ class Params(eqx.Module):
             correction=correction,
             still_rate_max=units.deg2rad(num("still_rate_max_dps", float("inf"), allow_inf=True)),
             window_s=num("window_s", float(p.window_s)),
+            still_tilt_rate_max=units.deg2rad(num("still_tilt_rate_max_dps", float("inf"), allow_inf=True)),
+            **{k: num(k, float(getattr(p, k))) for k in SMOOTHER_FIELDS},
         )
 
 

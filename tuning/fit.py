@@ -53,9 +53,11 @@ def _filter(tunable: Tunable, fit_axes: bool, fit_superior: bool, fit_still_rate
     spec = jax.tree.map(lambda _: False, tunable)
     on = bool(fit_still_rate and tunable.rate_condition_on)
     return eqx.tree_at(
-        lambda t: (t.thresholds, t.log_temperature, t.hinge_offsets, t.superior_offsets, t.still_rate, t.window, t.still_rate_on),
+        lambda t: (t.thresholds, t.log_temperature, t.hinge_offsets, t.superior_offsets, t.still_rate, t.window, t.still_rate_on,
+                   t.smoother),
         spec,
-        (True, False, bool(fit_axes), bool(fit_superior), on, on, False),
+        # the "smoother" correction's noise and weight parameters are fitted where it is the variant
+        (True, False, bool(fit_axes), bool(fit_superior), on, on, False, tunable.correction == "smoother"),
     )
 
 

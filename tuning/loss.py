@@ -45,7 +45,7 @@ from kneejax import units
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import trial_windows
-from kneejax.params import offsets_from_json, offsets_to_json
+from kneejax.params import SMOOTHER_FIELDS as _SMOOTHER_FIELDS, offsets_from_json, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
@@ -62,6 +62,11 @@ STILL_RATE_CENTRE = float(units.deg2rad(8.0))
 STILL_RATE_START = float(units.deg2rad(40.0))
 #: the window of the rate condition: ``window_s = WINDOW_CENTRE * WINDOW_SPAN ** tanh(w)``, 0.125-2 s
 WINDOW_CENTRE, WINDOW_SPAN = 0.5, 4.0
+#: the ``"smoother"`` correction's noise and weight parameters (kneejax.params.SMOOTHER_FIELDS):
+#: ``value = default * SMOOTHER_SPAN ** tanh(u)`` each, ``u = 0`` the defaults of kneejax.Params
+SMOOTHER_FIELDS = _SMOOTHER_FIELDS
+SMOOTHER_CENTRE = np.array([float(getattr(_PAPER, k)) for k in SMOOTHER_FIELDS])
+SMOOTHER_SPAN = 10.0
 #: window lengths are rounded up to a multiple of this many samples (fewer compilations)
 BUCKET = 1024
 
@@ -91,6 +96,9 @@ class Tunable(eqx.Module):
             ``* SPAN ** tanh(u)``); only used while ``still_rate_on`` is 1 (0, off, for the paper;
             a leaf, never fitted, so that on and off share one compilation).
         window: ``w`` of its window, ``window_s = WINDOW_CENTRE * WINDOW_SPAN ** tanh(w)``.
+        smoother: (6,) ``u`` of the ``"smoother"`` correction's parameters (:data:`SMOOTHER_FIELDS`,
+            ``default * SMOOTHER_SPAN ** tanh(u)``); fitted where ``correction`` is ``"smoother"``.
+        correction: static; the correction variant the loss runs (``"paper"`` by default).
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
@@ -101,6 +109,8 @@ class Tunable(eqx.Module):
     still_rate: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     window: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     still_rate_on: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    smoother: Float[Array, "6"] = eqx.field(default_factory=lambda: jnp.zeros(len(SMOOTHER_FIELDS), jnp.float32))
+    correction: str = eqx.field(default="paper", static=True)
 
     @classmethod
     def paper(cls, temperature: float = 0.1) -> "Tunable":
@@ -141,13 +151,21 @@ class Tunable(eqx.Module):
         v = _from_box(self.thresholds, jnp.asarray(_CENTRE, jnp.float32), SPAN)
         return v.at[3].set(1.0 - v[3])
 
-    def params(self, temperature=None, correction: str = "paper") -> kneejax.Params:
-        """The :class:`kneejax.Params` these values give; ``temperature=0`` for the hard path."""
+    def smoother_values(self) -> dict:
+        """The ``"smoother"``'s parameters (SI units) by :class:`kneejax.Params` field name."""
+        v = _from_box(self.smoother, jnp.asarray(SMOOTHER_CENTRE, jnp.float32), SMOOTHER_SPAN)
+        return {k: v[i] for i, k in enumerate(SMOOTHER_FIELDS)}
+
+    def params(self, temperature=None, correction: str | None = None) -> kneejax.Params:
+        """The :class:`kneejax.Params` these values give; ``temperature=0`` for the hard path;
+        ``correction``: the variant (default: the tunable's own)."""
+        correction = self.correction if correction is None else correction
         acc, tilt, rate, align = self.threshold_values()
         # log T below -20 (``with_temperature(0)``) is the hard path itself: T exactly 0
         T = jnp.where(self.log_temperature < -20.0, 0.0, jnp.exp(self.log_temperature)) if temperature is None else temperature
         return kneejax.Params(acc_tol=acc, tilt_max=tilt, rate_min=rate, align_min=align, temperature=T, correction=correction,
-                              still_rate_max=self.still_rate_value(), window_s=self.window_value())
+                              still_rate_max=self.still_rate_value(), window_s=self.window_value(),
+                              **self.smoother_values())
 
     def adjust(self, calibration: Calibration) -> Calibration:
         """A session's calibration with the population offsets applied (works batched too)."""
@@ -155,7 +173,7 @@ class Tunable(eqx.Module):
 
     @classmethod
     def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None,
-                    still_rate_max=float("inf"), window_s=WINDOW_CENTRE) -> "Tunable":
+                    still_rate_max=float("inf"), window_s=WINDOW_CENTRE, smoother=None, correction: str = "paper") -> "Tunable":
         """Inverse of :meth:`threshold_values` (SI units), clipped into the range; an infinite
         ``still_rate_max`` leaves the rate condition off."""
         v = np.array([acc_tol, tilt_max, rate_min, 1.0 - align_min], np.float64)
@@ -169,6 +187,9 @@ class Tunable(eqx.Module):
                 jnp.asarray(_to_box(float(window_s), WINDOW_CENTRE, WINDOW_SPAN)),
             ),
         )
+        if smoother is not None or correction != "paper":
+            u = np.zeros(len(SMOOTHER_FIELDS), np.float32) if smoother is None else _to_box(np.asarray(smoother, np.float64), SMOOTHER_CENTRE, SMOOTHER_SPAN)
+            t = dataclasses.replace(t, smoother=jnp.asarray(u), correction=correction)
         return t.with_still_rate(float(still_rate_max)) if np.isfinite(still_rate_max) else t
 
 
@@ -290,7 +311,7 @@ def _wrap(e):
     return (e + 180.0) % 360.0 - 180.0
 
 
-def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correction: str = "paper") -> Float[Array, "S 3"]:
+def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correction: str | None = None) -> Float[Array, "S 3"]:
     """Per-session RMS error (deg) of FE, IE, AA over the trial proper of its windows.
 
     ``temperature=None`` uses the tunable's own (soft path); ``0.0`` the paper's hard path.
@@ -307,7 +328,7 @@ def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correctio
     return jnp.sqrt(se_s / jnp.maximum(n_s, 1.0)[:, None] + 1e-12)
 
 
-def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str = "paper") -> Float[Array, ""]:
+def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str | None = None) -> Float[Array, ""]:
     """Mean over sessions and axes of the RMS error, degrees (differentiable in ``tunable``)."""
     return jnp.mean(session_rms(tunable, data, temperature, correction))
 
@@ -347,7 +368,8 @@ def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     hinge, sup = offsets_from_json(d.get("calibration") or {}, source)
     return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
                                hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
-                               window_s=float(params.window_s))
+                               window_s=float(params.window_s), correction=params.correction,
+                               smoother=[float(getattr(params, k)) for k in SMOOTHER_FIELDS])
 
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:

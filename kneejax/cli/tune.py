@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -36,6 +37,8 @@ def add_arguments(p) -> None:
                    help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
                         "and the rate condition's limit; random: all of them)")
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
+    p.add_argument("--correction", choices=("paper", "smoother"), default="paper",
+                   help="correction the fit runs; smoother: also fit its noise and weight parameters (docs/corrections.md)")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 
@@ -63,6 +66,8 @@ def cli_tune(args) -> int:
     hold = prepare([load_session(f) for f in hold_files]) if hold_files else None
     print(f"  training set: {train.n_windows} trial windows in {len(train.groups)} batches, {train.n_samples} samples", flush=True)
     paper = Tunable.paper()
+    if getattr(args, "correction", "paper") != "paper":
+        paper = dataclasses.replace(paper, correction=args.correction)
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
               fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen)

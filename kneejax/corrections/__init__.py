@@ -14,14 +14,15 @@ from .base import AbstractCorrection, hinge_axes_in_world, hinge_axes_in_world_s
 from .heading import Heading, heading_alignment
 from .none import NoCorrection
 from .paper import Paper, aligned_correction
+from .smoother import Smoother
 from .windowed import Windowed
 
 #: every variant by name
-VARIANTS: dict[str, AbstractCorrection] = {v.name: v for v in (Paper(), Absolute(), Heading(), Windowed(), NoCorrection())}
+VARIANTS: dict[str, AbstractCorrection] = {v.name: v for v in (Paper(), Absolute(), Heading(), Windowed(), Smoother(), NoCorrection())}
 #: preset name -> the variant it uses (the criteria options it sets: kneejax.params.Params.still_rate_limit)
 PRESETS: dict[str, str] = {"robust": "paper"}
 #: every name ``Params.correction`` accepts
-CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "none")
+CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "smoother", "none")
 
 
 def variant(name: str) -> AbstractCorrection:
@@ -30,6 +31,6 @@ def variant(name: str) -> AbstractCorrection:
 
 
 __all__ = [
-    "AbstractCorrection", "Absolute", "CORRECTIONS", "Heading", "NoCorrection", "PRESETS", "Paper", "VARIANTS", "Windowed",
+    "AbstractCorrection", "Absolute", "CORRECTIONS", "Heading", "NoCorrection", "PRESETS", "Paper", "Smoother", "VARIANTS", "Windowed",
     "aligned_correction", "heading_alignment", "hinge_axes_in_world", "hinge_axes_in_world_soa", "variant",
 ]

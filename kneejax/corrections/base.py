@@ -11,6 +11,8 @@ package, as diffrax has one solver per file on one base class:
 * :class:`~kneejax.corrections.absolute.Absolute`: Eqs. 6-8 literally;
 * :class:`~kneejax.corrections.heading.Heading`: the heading rotation alone;
 * :class:`~kneejax.corrections.windowed.Windowed`: heading and tilt fitted over a window of updates;
+* :class:`~kneejax.corrections.smoother.Smoother`: a random-walk smoother of heading and tilt over
+  the whole recording, measured at every sample with a noise set by how well the hinge holds;
 * :class:`~kneejax.corrections.none.NoCorrection`: Eq. 5 (nothing applied).
 """
 
@@ -24,6 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .. import soa
+from ..case2 import continuous_signs_soa, interpolate_corrections_soa
 from ..soa import split
 
 #: a vector or quaternion as a tuple of its components (``kneejax.soa``), each of shape (N,)
@@ -44,6 +47,29 @@ class AbstractCorrection(eqx.Module):
     name: ClassVar[str]
     applied: ClassVar[bool] = True
     windows: ClassVar[int] = 0
+
+    def measure_signals(self, a: Soa, b: Soa, weight: Float[Array, " N"], signals, calibration, params, token) -> Soa:
+        """What the variant measures at every sample, given everything the estimator has.
+
+        The default is :meth:`measure` (a correction quaternion per sample, interpolated by Case 2
+        between updates). A variant that also reads the angular rates (``signals``: the
+        estimator's ``Signals``; ``calibration``; ``params``) overrides this and :meth:`interpolate`
+        (:class:`~kneejax.corrections.smoother.Smoother`).
+        """
+        return self.measure(a, b, weight, params.window_s * signals.fs, token)
+
+    def chain(self, measured: Soa, ref=None) -> Soa:
+        """The measured corrections with their signs chained (:func:`kneejax.case2.continuous_signs_soa`,
+        for Case 2's averages); ``ref``: the last measured correction before these."""
+        return continuous_signs_soa(measured, ref)
+
+    def interpolate(self, measured: Soa, weight: Float[Array, " N"], valid, fs, params, before=None, after=None,
+                    token=None) -> tuple[Soa, Float[Array, " N"]]:
+        """``C_WT/WS`` at every sample and the samples since the last update: Case 2 between the
+        updates (:func:`kneejax.case2.interpolate_corrections_soa`; ``before`` / ``after``: its
+        :class:`~kneejax.case2.Case2State` at the borders of a piece of a longer recording)."""
+        corr, tau_p, _ = interpolate_corrections_soa(measured, weight, before, after, valid, token=token)
+        return corr, tau_p
 
     @abc.abstractmethod
     def measure(self, a: Soa, b: Soa, weight: Float[Array, " N"], tau_samples: Float[Array, ""], token) -> Soa:

@@ -1,0 +1,255 @@
+"""The ``"smoother"`` correction: a random-walk smoother of the world-frame correction over the whole recording.
+
+The paper re-aligns the world frames only where Eqs. 10-13 hold and interpolates in between
+(Case 2). During walking they rarely hold (the stationary case needs the leg still, Eq. 13 a
+rotation within 8 deg of the hinge, which a thigh IMU wobbling on soft tissue never gives), and
+Case 2 then bridges tens of seconds of heading drift. This variant keeps using the hinge between
+the strict updates, weighted by how well it holds.
+
+**Model.** ``C_WT/WS = T(theta) Rz(psi)``: a heading ``psi`` about the shared vertical and a small
+tilt ``T`` (the form every measured ``"paper"`` correction has, :mod:`kneejax.corrections.paper`:
+the heading alignment ``H``, then the minimal rotation ``R(H a -> b)``, whose axis is horizontal).
+Each part is a random walk (``Params.smoother_heading_rw``, ``smoother_tilt_rw``, rad/sqrt(s)),
+measured at every sample by the per-sample correction of Eqs. 6-8 (heading first):
+
+* at an update of Eqs. 10-13 (weight ``u``) with information ``u / smoother_update_sd^2``;
+* between updates with information ``q (1 - u) / (smoother_hinge_sd^2 fs)`` (per sample; so that
+  one second of samples at quality 1 measures the heading to ``smoother_hinge_sd`` at any rate),
+  the tilt ``smoother_tilt_share`` of that. The quality ``q`` in [0, 1] is how well the knee acts
+  as a hinge: both segments turn (the soft Eq. 12, ``min(|w_T|, |w_S|) >= rate_min``) and the
+  angular rates fit a hinge, ``q = motion / (1 + (r / smoother_residual)^2)``, with ``r`` Seel's
+  hinge residual ``| |w_T x n_T| - |w_S x n_S| |`` over ``|w_T| + |w_S|`` (each two-sided
+  window-averaged over ``window_s``; the rates low-passed first at :data:`LOWPASS_HZ`: a skin-mounted
+  IMU's wobble at about 10 Hz is no knee rotation). IE or AA rotation makes ``r`` large.
+* The heading's information is scaled by ``n_a n_b``, the product of the two hinge axes'
+  horizontal lengths (a vertical hinge axis has no heading).
+
+The heading is smoothed as the unit vector ``(cos psi, sin psi)`` (a circular mean: no unwrapping,
+any heading offset), the tilt as the quaternion ``(w, x, y)`` of ``R(H a -> b)`` (``w >= 0``); both
+are linear in the measurements, so one **two-filter smoother** in information form gives the
+posterior mean at every sample: a forward and a backward Kalman filter, fused without counting the
+sample's own measurement twice. The information of a random walk obeys
+``I_t = I_{t-1} / (1 + q I_{t-1}) + w_t``, a Moebius map of ``I``, i.e. linear in ``(n, d)`` with
+``I = n / d``, so it runs as one associative scan of 2x2 products (:func:`information`); the
+information vector ``y = I m`` then obeys ``y_t = y_{t-1} / (1 + q I_{t-1}) + w_t z_t``, a linear
+recurrence with a scalar coefficient (:func:`kneejax.recurrences.linear_recurrences`, the Case 2
+machinery). All of it is differentiable in the weights and the noise parameters (``kneejax tune``).
+
+**Special case.** With exact updates (``smoother_update_sd -> 0``) and no information in between
+the posterior mean of a random walk is the straight line between neighbouring updates and is held
+before the first and after the last: the paper's Case 2 (up to slerp vs the normalised linear
+blend of the embedded heading and tilt).
+
+**What it must not swallow.** Real IE / AA change the measured heading and tilt, so the prior keeps
+the drift slow: the smoother's time constant for the between-update information is
+``smoother_hinge_sd / smoother_heading_rw`` (3.5 s by default), and it passes a sinusoid of
+frequency ``f`` into the correction by ``1 / (1 + (2 pi f tau)^2)``: 0.2% at a 1 Hz gait cycle.
+Where IE / AA are moved without a hinge rotation, ``r`` is large and the weight small; a still
+knee (no turn) has ``q = 0`` and is left to Case 1a, whose stationary rate conditions
+(:mod:`kneejax.criteria`, the turn about the vertical and the tilt-rate condition) this variant
+switches on.
+
+Long recordings (:func:`kneejax.long.estimate_long`): :class:`SmootherState` is a filter's state at
+a border; the forward state after a piece follows from the state before it and the piece's
+measurements, the backward one likewise from the end, so the pieces are filtered once forwards and
+once backwards on their stored measurements, and each piece is then smoothed with the exact
+states at its borders (:func:`border_states`).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .. import soa
+from .._xla import stage
+from ..recurrences import ew_two_sided_mean, linear_recurrences
+from ..soa import split
+from .base import AbstractCorrection
+from .heading import heading_soa
+
+#: the angular rates are low-passed (two-sided exponential window) at about this before the hinge
+#: residual: soft-tissue wobble of skin-mounted IMUs sits at about 10 Hz, knee motion below 4 Hz
+LOWPASS_HZ = 4.0
+#: the soft Eq. 12 gate's relative temperature (sigmoid of (rate - rate_min) / (0.2 rate_min))
+MOTION_TEMPERATURE = 0.2
+#: a sample "has correction information" where its quality or update weight is at least this
+#: (diagnostics only: Result.since_update, coverage)
+INFORMED = 0.5
+#: channels of the measurement: heading (cos, sin), tilt quaternion (w, x, y), the heading's and the
+#: tilt's information per sample, and whether the sample is informed (0/1)
+N_CHANNELS = 8
+
+
+class SmootherState(NamedTuple):
+    """One direction's filter state at a border between pieces (information form).
+
+    ``info``: (heading, tilt) information; ``y``: the information vectors, heading (2) and tilt
+    (3); ``since``: samples since (until, backwards) the last informed sample.
+    """
+
+    info: tuple
+    y: tuple
+    since: Float[Array, ""]
+
+    @classmethod
+    def empty(cls, dtype=jnp.float32) -> "SmootherState":
+        """No information: the state before a recording's first sample (after its last)."""
+        z = jnp.zeros((), dtype)
+        return cls((z, z), ((z, z), (z, z, z)), z)
+
+
+def information(w: Float[Array, " N"], q, init=None, reverse: bool = False):
+    """Filtered information of a random walk (variance ``q`` per sample) measured with information ``w_t``.
+
+    ``I_t = I_{t-1} / (1 + q I_{t-1}) + w_t`` with ``I_{-1} = init`` (default 0), run from the end
+    when ``reverse``. The step is ``[n, d] -> M_t [n, d]`` with ``I = n / d`` and
+    ``M_t = [[1 + w_t q, w_t], [q, 1]]``; the running products come from one associative scan, each
+    normalised by its entry sum (all entries are >= 0: no cancellation, no overflow).
+
+    Returns ``(I, I_prev)``: ``I_prev_t`` is the information of the neighbour before ``t`` (after,
+    when ``reverse``), ``init`` at the end.
+    """
+    one = jnp.ones_like(w)
+    qv = q * one
+    m = (one + w * qv, w, qv, one)
+
+    def compose(a, b):  # b follows a: B @ A
+        a00, a01, a10, a11 = a
+        b00, b01, b10, b11 = b
+        c = (b00 * a00 + b01 * a10, b00 * a01 + b01 * a11, b10 * a00 + b11 * a10, b10 * a01 + b11 * a11)
+        inv = 1.0 / (c[0] + c[1] + c[2] + c[3])
+        return tuple(x * inv for x in c)
+
+    p00, p01, p10, p11 = jax.lax.associative_scan(compose, m, reverse=reverse)
+    i0 = jnp.zeros((), w.dtype) if init is None else jnp.asarray(init, w.dtype)
+    info = (p00 * i0 + p01) / (p10 * i0 + p11)
+    edge = jnp.reshape(i0, (1,))
+    prev = jnp.concatenate([info[1:], edge]) if reverse else jnp.concatenate([edge, info[:-1]])
+    return info, prev
+
+
+def measurements_soa(a, b, weight, signals, calibration, params):
+    """The smoother's measurement at every sample (:data:`N_CHANNELS` component arrays).
+
+    ``a``, ``b``: the hinge axes in the world frames (:func:`~kneejax.corrections.base.hinge_axes_in_world_soa`);
+    ``weight``: the update weight of Eqs. 10-13 (0 on padding). See the module docstring.
+    """
+    fs = signals.fs
+    valid = signals.valid.astype(a[0].dtype)
+    # the heading H and the remaining tilt R(H a -> b) of the "paper" correction, as the embedded
+    # heading (cos psi, sin psi) and the tilt quaternion (its z component is 0: a horizontal axis)
+    ax, ay, az = a
+    cw, cz = heading_soa(a, b)
+    c2, s2, cs = cw * cw, cz * cz, cw * cz
+    ha = ((c2 - s2) * ax - 2.0 * cs * ay, 2.0 * cs * ax + (c2 - s2) * ay, az)
+    rw, rx, ry, _ = soa.quat_from_two_vectors(ha, b)
+    horizontal = soa.safe_norm(a[:2]) * soa.safe_norm(b[:2])
+    quality = hinge_quality_soa(split(signals.thigh_gyr), split(signals.shank_gyr), split(calibration.n_thigh),
+                                split(calibration.n_shank), params, fs, valid)
+    soft = quality * (1.0 - weight) * valid / (params.smoother_hinge_sd ** 2 * fs)
+    strict = weight / params.smoother_update_sd ** 2
+    w_heading = horizontal * (strict + soft)
+    w_tilt = strict + params.smoother_tilt_share * soft
+    informed = jax.lax.stop_gradient(((weight >= INFORMED) | (quality * valid >= INFORMED)).astype(a[0].dtype))
+    return (c2 - s2, 2.0 * cs, rw, rx, ry, w_heading, w_tilt, informed)
+
+
+def hinge_quality_soa(thigh_gyr, shank_gyr, n_thigh, n_shank, params, fs, valid):
+    """How well the knee acts as a hinge at each sample, in [0, 1] (component tuples; rad/s, sensor frames).
+
+    ``motion / (1 + (r / params.smoother_residual)^2)``: ``motion`` the soft Eq. 12 (both rates at
+    least ``rate_min``), ``r`` Seel's hinge residual ``| |w_T x n_T| - |w_S x n_S| |`` over
+    ``|w_T| + |w_S|``, each window-averaged (time constant ``window_s``), on rates low-passed at
+    :data:`LOWPASS_HZ`.
+    """
+    lp = fs / (2.0 * jnp.pi * LOWPASS_HZ)
+    tw = ew_two_sided_mean(thigh_gyr, valid, lp)
+    sw = ew_two_sided_mean(shank_gyr, valid, lp)
+    rate_t, rate_s = soa.safe_norm(tw), soa.safe_norm(sw)
+    residual = jnp.abs(soa.safe_norm(soa.cross(tw, n_thigh)) - soa.safe_norm(soa.cross(sw, n_shank)))
+    tau = params.window_s * fs
+    r_mean, rate_mean = ew_two_sided_mean((residual, rate_t + rate_s), valid, tau)
+    relative = r_mean / jnp.maximum(rate_mean, 1e-6)
+    scale = params.rate_min * MOTION_TEMPERATURE
+    motion = jax.nn.sigmoid((rate_t - params.rate_min) / scale) * jax.nn.sigmoid((rate_s - params.rate_min) / scale)
+    return motion / (1.0 + (relative / params.smoother_residual) ** 2)
+
+
+def _filter(measured, params, fs, reverse, state: SmootherState | None):
+    """One direction's filter: per group (heading, tilt) the information and the information vectors."""
+    groups = ((measured[0:2], measured[5], params.smoother_heading_rw), (measured[2:5], measured[6], params.smoother_tilt_rw))
+    infos, ys = [], []
+    for k, (z, w, rw) in enumerate(groups):
+        q = rw * rw / fs
+        info, prev = information(w, q, None if state is None else state.info[k], reverse)
+        coef = 1.0 / (1.0 + q * prev)
+        y, _ = linear_recurrences(coef, tuple(w * c for c in z), reverse=reverse, init=None if state is None else state.y[k])
+        infos.append(info)
+        ys.append(y)
+    informed = measured[7]
+    since, _ = linear_recurrences(1.0 - informed, (1.0 - informed,), reverse=reverse,
+                                  init=None if state is None else (state.since,))
+    return infos, ys, since[0]
+
+
+def _state_at(infos, ys, since, i) -> SmootherState:
+    return SmootherState(tuple(x[i] for x in infos), tuple(tuple(c[i] for c in y) for y in ys), since[i])
+
+
+def piece_state(measured, params, fs, state: SmootherState | None = None, reverse: bool = False) -> SmootherState:
+    """The forward filter's state after these samples, entered in ``state`` (or, ``reverse``, the
+    backward filter's before them, entered from their end): chained over the pieces of a long
+    recording, in order and in reverse, they give the exact states at every border
+    (:func:`kneejax.long.estimate_long`)."""
+    return _state_at(*_filter(measured, params, fs, reverse, state), 0 if reverse else -1)
+
+
+def smooth_soa(measured, params, fs, before: SmootherState | None = None, after: SmootherState | None = None, token=None):
+    """``C_WT/WS`` at every sample (posterior mean of heading and tilt) and the samples since the last
+    informed sample; ``before`` / ``after``: the filter states at the borders of a piece."""
+    fi, fy, since = _filter(measured, params, fs, False, before)
+    bi, by, _ = _filter(measured, params, fs, True, after)
+    means = []
+    for k, (z, w) in enumerate(((measured[0:2], measured[5]), (measured[2:5], measured[6]))):
+        # fused without counting the sample's own measurement twice (it is in both filters)
+        info = fi[k] + bi[k] - w
+        ok = info > 0
+        inv = 1.0 / jnp.where(ok, info, 1.0)
+        means.append(tuple(jnp.where(ok, (f + b_ - w * c) * inv, 0.0) for c, f, b_ in zip(z, fy[k], by[k])))
+    corr = stage(compose_soa, means[0], means[1], token=token)
+    return corr, since
+
+
+def compose_soa(heading, tilt):
+    """``C = T Rz(psi)`` from a heading vector ``(cos psi, sin psi)`` (any length; 0: no heading) and a
+    tilt quaternion ``(w, x, y)`` (any length; 0: none), component tuples."""
+    one, zero = jnp.ones_like(heading[0]), jnp.zeros_like(heading[0])
+    hw, hz = heading_soa((one, zero, zero), (heading[0], heading[1], zero))
+    tw, tx, ty = soa.quat_normalize(tilt + (zero,))[:3]
+    return soa.quat_mul((tw, tx, ty, zero), (hw, zero, zero, hz))
+
+
+class Smoother(AbstractCorrection):
+    """A random-walk smoother of heading and tilt, measured at every sample with a noise set by the
+    update weights of Eqs. 10-13 and by how well the hinge holds in between (module docstring).
+    Switches the stationary rate and tilt-rate conditions on (:mod:`kneejax.criteria`)."""
+
+    name: ClassVar[str] = "smoother"
+    # the hinge quality's windows: the low-pass, then the residual's window, nested
+    windows: ClassVar[int] = 2
+
+    def measure(self, a, b, weight, tau_samples, token):
+        raise TypeError("the smoother needs the angular rates: it measures through measure_signals")
+
+    def measure_signals(self, a, b, weight, signals, calibration, params, token):
+        return measurements_soa(a, b, weight, signals, calibration, params)
+
+    def chain(self, measured, ref=None):
+        return measured  # the heading is embedded as (cos, sin), the tilt has w >= 0: no sign to chain
+
+    def interpolate(self, measured, weight, valid, fs, params, before=None, after=None, token=None):
+        return smooth_soa(measured, params, fs, before, after, token=token)
