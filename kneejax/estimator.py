@@ -234,7 +234,7 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
         longest_gap_s=longest,
         calibration_residual=calibration.residual_rms,
         result=result_code((fe, ie, aa), u.valid, jnp.sum(weight), longest, calibration, params),
-        corrected=applied,
+        corrected=variant.applied,
     )
 
 

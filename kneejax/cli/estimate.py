@@ -11,6 +11,7 @@ from ..files import session_files
 from .. import progress
 from ..outputs import batch_outputs, check_outputs, estimate_file, estimate_files, figure_format_of, left_out, up_to_date
 from ..readers import load_with_options
+from ..session import SessionError
 from .common import CliError, add_reader_arguments, add_result_arguments
 
 
