@@ -14,7 +14,7 @@ from .batching import PIECE
 from .calibration import Calibration
 from .case2 import Case2State, case2_summary
 from .corrections.smoother import Smoother, SmootherState, piece_state
-from .estimator import RESULTS, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
+from .estimator import SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
 from .params import Params
 from .soa import split
 
