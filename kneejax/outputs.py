@@ -29,7 +29,7 @@ from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
-from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
+from .plots import figure_format, render_figure  # noqa: F401  matplotlib is imported when a figure is made
 from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
@@ -40,10 +40,6 @@ class OutputError(ValueError):
     """A problem with a run's outputs or its result, reported in one line (nothing is written)."""
 
 
-#: default of ``--max-gap`` (s): the Case 2 interpolation bridges a linear heading drift exactly;
-#: what it misses grows with the gap (an Opal-like random walk of 0.05 deg/sqrt(s): about 0.15 deg
-#: in the middle of a 30 s gap; a consumer-grade 0.2 deg/sqrt(s): about 0.55 deg)
-MAX_GAP_S = 30.0
 
 
 #: one CSV row: t (s), FE, IE, AA (deg), Case 1a, Case 1b, update (0/1)

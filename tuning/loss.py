@@ -29,6 +29,7 @@ in range:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
