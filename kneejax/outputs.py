@@ -29,7 +29,7 @@ from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
-from .plots import figure_format, render_figure  # noqa: F401  matplotlib is imported when a figure is made
+from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
@@ -176,8 +176,6 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     result = estimate(session, calibration, params)
     lines, problems, files = finish_file(path, out, options, session, windows, calibration, result, params, problems, record)
     if plot:
-        from .plots import render_figure  # matplotlib
-
         figure = render_figure(session, for_knee(result, get("knee") or "right"), calibration, fmt)
         files.append((plot, figure))
     write_files(files)
