@@ -20,18 +20,19 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import soa
+from ._numerics import eps
 from .soa import atan2, split
 
 
 def safe_atan2(y: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:
     """``atan2(y, x)`` with a finite gradient at ``x = y = 0`` (value 0 there)."""
-    zero = (x * x + y * y) < 1e-30
+    zero = (x * x + y * y) < eps(jnp.result_type(x, y)) ** 4
     return jnp.where(zero, 0.0, atan2(jnp.where(zero, 0.0, y), jnp.where(zero, 1.0, x)))
 
 
 def safe_sqrt(x: Float[Array, "..."]) -> Float[Array, "..."]:
     """``sqrt(max(x, 0))`` with a finite gradient at 0."""
-    pos = x > 1e-30
+    pos = x > eps(jnp.result_type(x)) ** 4
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from . import units
+from ._numerics import eps
 from .params import Params
 from .recurrences import ew_two_sided_mean
 from . import soa
@@ -73,7 +74,7 @@ def gate(value: Float[Array, "..."], threshold: Float[ArrayLike, ""], temperatur
     """
     margin = (threshold - value) if upper else (value - threshold)
     hard = (margin >= 0).astype(value.dtype)
-    scale = temperature * jnp.maximum(jnp.abs(threshold), 1e-6)
+    scale = temperature * jnp.maximum(jnp.abs(threshold), eps(value.dtype))
     soft_on = scale > 0
     soft = jax.nn.sigmoid(margin / jnp.where(soft_on, scale, 1.0))
     return jnp.where(soft_on, soft, hard)
@@ -131,8 +132,8 @@ def hinge_criteria(
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
-        jnp.abs(soa.dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
-        + jnp.abs(soa.dot(sw, ns)) / jnp.maximum(rate_s, 1e-9)
+        jnp.abs(soa.dot(tw, nt)) / jnp.maximum(rate_t, eps(rate_t.dtype) ** 2)
+        + jnp.abs(soa.dot(sw, ns)) / jnp.maximum(rate_s, eps(rate_s.dtype) ** 2)
     )
     # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
     eq13 = gate(align, params.align_min, T, upper=False)

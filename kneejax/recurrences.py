@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._numerics import eps
+
 
 def _chunk_length(n: int) -> int:
     """Chunk length of the two-level scan of :func:`linear_recurrences` for ``n`` samples: about
@@ -128,7 +130,8 @@ def ew_two_sided_sums(x: tuple, tau_samples) -> tuple:
 
     Runs on :func:`linear_recurrences` (the Case 2 machinery) with a constant coefficient.
     """
-    lam = jnp.exp(-1.0 / jnp.maximum(tau_samples, 1e-6))
+    tau_samples = jnp.asarray(tau_samples, x[0].dtype)
+    lam = jnp.exp(-1.0 / jnp.maximum(tau_samples, eps(tau_samples.dtype)))
     coef = jnp.full_like(x[0], 1.0) * lam
     fwd, _ = linear_recurrences(coef, x, reverse=False)
     bwd, _ = linear_recurrences(coef, x, reverse=True)
@@ -139,6 +142,6 @@ def ew_two_sided_mean(x: tuple, weight, tau_samples) -> tuple:
     """Weighted two-sided exponential-window mean of each channel of ``x`` (0 where no weight)."""
     sums = ew_two_sided_sums(tuple(weight * v for v in x) + (weight,), tau_samples)
     wsum = sums[-1]
-    ok = wsum > 1e-12
+    ok = wsum > eps(wsum.dtype) ** 2
     inv = 1.0 / jnp.where(ok, wsum, 1.0)
     return tuple(jnp.where(ok, s * inv, 0.0) for s in sums[:-1])

@@ -16,14 +16,14 @@ from jaxtyping import Array, ArrayLike, Float
 from . import soa
 from .soa import atan2, split  # noqa: F401  (re-exported: the array forms use them too)
 
-_EPS = 1e-12
+from ._numerics import eps
 
 
 def safe_norm(v: Float[ArrayLike, "... n"], axis: int = -1, keepdims: bool = False) -> Float[Array, "..."]:
     """Euclidean norm whose gradient is finite (zero) at ``v = 0``."""
     v = jnp.asarray(v)
     sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
-    nonzero = sq > _EPS * _EPS
+    nonzero = sq > eps(sq.dtype) ** 4
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
 
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-_EPS = 1e-12
+from ._numerics import eps
 
 _PI = 3.14159265358979323846
 _PIO2 = 1.57079632679489661923
@@ -82,7 +82,7 @@ def cross(a, b):
 def safe_norm(v):
     """:func:`kneejax.rotations.safe_norm` of a component tuple."""
     sq = dot(v, v)
-    nonzero = sq > _EPS * _EPS
+    nonzero = sq > eps(sq.dtype) ** 4
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
 
 
@@ -127,7 +127,8 @@ def quat_from_two_vectors(a, b):
     nb = safe_norm(b)
     nab = na * nb
     q = (nab + dot(a, b),) + cross(a, b)
-    degenerate = safe_norm(q) < 1e-6 * jnp.maximum(nab, _EPS)
+    e = eps(nab.dtype)
+    degenerate = safe_norm(q) < 8.0 * e * jnp.maximum(nab, e * e)  # a and b (anti)parallel to rounding
     ahat = normalize(a)
     ax, ay, az = ahat
     zero = jnp.zeros_like(ax)
@@ -145,7 +146,7 @@ def quat_to_rotvec(q):
     w = q[0] * sgn
     u = tuple(c * sgn for c in q[1:])
     s2 = dot(u, u)
-    small = s2 < 1e-12
+    small = s2 < eps(s2.dtype) ** 0.5  # the series' error is O(s2^2)
     s = jnp.sqrt(jnp.where(small, 1.0, s2))
     w_safe = jnp.where(small, w, 1.0)
     scale = jnp.where(small, 2.0 / w_safe * (1.0 - s2 / (3.0 * w * w)), 2.0 * atan2(s, w) / s)
@@ -155,7 +156,7 @@ def quat_to_rotvec(q):
 def quat_from_rotvec(rv):
     """:func:`kneejax.rotations.quat_from_rotvec` of a component tuple."""
     th2 = dot(rv, rv)
-    small = th2 < 1e-8
+    small = th2 < eps(th2.dtype) ** 0.5  # the series' error is O(th2^2)
     th = jnp.sqrt(jnp.where(small, 1.0, th2))
     sinc_half = jnp.where(small, 0.5 - th2 / 48.0, jnp.sin(0.5 * th) / th)
     cos_half = jnp.where(small, 1.0 - th2 / 8.0, jnp.cos(0.5 * th))
@@ -195,7 +196,7 @@ def quat_slerp(p, q, t):
     s = safe_norm(e)
     phi = atan2(s, ac)
     sn, cs = _sin_cos_half_pi(t * phi)
-    small = s < 1e-3
+    small = s < eps(s.dtype) ** 0.25  # the series' error is O(s^4)
     s_safe = jnp.where(small, 1.0, s)
     ac_safe = jnp.where(small, ac, 1.0)
     ratio = jnp.where(small, t / ac_safe * (1.0 - (2.0 + t * t) * s * s / (6.0 * ac_safe * ac_safe)), sn / s_safe)

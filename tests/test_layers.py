@@ -54,7 +54,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.units",),
     ("kneejax.rotations",),
     ("kneejax.soa",),
-    ("kneejax._xla", "kneejax._version"),
+    ("kneejax._xla", "kneejax._version", "kneejax._numerics"),
 ]
 
 #: third-party packages that kneejax does not require (pyproject's extras): imported inside the
