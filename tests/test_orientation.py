@@ -296,14 +296,24 @@ def test_orientation_runs_once_per_session(three_imus, monkeypatch):
     import kneejax
     from kneejax import api
 
-    calls = []
+    calls, seen = [], []
+    z3 = jnp.zeros(3)
+    dummy = kneejax.Calibration(a0_thigh=z3, a0_shank=z3, n_thigh=z3, n_shank=z3)
+
+    def fake_estimate(signals, calibration, params):  # the estimator itself is not what is counted here
+        seen.append((signals, calibration))
+        z = jnp.zeros(signals.valid.shape)
+        return kneejax.Result(fe=z, ie=z, aa=z, case1a=z, case1b=z, correction_wxyz=(z, z, z, z), since_update=z,
+                              update_share=z[0], longest_gap_s=z[0], calibration_residual=z[0], result=kneejax.RESULTS.successful)
+
     monkeypatch.setattr(api, "estimate_pair", lambda rec: calls.append(rec) or (np.tile([1.0, 0, 0, 0], (rec.n, 1)),) * 2)
-    monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: "calibration")
-    monkeypatch.setattr(api, "estimate_one", lambda signals, calibration, params: (signals, calibration))
+    monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: dummy)
+    monkeypatch.setattr(api, "estimate_one", fake_estimate)
     d = _pair_recording(three_imus)
     s = kneejax.Session(fs=FS, thigh_quat=None, shank_quat=None, still=np.array([0, 100]), hinge_cal=np.array([100, 400]),
                         **{k: v for k, v in d.items() if k != "fs"})
-    signals, cal = kneejax.estimate(s, kneejax.calibrate(s))
-    assert len(calls) == 1 and cal == "calibration" and signals.thigh_quat.shape == (N, 4)
+    kneejax.estimate(s, kneejax.calibrate(s))
+    signals, cal = seen[0]
+    assert len(calls) == 1 and cal is dummy and signals.thigh_quat.shape == (N, 4)
     kneejax.estimate(dataclasses.replace(s))  # another session object: its own run, once for both steps
     assert len(calls) == 2
