@@ -28,6 +28,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.cli", "kneejax.__main__", "tuning.__main__"),  # the command lines (python -m kneejax / tuning)
     ("tuning",),
     ("kneejax",) + tuple(f"kneejax.{m}" for m in ("pipeline", "correction", "io", "reproduce")),  # the public names; the former modules
+    ("kneejax.distributed",),  # the Dask adapter (ADAPTERS)
     ("kneejax.outputs",),
     ("kneejax.evaluation",),
     ("kneejax.plots", "kneejax.figures"),
@@ -49,11 +50,12 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.orientation",),
     ("kneejax.windows",),
     ("kneejax.session",),
-    ("kneejax.metrics",),
+    ("kneejax.metrics", "kneejax.diagnostics"),
     ("kneejax.files",),
     ("kneejax.units",),
     ("kneejax.rotations",),
     ("kneejax.soa",),
+    ("kneejax.cache", "kneejax.progress"),
     ("kneejax._xla", "kneejax._version", "kneejax._numerics"),
 ]
 
@@ -63,6 +65,9 @@ LAYERS: list[tuple[str, ...]] = [
 FORMER = ("kneejax.pipeline", "kneejax.correction", "kneejax.io", "kneejax.reproduce")
 
 OPTIONAL = frozenset({"matplotlib", "h5py", "dask", "distributed", "tqdm", "scipy", "qmt", "vqf"})
+#: modules that exist for one optional dependency: they import it at module level, and the modules
+#: that use them import them inside the functions that need them, like the dependency itself
+ADAPTERS = frozenset({"kneejax.distributed"})
 
 
 # --------------------------------------------------------------------------- the import graph
@@ -135,7 +140,7 @@ def _imports(source: str) -> tuple[list[Import], list[tuple[str, int, bool]]]:
                     t = t.rsplit(".", 1)[0]
                 if t != source and not any((i.module, i.line) == (t, node.lineno) for i in inside):
                     inside.append(Import(source, t, node.lineno, top))
-            else:
+            elif (t.split(".")[0], node.lineno, top) not in outside:
                 outside.append((t.split(".")[0], node.lineno, top))
     return inside, outside
 
@@ -201,7 +206,8 @@ def test_imports_point_down():
 
 
 def test_function_level_imports_are_optional_dependencies():
-    bad = [f"{MODULES[m].relative_to(ROOT)}:{i.line}: {i.module}" for m in MODULES for i in GRAPH[m][0] if not i.toplevel]
+    bad = [f"{MODULES[m].relative_to(ROOT)}:{i.line}: {i.module}" for m in MODULES for i in GRAPH[m][0]
+           if not i.toplevel and i.module not in ADAPTERS]
     bad += [f"{MODULES[m].relative_to(ROOT)}:{line}: {pkg}" for m in MODULES for pkg, line, top in GRAPH[m][1]
             if not top and pkg not in OPTIONAL]
     assert not bad, "imports inside functions (only the optional dependencies belong there):\n" + "\n".join(bad)
@@ -209,7 +215,7 @@ def test_function_level_imports_are_optional_dependencies():
 
 def test_optional_dependencies_are_not_imported_at_module_level():
     bad = [f"{MODULES[m].relative_to(ROOT)}:{line}: {pkg}" for m in MODULES for pkg, line, top in GRAPH[m][1]
-           if top and pkg in OPTIONAL]
+           if top and pkg in OPTIONAL and m not in ADAPTERS]
     assert not bad, "optional dependencies imported at module level:\n" + "\n".join(bad)
 
 
