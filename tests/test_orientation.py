@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxtyping import TypeCheckError
 
 from kneejax.orientation import OrientationParams, estimate_orientation, orientation_errors, validate_imu
 from kneejax.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_rotate, quat_to_matrix
@@ -215,8 +217,13 @@ GOOD = signals_from_truth(*static_truth([0.1, 0.2, 0.0]), noise=0.001)
 def test_bad_input_names_the_problem(kwargs, match):
     args = dict(gyr=GOOD[0], acc=GOOD[1], mag=GOOD[2], fs=FS)
     args.update(kwargs)
-    with pytest.raises(ValueError, match=match):
+    # shapes that break the annotated contract ("... N 3" for all three) meet jaxtyping's check first
+    # where the runtime checks are on (the test run); without them validate_imu names the problem
+    allowed = (ValueError, TypeCheckError) if "mismatched" in match or "shape" in match else ValueError
+    with pytest.raises(allowed) as e:
         estimate_orientation(args.pop("gyr"), args.pop("acc"), args.pop("mag"), **args)
+    if not isinstance(e.value, TypeCheckError):
+        assert re.search(match, str(e.value)), str(e.value)
     with pytest.raises(ValueError, match=match):
         validate_imu(kwargs.get("gyr", GOOD[0]), kwargs.get("acc", GOOD[1]), kwargs.get("mag", GOOD[2]),
                      kwargs.get("fs", FS), name="thigh")
