@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxtyping import TypeCheckError
 
 from kneejax.orientation import OrientationParams, estimate_orientation, orientation_errors, validate_imu
 from kneejax.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_rotate, quat_to_matrix
@@ -215,8 +217,13 @@ GOOD = signals_from_truth(*static_truth([0.1, 0.2, 0.0]), noise=0.001)
 def test_bad_input_names_the_problem(kwargs, match):
     args = dict(gyr=GOOD[0], acc=GOOD[1], mag=GOOD[2], fs=FS)
     args.update(kwargs)
-    with pytest.raises(ValueError, match=match):
+    # shapes that break the annotated contract ("... N 3" for all three) meet jaxtyping's check first
+    # where the runtime checks are on (the test run); without them validate_imu names the problem
+    allowed = (ValueError, TypeCheckError) if "mismatched" in match or "shape" in match else ValueError
+    with pytest.raises(allowed) as e:
         estimate_orientation(args.pop("gyr"), args.pop("acc"), args.pop("mag"), **args)
+    if not isinstance(e.value, TypeCheckError):
+        assert re.search(match, str(e.value)), str(e.value)
     with pytest.raises(ValueError, match=match):
         validate_imu(kwargs.get("gyr", GOOD[0]), kwargs.get("acc", GOOD[1]), kwargs.get("mag", GOOD[2]),
                      kwargs.get("fs", FS), name="thigh")
@@ -296,14 +303,24 @@ def test_orientation_runs_once_per_session(three_imus, monkeypatch):
     import kneejax
     from kneejax import api
 
-    calls = []
+    calls, seen = [], []
+    z3 = jnp.zeros(3)
+    dummy = kneejax.Calibration(a0_thigh=z3, a0_shank=z3, n_thigh=z3, n_shank=z3)
+
+    def fake_estimate(signals, calibration, params):  # the estimator itself is not what is counted here
+        seen.append((signals, calibration))
+        z = jnp.zeros(signals.valid.shape)
+        return kneejax.Result(fe=z, ie=z, aa=z, case1a=z, case1b=z, correction_wxyz=(z, z, z, z), since_update=z,
+                              update_share=z[0], longest_gap_s=z[0], calibration_residual=z[0], result=kneejax.RESULTS.successful)
+
     monkeypatch.setattr(api, "estimate_pair", lambda rec: calls.append(rec) or (np.tile([1.0, 0, 0, 0], (rec.n, 1)),) * 2)
-    monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: "calibration")
-    monkeypatch.setattr(api, "estimate_one", lambda signals, calibration, params: (signals, calibration))
+    monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: dummy)
+    monkeypatch.setattr(api, "estimate_one", fake_estimate)
     d = _pair_recording(three_imus)
     s = kneejax.Session(fs=FS, thigh_quat=None, shank_quat=None, still=np.array([0, 100]), hinge_cal=np.array([100, 400]),
                         **{k: v for k, v in d.items() if k != "fs"})
-    signals, cal = kneejax.estimate(s, kneejax.calibrate(s))
-    assert len(calls) == 1 and cal == "calibration" and signals.thigh_quat.shape == (N, 4)
+    kneejax.estimate(s, kneejax.calibrate(s))
+    signals, cal = seen[0]
+    assert len(calls) == 1 and cal is dummy and signals.thigh_quat.shape == (N, 4)
     kneejax.estimate(dataclasses.replace(s))  # another session object: its own run, once for both steps
     assert len(calls) == 2
