@@ -7,19 +7,16 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
 from . import cache
 from .calibration import Calibration
-from .estimator import Result, Signals, estimate_batch, estimate_signals, session_fields, take
+from .estimator import PIECE, Result, Signals, estimate_batch, estimate_signals, session_fields, take
+from .long import estimate_long
 from .params import Params
 from .session import Session
 
-#: samples per compiled call of :func:`kneejax.estimate`: a longer recording is processed in pieces of this
-#: length (:func:`kneejax.long.estimate_long`; 17 min at 128 Hz), a larger batch of trials in groups of at most
-#: this many samples (bounded memory; calls of this size also stay in the CPU's caches,
-#: docs/performance.md)
-PIECE = 1 << 17
 
 
 def estimate_groups(batch: Signals, calibration: Calibration, params: Params, group: int) -> Result:
@@ -106,8 +103,6 @@ def padded_fields(session: Session, length: int) -> dict[str, np.ndarray]:
 def recording_sharding():
     """``(NamedSharding, device count)``: a cohort's batch split over all JAX devices along its
     first (recording) axis, on a 1-D mesh; the rest of each array stays whole on its device."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     devices = np.asarray(jax.devices())
     return NamedSharding(Mesh(devices, ("recording",)), PartitionSpec("recording")), len(devices)
 
@@ -163,8 +158,6 @@ def estimate_cohort(sessions: list[Session], calibrations, params: Params | None
         calibrations: one :class:`Calibration` per recording, or one for all.
         params: shared by all recordings; the paper's defaults if ``None``.
     """
-    from .long import estimate_long  # here, not above: kneejax.long takes PIECE from this module
-
     cache.ensure()
     params = Params() if params is None else params
     if isinstance(calibrations, Calibration):

@@ -35,6 +35,14 @@ import os
 import sys
 import tempfile
 
+import jax
+
+try:  # JAX's internals, for the atomic file cache; where they differ, JAX's own cache is used as it is
+    from jax._src import compilation_cache as _cc
+    from jax._src import lru_cache as _lru
+except ImportError:  # pragma: no cover - another JAX layout
+    _cc = _lru = None
+
 #: environment variable that switches the cache off (any value but "", "0", "false", "no")
 NO_CACHE_ENV = "KNEEJAX_NO_CACHE"
 #: environment variable that moves the cache folder
@@ -63,8 +71,6 @@ def user_cache_root() -> str:
 
 def cache_dir() -> str:
     """The folder of kneejax's compilation cache (see the module docstring), one per JAX version."""
-    import jax
-
     base = os.environ.get(CACHE_DIR_ENV)
     if not base:
         root = user_cache_root()
@@ -79,8 +85,6 @@ def enable(path: str | None = None) -> str | None:
     ``path``: the folder (default :func:`cache_dir`). A folder the user gave JAX is kept. Takes
     effect for compilations after the call; idempotent.
     """
-    import jax
-
     if disabled_by_env():
         return disable()
     own = jax.config.jax_compilation_cache_dir
@@ -102,15 +106,11 @@ def enable(path: str | None = None) -> str | None:
 
 def disable() -> None:
     """Switch the persistent cache off for the rest of this process (``--no-cache``)."""
-    import jax
-
     _state["enabled"] = ""
     jax.config.update("jax_enable_compilation_cache", False)
     try:  # forget a cache opened earlier in this process
-        from jax._src import compilation_cache as cc
-
-        cc.reset_cache()
-    except (ImportError, AttributeError):
+        _cc.reset_cache()
+    except AttributeError:
         pass
     return None
 
@@ -141,7 +141,7 @@ def clear(path: str | None = None) -> int:
 
 
 def _atomic_cache_class():
-    from jax._src import lru_cache
+    lru_cache = _lru
 
     class AtomicFileCache(lru_cache.LRUCache):
         """JAX's file cache with atomic writes (temporary file + ``os.replace``)."""
@@ -171,18 +171,15 @@ def _install_atomic(path: str) -> bool:
     """Put :class:`AtomicFileCache` in place of JAX's file cache (an unbounded cache on a local
     folder only: a size limit makes JAX's cache lock its files itself). ``False`` where this
     JAX's internals differ: then JAX's own cache is used as it is."""
-    import jax
-
+    cc = _cc
     try:
-        from jax._src import compilation_cache as cc
-
         if jax.config.jax_compilation_cache_max_size != -1 or "://" in path:
             return False
         with cc._cache_initialized_mutex:
             cc._cache = _atomic_cache_class()(path, max_size=-1)
             cc._cache_initialized = True
         return True
-    except (ImportError, AttributeError, TypeError):
+    except (AttributeError, TypeError):
         return False
 
 

@@ -36,6 +36,11 @@ from .params import Params
 from .session import Session
 from .soa import split
 
+#: samples per compiled call of :func:`kneejax.estimate`: a longer recording is processed in pieces of this
+#: length (:func:`kneejax.long.estimate_long`; 17 min at 128 Hz), a larger batch of trials in groups of at most
+#: this many samples (bounded memory; calls of this size also stay in the CPU's caches,
+#: docs/performance.md)
+PIECE = 1 << 17
 SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")
 
 

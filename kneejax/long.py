@@ -10,11 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import corrections, progress
-from .batching import PIECE
 from .calibration import Calibration
 from .case2 import Case2State, case2_summary
 from .corrections.smoother import Smoother, SmootherState, piece_state
-from .estimator import SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
+from .estimator import PIECE, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
 from .params import Params
 from .soa import split
 
