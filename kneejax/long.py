@@ -69,7 +69,7 @@ def _smoother_borders(first, params: Params, fs, dtype):
 
 @eqx.filter_jit
 def _piece_result(signals: Signals, updates, calibration: Calibration, params: Params,
-                  before: Case2State, after: Case2State) -> Result:
+                  before: Case2State | SmootherState, after: Case2State | SmootherState) -> Result:
     """Second pass over a piece (no context): Case 2 with the border states, Eq. 9, angles."""
     case1a, case1b, measured = updates
     u = Updates(case1a, case1b, measured, split(signals.thigh_quat), split(signals.shank_quat),
