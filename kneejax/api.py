@@ -12,6 +12,7 @@ from .batching import PIECE, estimate_groups
 from .calibration import Calibration, calibrate_windows
 from .estimator import Result, Signals, estimate_batch, estimate_one
 from .long import estimate_long
+from .movement_calibration import calibrate_movement
 from .orientation import estimate_pair
 from .params import Params
 from .session import Session
@@ -31,13 +32,26 @@ def with_orientation(session: Session, recompute: bool = False) -> Session:
     return dataclasses.replace(session, thigh_quat=q_t, shank_quat=q_s)
 
 
-def calibrate(session: Session) -> Calibration:
-    """Calibration from a session's ``still`` and ``hinge_cal`` windows (Section 2.2, Eqs. 1-4).
+#: ``method`` of :func:`calibrate`
+CALIBRATION_METHODS = ("auto", "paper", "movement")
 
-    The session may be the recording itself or a separate calibration recording; orientations
-    from kneejax's filter where it has none (:func:`with_orientation`).
+
+def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
+    """Calibration of a session (Section 2.2, Eqs. 1-4).
+
+    ``method``: ``"paper"``: the still window and the flexion-only ``hinge_cal`` window (the
+    paper's calibration); ``"movement"``: the still window and all of the recording's movement
+    (:func:`kneejax.movement_calibration.calibrate_movement`, ``options`` passed on: ``tilt``,
+    ``vertical_weight``); ``"auto"`` (default): ``"paper"`` where the session has a ``hinge_cal``
+    window, else ``"movement"``. The session may be the recording itself or a separate
+    calibration recording; orientations from kneejax's filter where it has none
+    (:func:`with_orientation`).
     """
+    if method not in CALIBRATION_METHODS:
+        raise ValueError(f"calibration method must be one of {CALIBRATION_METHODS}, got {method!r}")
     session = with_orientation(session)
+    if method == "movement" or (method == "auto" and getattr(session, "hinge_cal", None) is None):
+        return calibrate_movement(session, **options)
     still = session.window("still")
     cal = session.window("hinge_cal")
     return calibrate_windows(

@@ -47,6 +47,10 @@ class Calibration(eqx.Module):
         vertical_rms: RMS mismatch of the hinge axis' vertical component seen from the two
             segments (unitless, about rad); a few hundredths for a sound fit.
         gyro_only_relative_residual: the gyro-only fit's RMS residual over the RMS rate.
+        axis_cov: (4, 4) covariance of the hinge axes' displacement towards the anatomical
+            ``(Y_T, Z_T, Y_S, Z_S)``, rad^2 (:mod:`kneejax.movement_calibration`); zeros: not estimated.
+        movement: 1 where the axes come from ordinary movement
+            (:func:`kneejax.movement_calibration.calibrate_movement`), 0 for the flexion-only window.
     """
 
     a0_thigh: Float[Array, "3"]
@@ -59,6 +63,8 @@ class Calibration(eqx.Module):
     hinge_aided: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     vertical_rms: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     gyro_only_relative_residual: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
+    axis_cov: Float[Array, "4 4"] = eqx.field(default_factory=lambda: jnp.zeros((4, 4)))
+    movement: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
 
     @property
     def q_at_t(self) -> Float[Array, "4"]:

@@ -25,7 +25,8 @@ from .files import atomic_write_all
 from .metrics import agreement
 from .params import Params, adjust_from_json, load_params
 from .readers import EXTENSIONS, load_with_options
-from .estimator import RESULTS
+from .estimator import RESULTS, Signals
+from .movement_calibration import angle_uncertainty
 
 
 class OutputError(ValueError):
@@ -36,6 +37,10 @@ class OutputError(ValueError):
 #: what it misses grows with the gap (an Opal-like random walk of 0.05 deg/sqrt(s): about 0.15 deg
 #: in the middle of a 30 s gap; a consumer-grade 0.2 deg/sqrt(s): about 0.55 deg)
 MAX_GAP_S = 30.0
+#: ``--strict`` refuses a recording whose IE or AA uncertainty (RMS over the recording of the
+#: 1-sigma error that the calibration's axis uncertainty implies, deg;
+#: :func:`kneejax.movement_calibration.angle_uncertainty`) exceeds this (docs/calibration.md)
+MAX_IE_AA_SIGMA_DEG = 2.5
 
 
 def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
@@ -48,8 +53,9 @@ def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np
     return buf.getvalue()
 
 
-def summary_lines(session, calibration, result, correction: str, options: Mapping[str, Any], angles) -> list[str]:
-    """The summary ``kneejax estimate`` prints: samples, calibration, updates, and the agreement with
+def summary_lines(session, calibration, result, correction: str, options: Mapping[str, Any], angles, sigma=None) -> list[str]:
+    """The summary ``kneejax estimate`` prints: samples, calibration, updates, the IE/AA uncertainty
+    (``sigma``, :func:`kneejax.movement_calibration.angle_uncertainty`), and the agreement with
     ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
@@ -61,6 +67,7 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
         f"sign agreement {float(calibration.sign_agreement):.2f}",
+        *_uncertainty_lines(calibration, sigma),
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
         f"longest gap {float(result.longest_gap_s):.1f} s",
     ]
@@ -69,6 +76,19 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
         where = "trial windows" if session.trials is not None else "all samples"
         lines.append("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
     return lines
+
+
+def _uncertainty_lines(calibration, sigma) -> list[str]:
+    """The calibration method and the axis / angle uncertainty, for :func:`summary_lines`."""
+    how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used)"
+           if float(calibration.movement) > 0 else "the paper's, from the flexion-only hinge_cal window")
+    out = [f"  method       {how}"]
+    if sigma is not None:
+        d = np.diagonal(np.asarray(calibration.axis_cov, np.float64))
+        ax = np.degrees(np.sqrt([d[0] + d[1], d[2] + d[3]]))
+        out.append(f"  uncertainty  hinge axes {ax[0]:.1f} (thigh) / {ax[1]:.1f} (shank) deg; IE {sigma.ie:.1f}, AA {sigma.aa:.1f}, "
+                   f"FE {sigma.fe:.1f} deg RMS (1 sigma, from the axes)")
+    return out
 
 
 def check_writable(path: str) -> None:
@@ -105,7 +125,7 @@ def figure_format_of(path: str, source: str) -> str:
 
 
 #: options that do not change what ``estimate`` writes (left out of :func:`run_record`)
-_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "plot", "func", "command"})
+_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "max_ie_aa_sigma", "plot", "func", "command"})
 
 
 def run_record(path: str, options: Mapping[str, Any]) -> dict:
@@ -157,7 +177,10 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         session = with_orientation(session, recompute=get("orientation") == "recompute")
         given = calibration is not None
         if not given:
-            calibration = calibrate(session)  # warns about a poor fit
+            method = get("calibration_method") or "auto"
+            if method == "auto":  # the paper's flexion-only window where one was given, else the movement
+                method = "paper" if windows is None or windows.hinge_source == "given" else "movement"
+            calibration = calibrate(session, method)  # warns about a poor fit
     max_gap = MAX_GAP_S if get("max_gap") is None else float(get("max_gap"))
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params = load_params(get("params")) if get("params") else Params()
@@ -177,6 +200,17 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
             f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {max_gap:g} s): "
             "the correction is interpolated over long drift"
         )
+    sigma = None
+    if float(np.max(np.abs(np.asarray(calibration.axis_cov)))) > 0:
+        signals = Signals.from_session(session)
+        sigma = angle_uncertainty(lambda c: estimate(signals, c, params), calibration)
+        worst = max(sigma.ie, sigma.aa)
+        limit = MAX_IE_AA_SIGMA_DEG if get("max_ie_aa_sigma") is None else float(get("max_ie_aa_sigma"))
+        if worst > limit:
+            problems.append(
+                f"IE/AA not supported by the calibration: their uncertainty from the hinge axes' is IE {sigma.ie:.1f}, "
+                f"AA {sigma.aa:.1f} deg RMS (> {limit:g} deg)"
+            )
     if get("strict") and problems and correction != "none":
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
@@ -195,7 +229,7 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         atomic_write_all(files)
     except OSError as e:
         raise OutputError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
-    lines = summary_lines(session, calibration, result, correction, options, angles)
+    lines = summary_lines(session, calibration, result, correction, options, angles, sigma)
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
     return lines, problems

@@ -21,7 +21,13 @@ def add_command(sub) -> None:
     e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
     e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
-    e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable")
+    e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable, "
+                   "or the IE/AA uncertainty exceeds --max-ie-aa-sigma")
+    e.add_argument("--calibration-method", choices=("auto", "paper", "movement"), default="auto",
+                   help="paper: the flexion-only hinge_cal window; movement: all of the recording's movement "
+                   "(docs/calibration.md); auto (default): paper where hinge_cal is given, else movement")
+    e.add_argument("--max-ie-aa-sigma", type=float, default=None,
+                   help="IE/AA uncertainty (deg RMS, 1 sigma) above which the summary warns and --strict refuses (default 2.5)")
     add_result_arguments(e)
     e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
     add_reader_arguments(e)

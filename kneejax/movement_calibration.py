@@ -1,0 +1,536 @@
+"""Calibration from ordinary movement: hinge axes from a whole recording, with their uncertainty.
+
+The paper calibrates from a flexion-only movement (``hinge_cal``). Recordings of people seldom
+have one: a still stand, then walking, squats, stairs, landings or cutting, all with real IE/AA.
+This module fits the hinge axes on *all* of such a recording, weighting each sample and each
+stretch by how well the knee acts as a hinge there, and reports how well the axes are determined.
+
+The fit (:func:`fit_movement_axes`, one jit-compiled function on fixed shapes)
+------------------------------------------------------------------------------
+* **Samples.** The recording is brought to :data:`MOVE_SAMPLES` samples (low-passed at
+  ``cutoff_hz`` at the original rate first -- thigh IMUs wobble on soft tissue around 10 Hz, which
+  is no hinge motion -- then stride-subsampled, or zero-padded with mask 0). Impacts (specific
+  force more than ``impact_g`` from 1 g, widened by ``impact_pad_s``: landings, heel strikes of
+  running) get weight 0: the skin and strap move there, the IMU does not follow the bone.
+* **Residuals.** Per sample ``i``, with ``j_T``, ``j_S`` unit axes in the sensor frames:
+
+  - gyroscope (Seel et al. 2014): ``e_g = |w_T x j_T| - |w_S x j_S|``, rad/s;
+  - vertical (the gravity form of Seel 2014's second constraint, as Olsson et al. 2020 write it
+    ``a_T . j_T - a_S . j_S``, with the filter's gravity direction ``v`` instead of the raw
+    specific force): ``e_v = v_T . j_T - v_S . j_S``, unitless; the hinge is one line in space, so
+    its vertical component is the same from both segments whatever the two world frames' heading.
+
+* **Robust weights (IRLS).** Gauss-Newton on the four tangent coordinates of the two axes, each
+  iteration re-weighting every sample by the Cauchy weight ``1 / (1 + (e / (c s))^2)`` of each
+  residual family (``s``: the family's robust scale, 1.4826 median ``|e|`` over the moving samples;
+  ``c`` = :data:`CAUCHY_C`), times a *stretch* weight: the recording is cut into
+  :data:`N_BLOCKS` stretches of equal length, and a stretch whose normalised RMS residual
+  ``chi_b`` is large (the knee turned in IE/AA there, or the IMU moved on the skin) gets the
+  Cauchy weight ``1 / (1 + (chi_b / BLOCK_C)^2)``. So a cutting manoeuvre's twist, a landing's
+  wobble and a stretch of rest count little; the hinge-like stretches of walking, squats and
+  stairs count fully.
+* **Starting points.** The cost has local minima (Seel 2014): 18 starts (the 9 pairs of the two
+  segments' principal rate axes, each with both relative signs, which the vertical term tells
+  apart), a first robust stage from each, the best kept and refined by the full IRLS.
+* **Signs.** The fit fixes the relative sign (the vertical term); the overall sign makes the
+  recording's mean flexion positive (the still stand is the most extended pose of walking,
+  squats, stairs and landings).
+
+The uncertainty (:attr:`MovementFit.cov`)
+-----------------------------------------
+A *cluster-robust sandwich* covariance of the IRLS estimate, with the stretches as clusters:
+``Cov = H^-1 (sum_b g_b g_b^T) H^-1 * B / (B - 4)``, ``H = J^T W J``, ``g_b = J_b^T W_b e_b``. It
+allows for residuals that are correlated within a stretch (at 100 Hz neighbouring samples are not
+independent; the Gauss-Newton covariance ``s^2 H^-1`` is several times too small there) and for a
+residual size that changes from stretch to stretch. It does not see a bias that every stretch
+shares (a laxity or screw-home coupling that turns the knee the same way whenever it flexes):
+that is the population offset of :mod:`tuning`. Coordinates: for each segment the displacement
+of the axis towards the anatomical ``Y`` and ``Z`` (Eqs. 1-4), rad, so ``Cov`` is in the same
+frame as the tuned offsets. Checked against the true error on simulated subjects (docs/calibration.md).
+
+Options (named, measured in docs/calibration.md)
+------------------------------------------------
+* ``vertical_weight`` (default 1): weight of the vertical family relative to the gyroscope's
+  (0: gyroscope only, Seel 2014 with robust weights).
+* ``crosstalk=True`` (:func:`crosstalk_refine`, Marin et al. 2003, Baudet et al. 2014): after
+  the fit, turn the two hinge axes together (the same rotation in both anatomical frames) so
+  that IE and AA over the recording correlate least with flexion.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .angles import decompose_xzy, knee_rotation
+from .calibration import Calibration
+from .corrections import aligned_correction, hinge_axes_in_world
+from .rotations import cross, normalize, quat_rotate
+from .units import G
+
+#: fixed length of the fit's inputs: a recording is low-passed, then stride-subsampled to this
+#: (or zero-padded), so the fit compiles once per process whatever the recording's length
+MOVE_SAMPLES = 8192
+#: the recording is cut into this many stretches of equal length (the clusters of the covariance
+#: and the units of the stretch weights); 40 stretches of 1.5 s for a 1-minute recording
+N_BLOCKS = 64
+#: Cauchy constant (in robust scales) of the sample weights: 2.385 gives 95% efficiency under
+#: Gaussian residuals
+CAUCHY_C = 2.385
+#: Cauchy constant of the stretch weights, in units of the normalised RMS residual of a stretch
+#: (1 for a stretch like the median sample)
+BLOCK_C = 2.0
+#: low-pass of the rates, Hz (walking's 0.5-3.5 Hz pass; soft-tissue wobble at ~10 Hz does not)
+CUTOFF_HZ = 5.0
+#: impact rejection: specific force this far from 1 g (in g), and the margin around it, s
+IMPACT_G = 1.5
+IMPACT_PAD_S = 0.15
+#: samples where both segments turn slower than this (rad/s) carry no hinge information
+MIN_RATE = 0.2
+#: ``tilt="still"``: the spread (deg, 1 sigma) of the knee's flexion axis about the horizontal in the
+#: standing pose, the uncertainty of that assumption
+TILT_PRIOR_DEG = 2.0
+_SMOOTH = 1e-4  # rad/s: smooths |w x j| at w || j for finite Jacobians
+_STAGE1_STEPS = 25
+_IRLS_STEPS = 25
+
+
+class MovementFit(eqx.Module):
+    """Hinge axes from ordinary movement, with their uncertainty (sensor frames; signs resolved).
+
+    Attributes:
+        n_thigh, n_shank: unit hinge axes (``X`` of Eqs. 1-4), flexion positive.
+        cov: (4, 4) covariance of the axes' displacement towards the anatomical ``(Y_T, Z_T,
+            Y_S, Z_S)``, rad^2 (cluster-robust sandwich over the stretches, see the module docstring).
+        residual_rms: weighted RMS gyroscope residual, rad/s.
+        sign_agreement: (2,) the evidence for the relative sign: the correlation of the two axes'
+            vertical components in their world frames, and the agreement of their horizontal
+            directions in the world frames at the still stand (both in [-1, 1], before the choice).
+        hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
+        n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
+    """
+
+    n_thigh: Float[Array, "3"]
+    n_shank: Float[Array, "3"]
+    cov: Float[Array, "4 4"]
+    residual_rms: Float[Array, ""]
+    sign_agreement: Float[Array, "2"]
+    hinge_share: Float[Array, ""]
+    n_effective: Float[Array, ""]
+
+    @property
+    def sigma_deg(self) -> Float[Array, "2"]:
+        """RMS angular error of each axis (thigh, shank), deg: ``sqrt(var_Y + var_Z)``."""
+        d = jnp.diagonal(self.cov)
+        return jnp.degrees(jnp.sqrt(jnp.stack([d[0] + d[1], d[2] + d[3]])))
+
+
+# --------------------------------------------------------------------------- geometry
+def _tangent(x: Float[Array, "3"], up: Float[Array, "3"]) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+    """The anatomical ``Y``, ``Z`` of Eqs. 1-4 for hinge ``x`` and superior ``up``: a basis of the
+    tangent plane of the unit sphere at ``x`` (``Y = Z x X`` normalised, ``Z = X x Y``)."""
+    y = normalize(cross(normalize(up), x))
+    return y, cross(x, y)
+
+
+def _moved(j, basis, d):
+    """``j`` displaced by ``d[0] Y + d[1] Z`` and renormalised (first order: a rotation by ``|d|``)."""
+    return normalize(j + d[0] * basis[0] + d[1] * basis[1])
+
+
+def _smooth_norm(v):
+    return jnp.sqrt(jnp.sum(v * v, axis=-1) + _SMOOTH * _SMOOTH)
+
+
+def _residuals(j_t, j_s, data):
+    """Gyroscope (rad/s) and vertical (unitless) residuals at every sample, each (M,)."""
+    e_g = _smooth_norm(cross(data["gyr_t"], j_t)) - _smooth_norm(cross(data["gyr_s"], j_s))
+    e_v = data["v_t"] @ j_t - data["v_s"] @ j_s
+    return e_g, e_v
+
+
+def _robust_scale(e, mask):
+    """1.4826 x the median of ``|e|`` over the samples with ``mask > 0`` (sorted, masked to +inf)."""
+    a = jnp.sort(jnp.where(mask > 0, jnp.abs(e), jnp.inf))
+    k = jnp.maximum(jnp.sum(mask > 0), 1)
+    return jnp.maximum(1.4826 * a[(k - 1) // 2], 1e-6)
+
+
+def _cauchy_weight(u):
+    return 1.0 / (1.0 + u * u)
+
+
+def _block_sum(x, block, n_blocks):
+    return jax.ops.segment_sum(x, block, num_segments=n_blocks)
+
+
+def _weights(e_g, e_v, data, vertical_weight, with_blocks):
+    """Per-sample IRLS weights of both families (sample Cauchy x stretch Cauchy) and the scales."""
+    mask, move = data["mask"], data["move"]
+    s_g = _robust_scale(e_g, move)
+    s_v = _robust_scale(e_v, mask)
+    u_g, u_v = e_g / s_g, e_v / s_v
+    w_g = mask * move * _cauchy_weight(u_g / CAUCHY_C)
+    w_v = mask * _cauchy_weight(u_v / CAUCHY_C) * vertical_weight
+    # stretch weights: RMS normalised residual of the moving samples of each stretch
+    num = _block_sum(move * mask * (u_g * u_g), data["block"], N_BLOCKS)
+    den = _block_sum(move * mask, data["block"], N_BLOCKS)
+    chi = jnp.sqrt(num / jnp.maximum(den, 1.0))
+    wb = jnp.where(den > 0, _cauchy_weight(chi / BLOCK_C), 0.0)
+    wb = jnp.where(with_blocks, wb, jnp.where(den > 0, 1.0, 0.0))
+    return w_g * wb[data["block"]], w_v * wb[data["block"]], s_g, s_v, wb
+
+
+def _jacobians(j_t, j_s, basis, data):
+    """Residuals and their Jacobians in the 4 tangent coordinates: (M,), (M, 4) for each family."""
+
+    def local(d):
+        return _residuals(_moved(j_t, basis[:2], d[:2]), _moved(j_s, basis[2:], d[2:]), data)
+
+    zero = jnp.zeros(4, data["gyr_t"].dtype)
+    e_g, e_v = local(zero)
+    jac = jax.jacfwd(local)(zero)
+    return e_g, e_v, jac[0], jac[1]
+
+
+def _basis(j_t, j_s, data):
+    y_t, z_t = _tangent(j_t, data["up_t"])
+    y_s, z_s = _tangent(j_s, data["up_s"])
+    return (y_t, z_t, y_s, z_s)
+
+
+def _gn_step(x, data, vertical_weight, with_blocks, damping=1e-3):
+    """One IRLS Gauss-Newton step (Levenberg damping relative to the diagonal) from ``x = (j_T, j_S)``."""
+    j_t, j_s = x
+    basis = _basis(j_t, j_s, data)
+    e_g, e_v, a_g, a_v = _jacobians(j_t, j_s, basis, data)
+    free = data["free"]  # (4,) 1 for the coordinates fitted (Z ones are 0 with the still-stand tilt)
+    a_g, a_v = a_g * free, a_v * free
+    w_g, w_v, s_g, s_v, _ = _weights(e_g, e_v, data, vertical_weight, with_blocks)
+    # both families in units of their robust scales
+    a_g, a_v, e_g, e_v = a_g / s_g, a_v / s_v, e_g / s_g, e_v / s_v
+    h = (a_g * w_g[:, None]).T @ a_g + (a_v * w_v[:, None]).T @ a_v
+    g = a_g.T @ (w_g * e_g) + a_v.T @ (w_v * e_v)
+    h = h + damping * jnp.diag(jnp.diagonal(h)) + jnp.diag(1e-9 + (1.0 - free))
+    d = -jnp.linalg.solve(h, g)
+    d = d * jnp.minimum(1.0, 0.3 / jnp.maximum(jnp.linalg.norm(d), 1e-12))  # at most ~17 deg a step
+    return _moved(j_t, basis[:2], d[:2]), _moved(j_s, basis[2:], d[2:])
+
+
+def _cost(x, data, vertical_weight):
+    """Robust cost with fixed scales (the same for every start): sum of Cauchy rho of both families."""
+    e_g, e_v = _residuals(*x, data)
+    u_g = e_g / (data["scale_g"] * CAUCHY_C)
+    u_v = e_v / (data["scale_v"] * CAUCHY_C)
+    return jnp.sum(data["mask"] * data["move"] * jnp.log1p(u_g * u_g)) + vertical_weight * jnp.sum(data["mask"] * jnp.log1p(u_v * u_v))
+
+
+def _principal_axes(gyr, w):
+    return jnp.linalg.eigh((gyr * w[:, None]).T @ gyr)[1].T  # rows, ascending eigenvalue
+
+
+def _sandwich(x, data, vertical_weight):
+    """Cluster-robust covariance of the tangent coordinates (see the module docstring), rad^2."""
+    j_t, j_s = x
+    basis = _basis(j_t, j_s, data)
+    e_g, e_v, a_g, a_v = _jacobians(j_t, j_s, basis, data)
+    w_g, w_v, s_g, s_v, wb = _weights(e_g, e_v, data, vertical_weight, True)
+    free = data["free"]
+    a_g, a_v = a_g * free, a_v * free
+    a_g, a_v, e_g, e_v = a_g / s_g, a_v / s_v, e_g / s_g, e_v / s_v
+    h = (a_g * w_g[:, None]).T @ a_g + (a_v * w_v[:, None]).T @ a_v
+    per = a_g * (w_g * e_g)[:, None] + a_v * (w_v * e_v)[:, None]  # (M, 4) score contributions
+    gb = _block_sum(per, data["block"], N_BLOCKS)  # (B, 4)
+    meat = gb.T @ gb
+    n_b = jnp.sum(wb > 0)
+    hinv = jnp.linalg.inv(h + jnp.diag(1e-9 + (1.0 - free))) * free[:, None] * free[None, :]
+    k = jnp.sum(free)
+    cov = hinv @ meat @ hinv * n_b / jnp.maximum(n_b - k, 1.0)
+    cov = cov + jnp.diag((1.0 - free) * jnp.square(jnp.radians(TILT_PRIOR_DEG)))
+    n_eff = jnp.square(jnp.sum(wb)) / jnp.maximum(jnp.sum(wb * wb), 1e-12)
+    res = jnp.sqrt(jnp.sum(w_g * jnp.square(e_g * s_g)) / jnp.maximum(jnp.sum(w_g), 1e-12))
+    share = jnp.sum(w_g) / jnp.maximum(jnp.sum(data["mask"] * data["move"]), 1.0)
+    return 0.5 * (cov + cov.T), res, share, n_eff
+
+
+@jax.jit
+def _fit_fixed(data, vertical_weight) -> MovementFit:
+    """The whole fit on fixed-shape inputs (:func:`movement_inputs`); compiles once per process."""
+    mask, move = data["mask"], data["move"]
+    wm = mask * move
+    ev_t, ev_s = _principal_axes(data["gyr_t"], wm), _principal_axes(data["gyr_s"], wm)
+    starts_t = jnp.repeat(ev_t, 3, axis=0)
+    starts_s = jnp.tile(ev_s, (3, 1))
+    starts_t = jnp.concatenate([starts_t, starts_t])
+    # with the still-stand tilt, the starts lie in each segment's still-pose horizontal plane
+    flat = data["free"][1] == 0
+    starts_t = jnp.where(flat, normalize(starts_t - (starts_t @ data["up_t"])[:, None] * data["up_t"]), starts_t)
+    starts_s = jnp.concatenate([starts_s, -starts_s])  # both relative signs (the vertical term tells)
+    starts_s = jnp.where(flat, normalize(starts_s - (starts_s @ data["up_s"])[:, None] * data["up_s"]), starts_s)
+
+    # fixed scales for comparing the starts: of the gyro residual at the rate scale, vertical 0.05
+    rate = jnp.sqrt(jnp.sum(wm[:, None] * (data["gyr_t"] ** 2 + data["gyr_s"] ** 2)) / jnp.maximum(2 * jnp.sum(wm), 1.0))
+    data = dict(data, scale_g=0.1 * jnp.maximum(rate, 1e-3), scale_v=jnp.asarray(0.05, rate.dtype))
+
+    def stage1(jt, js):
+        x = (normalize(jt), normalize(js))
+        x = jax.lax.fori_loop(0, _STAGE1_STEPS, lambda _, x: _gn_step(x, data, vertical_weight, False), x)
+        return x, _cost(x, data, vertical_weight)
+
+    xs, costs = jax.vmap(stage1)(starts_t, starts_s)
+    best = jnp.argmin(jnp.where(jnp.isfinite(costs), costs, jnp.inf))
+    x = (xs[0][best], xs[1][best])
+    x = jax.lax.fori_loop(0, _IRLS_STEPS, lambda _, x: _gn_step(x, data, vertical_weight, True), x)
+    j_t, j_s = x
+    # signs: of the two relative signs the one whose knee angles are consistent with one world
+    # alignment per stretch, then the overall sign that makes the mean flexion positive
+    z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
+    agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
+    fe_pos, fe_neg = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    rel = jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0)
+    flex = jnp.where(rel > 0, fe_pos, fe_neg)
+    s = jnp.where(flex >= 0, 1.0, -1.0)
+    j_t, j_s = s * j_t, s * rel * j_s
+    evidence = jnp.stack([agree, (jnp.abs(fe_pos) - jnp.abs(fe_neg)) / jnp.maximum(jnp.abs(fe_pos) + jnp.abs(fe_neg), 1e-12)])
+    cov, res, share, n_eff = _sandwich((j_t, j_s), data, vertical_weight)
+    return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
+                       hinge_share=share, n_effective=n_eff)
+
+
+def _stretch_flexion(j_t, j_s, data):
+    """Mean flexion (rad) over the moving samples, with one world alignment per stretch.
+
+    The per-sample alignment of the hinge axes (:func:`~kneejax.corrections.aligned_correction`)
+    is averaged over each stretch (sign-aligned to the stretch's middle sample), and Eq. 9 with
+    that correction gives FE. With the right relative sign of the axes the knee flexes away from
+    the still pose on one side throughout (|mean FE| about the mean flexion of the movement);
+    with the wrong one the alignment turns by half a turn whenever the hinge leaves the horizontal
+    and the mean FE nearly cancels.
+    """
+    q_t, q_s, block = data["q_t"], data["q_s"], data["block"]
+    c = aligned_correction(*hinge_axes_in_world(q_t, q_s, j_t, j_s))
+    mid = data["block_mid"]
+    ref = c[mid][block]
+    c = c * jnp.where(jnp.sum(c * ref, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    w = data["mask"][:, None]
+    cb = normalize(jax.ops.segment_sum(c * w, block, num_segments=N_BLOCKS) + 1e-9 * c[mid])
+    cal = Calibration(a0_thigh=data["up_t"], a0_shank=data["up_s"], n_thigh=j_t, n_shank=j_s)
+    fe, _, _ = decompose_xzy(knee_rotation(q_t, q_s, cal.q_at_t, cal.q_as_s, cb[block]))
+    return jnp.sum(data["mask"] * data["move"] * fe) / jnp.maximum(jnp.sum(data["mask"] * data["move"]), 1.0)
+
+
+# --------------------------------------------------------------------------- host side
+def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = CUTOFF_HZ) -> np.ndarray:
+    """Zero-phase FFT low-pass (gain 1 below 0.7 f_c, raised-cosine to 0 at 1.3 f_c), odd-reflection
+    padded by one second at both ends; same units as ``x`` (axis 0 is time, ``fs`` in Hz)."""
+    x = np.asarray(x, np.float64)
+    n = len(x)
+    if n < 4 or 1.3 * cutoff_hz >= fs / 2:
+        return x
+    pad = min(int(round(fs)), n - 1)
+    xp = np.pad(x, ((pad, pad), (0, 0)), mode="reflect", reflect_type="odd")
+    f = np.fft.rfftfreq(len(xp), 1.0 / fs)
+    lo, hi = 0.7 * cutoff_hz, 1.3 * cutoff_hz
+    gain = 0.5 - 0.5 * np.cos(np.pi * np.clip((hi - f) / (hi - lo), 0.0, 1.0))
+    return np.fft.irfft(np.fft.rfft(xp, axis=0) * gain[:, None], n=len(xp), axis=0)[pad: pad + n]
+
+
+def _dilate(mask: np.ndarray, k: int) -> np.ndarray:
+    if k <= 0 or not mask.any():
+        return mask
+    c = np.concatenate([[0], np.cumsum(mask.astype(np.int64))])
+    n = len(mask)
+    i = np.arange(n)
+    return (c[np.minimum(i + k + 1, n)] - c[np.maximum(i - k, 0)]) > 0
+
+
+def impact_mask(acc_t, acc_s, fs, impact_g=IMPACT_G, pad_s=IMPACT_PAD_S) -> np.ndarray:
+    """``True`` at samples within ``pad_s`` of a specific force more than ``impact_g`` g from 1 g."""
+    g = G
+    bad = np.zeros(len(acc_t), bool)
+    for a in (acc_t, acc_s):
+        bad |= np.abs(np.linalg.norm(a, axis=1) - g) > impact_g * g
+    return _dilate(bad, int(round(pad_s * fs)))
+
+
+def _mean_quat(q, window):
+    """Sign-aligned, normalised mean of the quaternions ``q[window]`` (a still stand: nearly equal)."""
+    q = np.asarray(q[window[0]:window[1]] if window is not None else q[:1], np.float64)
+    q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]
+    m = q.mean(0)
+    return (m / np.linalg.norm(m)).astype(np.float32)
+
+
+def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, still=None, exclude=None,
+                    cutoff_hz=CUTOFF_HZ, impact_g=IMPACT_G, m=MOVE_SAMPLES) -> dict:
+    """The fixed-shape inputs of :func:`_fit_fixed` (NumPy, then float32 JAX arrays).
+
+    Args:
+        gyr_t, gyr_s: (N, 3) rad/s; acc_t, acc_s: (N, 3) m/s^2; q_t, q_s: (N, 4) sensor -> world.
+        fs: Hz. up_t, up_s: (3,) superior axes (mean specific force of the still stand), sensor frames.
+        exclude: optional (N,) bool, samples to leave out (e.g. the still stand's own samples need
+            not be left out: they have no rates).
+    """
+    n = len(gyr_t)
+    lt, ls = lowpass(gyr_t, fs, cutoff_hz), lowpass(gyr_s, fs, cutoff_hz)
+    keep = ~impact_mask(acc_t, acc_s, fs, impact_g)
+    if exclude is not None:
+        keep &= ~np.asarray(exclude, bool)
+    e_z = np.array([0.0, 0.0, 1.0])
+    v_t = _rotate_np(_conj_np(q_t), e_z)
+    v_s = _rotate_np(_conj_np(q_s), e_z)
+    move = (np.linalg.norm(lt, axis=1) > MIN_RATE) | (np.linalg.norm(ls, axis=1) > MIN_RATE)
+    idx = np.linspace(0, n - 1, min(n, m)).round().astype(np.int64) if n > m else np.arange(n)
+    block = np.minimum((np.arange(len(idx)) * N_BLOCKS) // len(idx), N_BLOCKS - 1)
+
+    def fixed(x, fill=0.0):
+        x = np.asarray(x, np.float32)[idx]
+        out = np.full((m,) + x.shape[1:], fill, np.float32)
+        out[: len(x)] = x
+        return out
+
+    blk = np.full(m, N_BLOCKS - 1, np.int32)
+    blk[: len(idx)] = block
+    # the middle sample of each stretch (a stretch without samples: its neighbour's)
+    mid = np.searchsorted(blk[: len(idx)], np.arange(N_BLOCKS) + 0.5)
+    mid = np.clip((np.concatenate([[0], mid[:-1]]) + mid) // 2, 0, max(len(idx) - 1, 0))
+    qid = np.array([1.0, 0, 0, 0], np.float32)
+    q_t_f, q_s_f = fixed(q_t), fixed(q_s)
+    q_t_f[len(idx):] = qid
+    q_s_f[len(idx):] = qid
+    return {
+        "gyr_t": jnp.asarray(fixed(lt)), "gyr_s": jnp.asarray(fixed(ls)),
+        "v_t": jnp.asarray(fixed(v_t)), "v_s": jnp.asarray(fixed(v_s)),
+        "q_t": jnp.asarray(q_t_f), "q_s": jnp.asarray(q_s_f),
+        "mask": jnp.asarray(fixed(keep.astype(np.float32))), "move": jnp.asarray(fixed(move.astype(np.float32))),
+        "block": jnp.asarray(blk), "block_mid": jnp.asarray(mid.astype(np.int32)),
+        "q0_t": jnp.asarray(_mean_quat(q_t, still)), "q0_s": jnp.asarray(_mean_quat(q_s, still)),
+        "up_t": jnp.asarray(np.asarray(up_t, np.float32) / np.linalg.norm(up_t)),
+        "up_s": jnp.asarray(np.asarray(up_s, np.float32) / np.linalg.norm(up_s)),
+    }
+
+
+def _conj_np(q):
+    q = np.asarray(q, np.float64)
+    return q * np.array([1.0, -1, -1, -1]) / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _rotate_np(q, v):
+    w, x, y, z = q.T
+    # v' = v + 2 w (u x v) + 2 u x (u x v)
+    u = np.stack([x, y, z], 1)
+    t = 2 * np.cross(u, np.broadcast_to(v, u.shape))
+    return np.broadcast_to(v, u.shape) + w[:, None] * t + np.cross(u, t)
+
+
+def fit_movement_axes(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, vertical_weight=1.0, tilt="still", **kw) -> MovementFit:
+    """Hinge axes (and their covariance) from a whole recording of ordinary movement (module
+    docstring); arguments as :func:`movement_inputs`, ``tilt`` one of :data:`TILTS`."""
+    data = movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, **kw)
+    data["free"] = _free(tilt)
+    return _fit_fixed(data, jnp.asarray(vertical_weight, jnp.float32))
+
+
+#: ``tilt`` of :func:`fit_movement_axes`: ``"still"`` (the hinge's tilt from the still stand:
+#: perpendicular to the superior axis, only its direction in the horizontal plane fitted) or
+#: ``"fit"`` (both tangent directions fitted from the movement)
+TILTS = ("still", "fit")
+
+
+def _free(tilt: str) -> jnp.ndarray:
+    if tilt not in TILTS:
+        raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
+    return jnp.asarray([1.0, 0.0, 1.0, 0.0] if tilt == "still" else [1.0, 1.0, 1.0, 1.0], jnp.float32)
+
+
+def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float = 1.0, exclude=None,
+                       with_fit: bool = False):
+    """Calibration from ordinary movement: superior axes from ``still``, hinge axes from everything.
+
+    Args:
+        session: a :class:`kneejax.session.Session` with orientations (``kneejax.with_orientation``)
+            and a ``still`` window; its ``hinge_cal`` (if any) is not used.
+        tilt: see :data:`TILTS` (default ``"still"``: real knees' IE turns with flexion, which
+            tilts a functional axis fitted on walking by up to 10 deg; docs/calibration.md).
+        vertical_weight: weight of the vertical residuals (0: gyroscope only).
+        exclude: optional (N,) bool of samples to leave out.
+        with_fit: also return the :class:`MovementFit`.
+
+    Returns:
+        A :class:`~kneejax.calibration.Calibration` (``movement = 1``, ``axis_cov`` set), and the
+        fit where ``with_fit``.
+    """
+    if session.thigh_quat is None or session.shank_quat is None:
+        raise ValueError(f"{session.source}: the movement calibration needs orientations (kneejax.with_orientation)")
+    still = (int(session.still[0]), int(session.still[1]))
+    up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
+    up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
+    data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
+                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, still=still, exclude=exclude)
+    data["free"] = _free(tilt)
+    if float(jnp.sum(data["mask"] * data["move"])) < 2 * N_BLOCKS:
+        raise ValueError(f"{session.source}: too little movement for the movement calibration "
+                         f"(both segments slower than {MIN_RATE:g} rad/s nearly everywhere)")
+    fit = _fit_fixed(data, jnp.asarray(vertical_weight, jnp.float32))
+    cal = Calibration(
+        a0_thigh=jnp.asarray(up_t, jnp.float32), a0_shank=jnp.asarray(up_s, jnp.float32),
+        n_thigh=fit.n_thigh, n_shank=fit.n_shank, residual_rms=fit.residual_rms,
+        sign_agreement=jnp.max(jnp.abs(fit.sign_agreement)), hinge_aided=jnp.asarray(vertical_weight > 0, jnp.float32),
+        axis_cov=fit.cov, movement=jnp.ones((), jnp.float32),
+    )
+    return (cal, fit) if with_fit else cal
+
+
+# --------------------------------------------------------------------------- IE / AA uncertainty
+def _displaced(calibration: Calibration, d: Float[Array, "4"]) -> Calibration:
+    """``calibration`` with its hinge axes moved by ``d`` towards the anatomical ``(Y_T, Z_T, Y_S, Z_S)``."""
+    y_t, z_t = _tangent(calibration.n_thigh, calibration.a0_thigh)
+    y_s, z_s = _tangent(calibration.n_shank, calibration.a0_shank)
+    return eqx.tree_at(lambda c: (c.n_thigh, c.n_shank), calibration,
+                       (_moved(calibration.n_thigh, (y_t, z_t), d[:2]), _moved(calibration.n_shank, (y_s, z_s), d[2:])))
+
+
+class AngleUncertainty(NamedTuple):
+    """RMS over a recording of the IE and AA errors that the axis uncertainty implies, deg (1 sigma)."""
+
+    ie: float
+    aa: float
+    fe: float
+
+
+def angle_uncertainty(estimate_fn, calibration: Calibration, valid=None) -> AngleUncertainty:
+    """First-order propagation of :attr:`Calibration.axis_cov` to the angles (sigma points).
+
+    With ``Cov = sum_i l_i e_i e_i^T``, the estimator runs with the axes moved by
+    ``+-sqrt(l_i) e_i`` (8 runs of the compiled estimator on the same shapes: no new
+    compilation); ``(angle(+) - angle(-)) / 2`` is the first-order change per direction, and the
+    angle variance at each sample is the sum over the four directions. Returned: the RMS over the
+    valid samples of that standard deviation, per angle (deg). The correction is recomputed with
+    each set of axes, so what it absorbs (a thigh/shank difference about the vertical, aligned at
+    every update) does not count.
+
+    Args:
+        estimate_fn: calibration -> :class:`kneejax.estimator.Result` of one recording (e.g.
+            ``lambda c: kneejax.estimate(signals, c, params)``).
+        calibration: with ``axis_cov`` (zeros: every figure 0).
+        valid: (N,) bool, the samples to average over (default all).
+    """
+    lam, vec = np.linalg.eigh(np.asarray(calibration.axis_cov, np.float64))
+    var = None
+    for k in range(4):
+        if lam[k] <= 0:
+            continue
+        step = jnp.asarray(np.sqrt(lam[k]) * vec[:, k], jnp.float32)
+        plus, minus = estimate_fn(_displaced(calibration, step)), estimate_fn(_displaced(calibration, -step))
+        diff = 0.5 * (np.stack([np.asarray(getattr(plus, a)) for a in ("fe", "ie", "aa")])
+                      - np.stack([np.asarray(getattr(minus, a)) for a in ("fe", "ie", "aa")]))
+        if valid is not None:
+            diff = diff[:, np.asarray(valid, bool)]
+        var = diff * diff if var is None else var + diff * diff
+    rms = np.zeros(3) if var is None or var.shape[1] == 0 else np.sqrt(np.mean(var, axis=1))
+    return AngleUncertainty(ie=float(rms[1]), aa=float(rms[2]), fe=float(rms[0]))
