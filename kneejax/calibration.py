@@ -186,21 +186,29 @@ def _rotate(v, axis, angle):
     return v * c + jnp.cross(axis, v) * s + axis * jnp.sum(axis * v, axis=-1, keepdims=True) * (1.0 - c)
 
 
-def adjust_calibration(calibration: Calibration, hinge_offsets, superior_offsets) -> Calibration:
+def adjust_calibration(calibration: Calibration, hinge_offsets, superior_offsets, knee_sign=1.0) -> Calibration:
     """Turn the hinge axes about anatomical Y then Z, and the superior axes about the hinge.
 
     ``hinge_offsets`` (2, 2) and ``superior_offsets`` (2,) in rad, for (thigh, shank). The frames
     are those of Eqs. 1-4 from the calibration itself, so the same offsets mean the same anatomical
     correction whatever the IMU's mounting. Zero offsets return the axes unchanged.
+
+    ``knee_sign``: +1 for a right knee, -1 for a left one (a scalar, or one per calibration of a
+    batch). The offsets are a right knee's; a left knee is its mirror image through the sagittal
+    plane (``M = diag(-1, 1, 1)`` in the anatomical frame, whose X points to the body's left on
+    either leg), and a rotation mirrored is ``M R(r) M = R(-M r)``: turns about Y and Z change
+    sign, turns about X (the superior offsets) do not.
     """
     hinge_offsets = jnp.asarray(hinge_offsets)
+    sign = jnp.asarray(knee_sign, hinge_offsets.dtype)
     superior_offsets = jnp.asarray(superior_offsets)
     out = []
     for i, (a0, n) in enumerate(((calibration.a0_thigh, calibration.n_thigh), (calibration.a0_shank, calibration.n_shank))):
         frame = jnp.vectorize(anatomical_frame, signature="(3),(3)->(3,3)")(a0, n)
         x, y, z = frame[..., 0, :], frame[..., 1, :], frame[..., 2, :]
-        n1 = _rotate(n, y, hinge_offsets[i, 0])
-        n2 = _rotate(n1, _rotate(z, y, hinge_offsets[i, 0]), hinge_offsets[i, 1])
+        about_y, about_z = sign * hinge_offsets[i, 0], sign * hinge_offsets[i, 1]
+        n1 = _rotate(n, y, about_y)
+        n2 = _rotate(n1, _rotate(z, y, about_y), about_z)
         a1 = _rotate(a0, x, superior_offsets[i])
         out += [a1, n2]
     return eqx.tree_at(lambda c: (c.a0_thigh, c.n_thigh, c.a0_shank, c.n_shank), calibration, tuple(out))

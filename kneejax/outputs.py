@@ -187,7 +187,7 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     correction = "none" if get("no_correction") else (get("correction") or params.correction)
     params = dataclasses.replace(params, correction=correction)
     if get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
-        calibration = adjust_from_json(get("params"), calibration)
+        calibration = adjust_from_json(get("params"), calibration, get("knee") or "right")
     result = for_knee(estimate(session, calibration, params), get("knee") or "right")
     angles = np.asarray(result.angles, dtype=np.float64)
     if not np.all(np.isfinite(angles)):

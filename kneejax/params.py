@@ -148,16 +148,19 @@ def load_params(path: str | os.PathLike) -> Params:
 
 
 # --------------------------------------------------------------------------- calibration offsets
-def offsets_to_json(hinge_offsets, superior_offsets) -> dict:
+def offsets_to_json(hinge_offsets, superior_offsets, mirrored: bool = True) -> dict:
     """The ``calibration`` block of ``PARAMS.json``: population offsets of the axes, degrees.
 
     ``hinge_offsets`` (2, 2) and ``superior_offsets`` (2,) as for
     :func:`kneejax.calibration.adjust_calibration`, but in degrees, for (thigh, shank).
+    ``mirrored``: the offsets are a right knee's, mirrored for a left knee (the hinge offsets
+    negated); a file without the key (older ones) applies them unchanged to either knee.
     """
     h = np.asarray(hinge_offsets, np.float64)
     s = np.asarray(superior_offsets, np.float64)
     return {
         "frame": "anatomical (Eqs. 1-4) of each session's own calibration; degrees",
+        "mirrored": bool(mirrored),
         "hinge_offsets_deg": {"thigh": [float(h[0, 0]), float(h[0, 1])], "shank": [float(h[1, 0]), float(h[1, 1])]},
         "superior_offsets_deg": {"thigh": float(s[0]), "shank": float(s[1])},
     }
@@ -195,9 +198,29 @@ def _read_json(path) -> dict:
     return d
 
 
-def adjust_from_json(path: str | os.PathLike, calibration: Calibration) -> Calibration:
-    """A calibration with the population offsets of a ``PARAMS.json`` applied (unchanged if it has none)."""
-    hinge, sup = offsets_from_json(_read_json(path).get("calibration") or {}, str(path))
+def offsets_mirrored(cal, source: str = "<dict>") -> bool:
+    """Whether the ``calibration`` block's offsets are a right knee's, mirrored for a left knee
+    (``"mirrored": true``, as ``kneejax tune`` writes); absent (older files): not mirrored."""
+    m = (cal or {}).get("mirrored", False) if isinstance(cal, dict) else False
+    if not isinstance(m, bool):
+        raise ValueError(f"{source}: calibration.mirrored must be true or false, got {json.dumps(m) if _jsonable(m) else repr(m)}")
+    return m
+
+
+def knee_sign(knee: str, mirrored: bool = True) -> float:
+    """+1 for a right knee (or where offsets are not mirrored), -1 for a left knee."""
+    if knee not in ("right", "left"):
+        raise ValueError(f"knee must be 'right' or 'left', not {knee!r}")
+    return -1.0 if (mirrored and knee == "left") else 1.0
+
+
+def adjust_from_json(path: str | os.PathLike, calibration: Calibration, knee: str = "right") -> Calibration:
+    """A calibration with the population offsets of a ``PARAMS.json`` applied (unchanged if it has
+    none); for a ``knee="left"`` the offsets of a mirrored file are mirrored
+    (:func:`kneejax.calibration.adjust_calibration`)."""
+    block = _read_json(path).get("calibration") or {}
+    hinge, sup = offsets_from_json(block, str(path))
     if not (hinge.any() or sup.any()):
         return calibration
-    return adjust_calibration(calibration, units.deg2rad(hinge), units.deg2rad(sup))
+    sign = knee_sign(knee, offsets_mirrored(block, str(path)))
+    return adjust_calibration(calibration, units.deg2rad(hinge), units.deg2rad(sup), sign)

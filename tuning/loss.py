@@ -45,7 +45,7 @@ from kneejax import units
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import trial_windows
-from kneejax.params import offsets_from_json, offsets_to_json
+from kneejax.params import knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
@@ -149,9 +149,10 @@ class Tunable(eqx.Module):
         return kneejax.Params(acc_tol=acc, tilt_max=tilt, rate_min=rate, align_min=align, temperature=T, correction=correction,
                               still_rate_max=self.still_rate_value(), window_s=self.window_value())
 
-    def adjust(self, calibration: Calibration) -> Calibration:
-        """A session's calibration with the population offsets applied (works batched too)."""
-        return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets), units.deg2rad(self.superior_offsets))
+    def adjust(self, calibration: Calibration, knee_sign=1.0) -> Calibration:
+        """A session's calibration with the population offsets applied (works batched too);
+        ``knee_sign`` -1 mirrors them for a left knee (:func:`kneejax.calibration.adjust_calibration`)."""
+        return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets), units.deg2rad(self.superior_offsets), knee_sign)
 
     @classmethod
     def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None,
@@ -181,6 +182,8 @@ class WindowGroup(eqx.Module):
         truth: (B, L, 3) ``truth_deg`` in the same layout.
         mask: (B, L) 1 inside a trial proper (the scored samples), else 0.
         session: (S, B) one-hot membership of each window in its session (all sessions of the set).
+        knee_sign: (B,) +1 for a window of a right knee, -1 for a left one (the population offsets
+            are a right knee's, mirrored for a left one).
     """
 
     signals: Signals
@@ -188,6 +191,7 @@ class WindowGroup(eqx.Module):
     truth: Float[Array, "B L 3"]
     mask: Float[Array, "B L"]
     session: Float[Array, "S B"]
+    knee_sign: Float[Array, " B"]
 
 
 class TrainingSet(eqx.Module):
@@ -220,13 +224,36 @@ class TrainingSet(eqx.Module):
         return sum(int(np.asarray(g.signals.valid).sum()) for g in self.groups)
 
 
-def _calibrate_quietly(session):
+def _calibrate_quietly(session, method="auto"):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return kneejax.calibrate(session)
+        return kneejax.calibrate(session, method)
 
 
-def prepare(sessions, calibrations=None, length: int | None = None, margin_s: float | None = None) -> TrainingSet:
+#: NPZ keys that name a session's knee (``"right"`` / ``"left"``), in the order they are looked for
+KNEE_KEYS = ("knee", "sim_side")
+
+
+def session_knee(session) -> str:
+    """``"right"`` or ``"left"``: the ``knee`` (or simulated ``sim_side``) key of the session's NPZ
+    file, ``"right"`` where there is none (the angles as computed are a right knee's)."""
+    src = str(getattr(session, "source", ""))
+    if src.endswith(".npz"):
+        try:
+            with np.load(src, allow_pickle=False) as z:
+                for key in KNEE_KEYS:
+                    if key in z.files:
+                        v = str(np.asarray(z[key]).reshape(()))
+                        if v not in ("right", "left"):
+                            raise ValueError(f"{src}: field '{key}': must be 'right' or 'left', got {v!r}")
+                        return v
+        except OSError:
+            pass
+    return "right"
+
+
+def prepare(sessions, calibrations=None, length: int | None = None, margin_s: float | None = None,
+            knees=None, calibration_method: str = "auto") -> TrainingSet:
     """Cut labelled sessions into one :class:`TrainingSet` (batches of windows of similar length).
 
     Args:
@@ -235,6 +262,8 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         length: one common window length for all windows (default: groups by length, each padded
             to its longest window rounded up to :data:`BUCKET`).
         margin_s: rest kept around each trial (default that of :func:`kneejax.evaluation.trial_windows`).
+        knees: ``"right"`` / ``"left"`` per session (default :func:`session_knee`).
+        calibration_method: of :func:`kneejax.calibrate` where ``calibrations`` is ``None``.
     """
     sessions = [kneejax.load_session(s) if not isinstance(s, kneejax.Session) else s for s in sessions]
     if not sessions:
@@ -243,7 +272,9 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         if s.trials is None or s.truth_deg is None:
             raise ValueError(f"{s.source}: fields 'trials'/'truth_deg': needed for tuning (labelled sessions)")
     if calibrations is None:
-        calibrations = [_calibrate_quietly(s) for s in sessions]
+        calibrations = [_calibrate_quietly(s, calibration_method) for s in sessions]
+    knees = [session_knee(s) for s in sessions] if knees is None else list(knees)
+    signs = [-1.0 if k == "left" else 1.0 for k in knees]
     kw = {} if margin_s is None else {"margin_s": margin_s}
     windows = [trial_windows(s, **kw) for s in sessions]
     # (session, window) pairs, each with its padded length
@@ -265,7 +296,7 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         in_trial.append(m)
     groups = []
     for L, members in plan:
-        parts, cals, truths, masks, member = [], [], [], [], []
+        parts, cals, truths, masks, member, side = [], [], [], [], [], []
         for k in sorted({it[0] for it in members}):
             s, w = sessions[k], windows[k][[j for kk, j, _ in members if kk == k]]
             batch, lengths = kneejax.batch_windows(s, w, length=L)
@@ -275,6 +306,7 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
             truths.append(np.asarray(s.truth_deg, np.float32)[idx])
             masks.append((in_trial[k][idx] & np.asarray(batch.valid)).astype(np.float32))
             member += [k] * len(w)
+            side += [signs[k]] * len(w)
         cat = lambda *xs: jnp.concatenate(xs, axis=0)  # noqa: E731
         groups.append(WindowGroup(
             signals=jax.tree.map(cat, *parts),
@@ -282,6 +314,7 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
             truth=jnp.asarray(np.concatenate(truths)),
             mask=jnp.asarray(np.concatenate(masks)),
             session=jnp.asarray(np.eye(len(sessions), dtype=np.float32)[np.asarray(member)].T),
+            knee_sign=jnp.asarray(np.asarray(side, np.float32)),
         ))
     return TrainingSet(groups=tuple(groups), names=tuple(s.source for s in sessions))
 
@@ -298,7 +331,7 @@ def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correctio
     params = tunable.params(temperature, correction)
     se_s, n_s = 0.0, 0.0
     for g in data.groups:
-        cal = tunable.adjust(g.calibration)
+        cal = tunable.adjust(g.calibration, g.knee_sign)
         res = jax.vmap(estimate_signals, in_axes=(0, 0, None))(g.signals, cal, params)
         err = _wrap(jnp.stack([res.fe, res.ie, res.aa], axis=-1) - g.truth)
         se = jnp.sum(g.mask[..., None] * err**2, axis=1)  # (B, 3)
@@ -367,7 +400,12 @@ def load_tuned(path) -> tuple[kneejax.Params, "callable"]:
         d = json.load(f)
     params = kneejax.load_params(path)
     t = tunable_from_json(d, source=str(path))
-    return params, t.adjust
+    mirrored = offsets_mirrored(d.get("calibration") or {}, str(path))
+
+    def adjust(calibration: Calibration, knee: str = "right") -> Calibration:
+        return t.adjust(calibration, knee_sign(knee, mirrored))
+
+    return params, adjust
 
 
 

@@ -28,6 +28,9 @@ def add_arguments(p) -> None:
     p.add_argument("--patience", type=int, default=8, help="stop a stage after this many steps without hard-path improvement")
     p.add_argument("--no-axes", action="store_true", help="fit the thresholds only, not the hinge-axis offsets")
     p.add_argument("--superior", action="store_true", help="also fit the superior-axis offsets")
+    p.add_argument("--calibration-method", choices=("auto", "paper", "movement"), default="auto",
+                   help="how each session is calibrated before the population offsets are fitted (kneejax.calibrate; "
+                   "docs/calibration.md); the knee of each session is its NPZ's 'knee' (or 'sim_side') key, else right")
     p.add_argument("--screen", type=int, default=16,
                    help="hard-path points of a Latin hypercube scored before the fit, which starts from the best (default 16; 0: none)")
     p.add_argument("--no-still-rate", action="store_true",
@@ -59,8 +62,9 @@ def cli_tune(args) -> int:
     if not train_files:
         raise ValueError("no training sessions (*.npz)")
     print(f"kneejax tune: {len(train_files)} training, {len(hold_files)} held-out sessions", flush=True)
-    train = prepare([load_session(f) for f in train_files])
-    hold = prepare([load_session(f) for f in hold_files]) if hold_files else None
+    method = getattr(args, "calibration_method", "auto")
+    train = prepare([load_session(f) for f in train_files], calibration_method=method)
+    hold = prepare([load_session(f) for f in hold_files], calibration_method=method) if hold_files else None
     print(f"  training set: {train.n_windows} trial windows in {len(train.groups)} batches, {train.n_samples} samples", flush=True)
     paper = Tunable.paper()
     still = not args.no_still_rate
