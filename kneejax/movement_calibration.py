@@ -95,6 +95,9 @@ MIN_RATE = 0.2
 #: ``tilt="still"``: the spread (deg, 1 sigma) of the knee's flexion axis about the horizontal in the
 #: standing pose, the uncertainty of that assumption
 TILT_PRIOR_DEG = 2.0
+#: relative difference of the two relative signs' alignment spreads above which the spread decides
+#: the sign (see :func:`_fit_fixed`)
+SPREAD_DECISIVE = 0.9
 _SMOOTH = 1e-4  # rad/s: smooths |w x j| at w || j for finite Jacobians
 _STAGE1_STEPS = 25
 _IRLS_STEPS = 25
@@ -291,12 +294,17 @@ def _fit_fixed(data, vertical_weight) -> MovementFit:
     # alignment per stretch, then the overall sign that makes the mean flexion positive
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
-    fe_pos, fe_neg = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
-    rel = jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0)
+    (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    # the spread of the per-sample alignments within the stretches decides where it is decisive (the
+    # hinge leaves the horizontal: the wrong sign needs a different alignment at every tilt); else
+    # (a hinge near the horizontal, IE turning the shank's axis) the mean flexion, which nearly
+    # cancels with the wrong sign
+    by_spread = jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)
+    rel = jnp.where(by_spread, jnp.where(sp_pos <= sp_neg, 1.0, -1.0), jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
     flex = jnp.where(rel > 0, fe_pos, fe_neg)
     s = jnp.where(flex >= 0, 1.0, -1.0)
     j_t, j_s = s * j_t, s * rel * j_s
-    evidence = jnp.stack([agree, (jnp.abs(fe_pos) - jnp.abs(fe_neg)) / jnp.maximum(jnp.abs(fe_pos) + jnp.abs(fe_neg), 1e-12)])
+    evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
     cov, res, share, n_eff = _sandwich((j_t, j_s), data, vertical_weight)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
                        hinge_share=share, n_effective=n_eff)
@@ -321,7 +329,9 @@ def _stretch_flexion(j_t, j_s, data):
     cb = normalize(jax.ops.segment_sum(c * w, block, num_segments=N_BLOCKS) + 1e-9 * c[mid])
     cal = Calibration(a0_thigh=data["up_t"], a0_shank=data["up_s"], n_thigh=j_t, n_shank=j_s)
     fe, _, _ = decompose_xzy(knee_rotation(q_t, q_s, cal.q_at_t, cal.q_as_s, cb[block]))
-    return jnp.sum(data["mask"] * data["move"] * fe) / jnp.maximum(jnp.sum(data["mask"] * data["move"]), 1.0)
+    wm = data["mask"] * data["move"]
+    spread = jnp.sum(wm * (1.0 - jnp.square(jnp.sum(c * cb[block], axis=-1)))) / jnp.maximum(jnp.sum(wm), 1.0)
+    return jnp.sum(wm * fe) / jnp.maximum(jnp.sum(wm), 1.0), spread
 
 
 # --------------------------------------------------------------------------- host side

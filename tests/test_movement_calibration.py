@@ -1,0 +1,130 @@
+"""Calibration from ordinary movement (kneejax.movement_calibration) and mirrored population offsets."""
+
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import kneejax
+from kneejax import sim
+from kneejax.calibration import Calibration, adjust_calibration
+from kneejax.movement_calibration import _displaced, angle_uncertainty, calibrate_movement
+from kneejax.params import adjust_from_json, offsets_to_json
+
+
+def _angle_deg(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(min(1.0, abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b)))))
+
+
+@pytest.fixture(scope="module")
+def gait():
+    """A rigid hinge (ideal sensors) in gait-like movement: the flexion-only window is not used."""
+    d = sim.simulate_session("gait", n_trials=1, seed=3, fs=64.0, profile=sim.SensorProfile.ideal(), trial_s=(30.0, 30.0))
+    s = kneejax.validate_session(d)
+    cal, fit = calibrate_movement(s, with_fit=True)
+    return d, s, cal, fit
+
+
+def test_movement_axes_exact_for_a_hinge(gait):
+    d, _, cal, fit = gait
+    # a hinge whose axis is horizontal in the still pose: the fit is close to exact
+    assert _angle_deg(cal.n_thigh, d["sim_hinge_thigh"]) < 1.0
+    assert _angle_deg(cal.n_shank, d["sim_hinge_shank"]) < 1.0
+    assert float(cal.movement) == 1.0
+    sig = np.asarray(fit.sigma_deg)
+    assert np.all(np.isfinite(sig)) and np.all(sig > 0)
+
+
+def test_movement_signs_give_positive_flexion(gait):
+    d, s, cal, _ = gait
+    r = kneejax.estimate(s, cal)
+    fe_true = d["truth_deg"][:, 0]
+    assert np.corrcoef(np.asarray(r.fe), fe_true)[0, 1] > 0.99
+    assert float(np.sqrt(np.mean((np.asarray(r.fe) - fe_true) ** 2))) < 2.0
+
+
+def test_flipped_axes_are_worse(gait):
+    """The sign choice is not arbitrary: flipping the shank axis alone breaks FE."""
+    d, s, cal, _ = gait
+    bad = eqx.tree_at(lambda c: c.n_shank, cal, -cal.n_shank)
+    err = lambda c: float(np.sqrt(np.mean((np.asarray(kneejax.estimate(s, c).fe) - d["truth_deg"][:, 0]) ** 2)))  # noqa: E731
+    assert err(bad) > 5 * err(cal) + 1.0
+
+
+def test_angle_uncertainty_zero_cov_and_scaling(gait):
+    _, s, cal, _ = gait
+    signals = kneejax.Signals.from_session(s)
+    run = lambda c: kneejax.estimate(signals, c)  # noqa: E731
+    zero = angle_uncertainty(run, eqx.tree_at(lambda c: c.axis_cov, cal, jnp.zeros((4, 4))))
+    assert zero == (0.0, 0.0, 0.0)
+    one = angle_uncertainty(run, eqx.tree_at(lambda c: c.axis_cov, cal, jnp.eye(4) * np.radians(1.0) ** 2))
+    four = angle_uncertainty(run, eqx.tree_at(lambda c: c.axis_cov, cal, jnp.eye(4) * np.radians(2.0) ** 2))
+    assert one.ie > 0 and one.aa > 0
+    # first order: twice the axis sigma, about twice the angle sigma
+    assert four.ie == pytest.approx(2 * one.ie, rel=0.15)
+
+
+def test_displaced_moves_by_the_angle(gait):
+    _, _, cal, _ = gait
+    moved = _displaced(cal, jnp.asarray(np.radians([1.0, 0.0, 0.0, 2.0]), jnp.float32))
+    assert _angle_deg(moved.n_thigh, cal.n_thigh) == pytest.approx(1.0, abs=0.02)
+    assert _angle_deg(moved.n_shank, cal.n_shank) == pytest.approx(2.0, abs=0.02)
+
+
+def test_calibrate_method_keyword(gait):
+    _, s, _, _ = gait
+    assert float(kneejax.calibrate(s).movement) == 0.0  # the paper's calibration stays the default with hinge_cal
+    with pytest.raises(ValueError, match="calibration method"):
+        kneejax.calibrate(s, "bogus")
+
+
+def test_too_little_movement_is_an_error():
+    d = sim.simulate_session("pure_fe", n_trials=1, seed=1, fs=64.0, profile=sim.SensorProfile.ideal())
+    n = int(d["still"][1])
+    still = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) == len(d["thigh_gyr"]) else v) for k, v in d.items()}
+    still["hinge_cal"] = np.array([0, n])
+    still.pop("trials")
+    with pytest.raises(ValueError, match="too little movement"):
+        calibrate_movement(kneejax.Session(**{k: still.get(k) for k in ("fs", "thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc",
+                                                                       "thigh_quat", "shank_quat", "still", "hinge_cal")}))
+
+
+def test_mirrored_offsets():
+    a0 = jnp.array([0.0, 0.0, 9.81])
+    cal = Calibration(a0_thigh=a0, a0_shank=a0, n_thigh=jnp.array([1.0, 0, 0]), n_shank=jnp.array([1.0, 0, 0]))
+    off = np.radians([[0.0, 3.0], [0.0, 3.0]])
+    right = adjust_calibration(cal, off, np.zeros(2), 1.0)
+    left = adjust_calibration(cal, off, np.zeros(2), -1.0)
+    # a turn about the anatomical Z is mirrored: opposite sides of X
+    assert float(right.n_thigh[1]) == pytest.approx(-float(left.n_thigh[1]), abs=1e-6)
+    assert abs(float(right.n_thigh[1])) == pytest.approx(np.sin(np.radians(3.0)), abs=1e-4)
+    batched = adjust_calibration(jax_stack([cal, cal]), off, np.zeros(2), jnp.array([1.0, -1.0]))
+    np.testing.assert_allclose(np.asarray(batched.n_thigh[1]), np.asarray(left.n_thigh), atol=1e-6)
+
+
+def jax_stack(cals):
+    import jax
+
+    return jax.tree.map(lambda *x: jnp.stack(x), *cals)
+
+
+def test_params_json_mirroring_backward_compatible(tmp_path):
+    a0 = jnp.array([0.0, 0.0, 9.81])
+    cal = Calibration(a0_thigh=a0, a0_shank=a0, n_thigh=jnp.array([1.0, 0, 0]), n_shank=jnp.array([1.0, 0, 0]))
+    block = offsets_to_json(np.array([[0.0, 3.0], [0.0, 3.0]]), np.zeros(2))
+    new, old = tmp_path / "new.json", tmp_path / "old.json"
+    new.write_text(json.dumps({"params": {}, "calibration": block}))
+    legacy = dict(block)
+    legacy.pop("mirrored")
+    old.write_text(json.dumps({"params": {}, "calibration": legacy}))
+    r, lft = adjust_from_json(new, cal, "right"), adjust_from_json(new, cal, "left")
+    assert float(r.n_thigh[1]) == pytest.approx(-float(lft.n_thigh[1]), abs=1e-6)
+    # a file without "mirrored" (written before) applies its offsets unchanged to either knee
+    np.testing.assert_allclose(np.asarray(adjust_from_json(old, cal, "left").n_thigh), np.asarray(r.n_thigh), atol=1e-6)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"params": {}, "calibration": dict(block, mirrored="yes")}))
+    with pytest.raises(ValueError, match="calibration.mirrored"):
+        adjust_from_json(bad, cal, "left")
