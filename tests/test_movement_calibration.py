@@ -128,3 +128,23 @@ def test_params_json_mirroring_backward_compatible(tmp_path):
     bad.write_text(json.dumps({"params": {}, "calibration": dict(block, mirrored="yes")}))
     with pytest.raises(ValueError, match="calibration.mirrored"):
         adjust_from_json(bad, cal, "left")
+
+
+def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys):
+    from kneejax.cli import main
+
+    d, _, _, _ = gait
+    path = tmp_path / "gait.npz"
+    sim.save_session(path, d)
+    out = tmp_path / "a.csv"
+    assert main(["estimate", str(path), "--out", str(out), "--calibration-method", "movement"]) == 0
+    text = capsys.readouterr().out
+    assert "from ordinary movement" in text and "uncertainty" in text and "IE " in text
+    refused = tmp_path / "b.csv"
+    code = main(["estimate", str(path), "--out", str(refused), "--calibration-method", "movement", "--strict",
+                 "--max-ie-aa-sigma", "0.001"])
+    assert code == 2 and not refused.exists()
+    assert "IE/AA not supported by the calibration" in capsys.readouterr().err
+    # the paper's calibration stays the default where the session has hinge_cal
+    assert main(["estimate", str(path), "--out", str(tmp_path / "c.csv")]) == 0
+    assert "the paper's, from the flexion-only hinge_cal window" in capsys.readouterr().out
