@@ -32,9 +32,13 @@ The fit (:func:`fit_movement_axes`, one jit-compiled function on fixed shapes)
 * **Starting points.** The cost has local minima (Seel 2014): 18 starts (the 9 pairs of the two
   segments' principal rate axes, each with both relative signs, which the vertical term tells
   apart), a first robust stage from each, the best kept and refined by the full IRLS.
-* **Signs.** The fit fixes the relative sign (the vertical term); the overall sign makes the
-  recording's mean flexion positive (the still stand is the most extended pose of walking,
-  squats, stairs and landings).
+* **Tilt.** ``tilt="still"`` (default) keeps each hinge perpendicular to its still-stand superior
+  axis and fits only its direction in the horizontal plane: IE that turns with flexion tilts a
+  functional axis fitted on walking by up to 10-15 deg (docs/calibration.md); ``"fit"`` fits both.
+* **Signs.** The relative sign from the spread of the per-sample world alignments within each
+  stretch where that is decisive, else from the mean flexion with one alignment per stretch
+  (:func:`_stretch_flexion`); the overall sign makes the mean flexion positive (the still stand
+  is the most extended pose of walking, squats, stairs and landings).
 
 The uncertainty (:attr:`MovementFit.cov`)
 -----------------------------------------
@@ -50,11 +54,9 @@ frame as the tuned offsets. Checked against the true error on simulated subjects
 
 Options (named, measured in docs/calibration.md)
 ------------------------------------------------
+* ``tilt`` (:data:`TILTS`): ``"still"`` or ``"fit"``, above.
 * ``vertical_weight`` (default 1): weight of the vertical family relative to the gyroscope's
   (0: gyroscope only, Seel 2014 with robust weights).
-* ``crosstalk=True`` (:func:`crosstalk_refine`, Marin et al. 2003, Baudet et al. 2014): after
-  the fit, turn the two hinge axes together (the same rotation in both anatomical frames) so
-  that IE and AA over the recording correlate least with flexion.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ from jaxtyping import Array, Float
 from .angles import decompose_xzy, knee_rotation
 from .calibration import Calibration
 from .corrections import aligned_correction, hinge_axes_in_world
-from .rotations import cross, normalize, quat_rotate
+from .rotations import cross, normalize
 from .units import G
 
 #: fixed length of the fit's inputs: a recording is low-passed, then stride-subsampled to this
@@ -368,15 +370,7 @@ def impact_mask(acc_t, acc_s, fs, impact_g=IMPACT_G, pad_s=IMPACT_PAD_S) -> np.n
     return _dilate(bad, int(round(pad_s * fs)))
 
 
-def _mean_quat(q, window):
-    """Sign-aligned, normalised mean of the quaternions ``q[window]`` (a still stand: nearly equal)."""
-    q = np.asarray(q[window[0]:window[1]] if window is not None else q[:1], np.float64)
-    q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]
-    m = q.mean(0)
-    return (m / np.linalg.norm(m)).astype(np.float32)
-
-
-def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, still=None, exclude=None,
+def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exclude=None,
                     cutoff_hz=CUTOFF_HZ, impact_g=IMPACT_G, m=MOVE_SAMPLES) -> dict:
     """The fixed-shape inputs of :func:`_fit_fixed` (NumPy, then float32 JAX arrays).
 
@@ -419,7 +413,6 @@ def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, sti
         "q_t": jnp.asarray(q_t_f), "q_s": jnp.asarray(q_s_f),
         "mask": jnp.asarray(fixed(keep.astype(np.float32))), "move": jnp.asarray(fixed(move.astype(np.float32))),
         "block": jnp.asarray(blk), "block_mid": jnp.asarray(mid.astype(np.int32)),
-        "q0_t": jnp.asarray(_mean_quat(q_t, still)), "q0_s": jnp.asarray(_mean_quat(q_s, still)),
         "up_t": jnp.asarray(np.asarray(up_t, np.float32) / np.linalg.norm(up_t)),
         "up_s": jnp.asarray(np.asarray(up_s, np.float32) / np.linalg.norm(up_s)),
     }
@@ -481,7 +474,7 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
     up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
     up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
     data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
-                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, still=still, exclude=exclude)
+                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude)
     data["free"] = _free(tilt)
     if float(jnp.sum(data["mask"] * data["move"])) < 2 * N_BLOCKS:
         raise ValueError(f"{session.source}: too little movement for the movement calibration "
