@@ -32,7 +32,8 @@ from .metrics import agreement
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
-from .estimator import RESULTS
+from .estimator import RESULTS, Signals
+from .movement_calibration import angle_uncertainty
 from .session import SessionError
 
 
@@ -45,6 +46,10 @@ class OutputError(ValueError):
 #: one CSV row: t (s), FE, IE, AA (deg), Case 1a, Case 1b, update (0/1)
 _ROW = "%.6f,%.4f,%.4f,%.4f,%d,%d,%d"
 CSV_HEADER = "t,fe,ie,aa,case1a,case1b,update\n"
+#: ``--strict`` refuses a recording whose IE or AA uncertainty (RMS over the recording of the
+#: 1-sigma error that the calibration's axis uncertainty implies, deg;
+#: :func:`kneejax.movement_calibration.angle_uncertainty`) exceeds this (docs/calibration.md)
+MAX_IE_AA_SIGMA_DEG = 2.5
 
 
 def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
@@ -63,8 +68,9 @@ def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np
     return CSV_HEADER + body + ("\n" if body else "")
 
 
-def summary_lines(session, calibration, result, correction: str, options: Mapping[str, Any], angles) -> list[str]:
-    """The summary ``kneejax estimate`` prints: samples, calibration, updates, and the agreement with
+def summary_lines(session, calibration, result, correction: str, options: Mapping[str, Any], angles, sigma=None) -> list[str]:
+    """The summary ``kneejax estimate`` prints: samples, calibration, updates, the IE/AA uncertainty
+    (``sigma``, :func:`kneejax.movement_calibration.angle_uncertainty`), and the agreement with
     ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
@@ -76,6 +82,7 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
         f"sign agreement {float(calibration.sign_agreement):.2f}",
+        *_uncertainty_lines(calibration, sigma),
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
         f"longest gap {float(result.longest_gap_s):.1f} s",
     ]
@@ -84,6 +91,19 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
         where = "trial windows" if session.trials is not None else "all samples"
         lines.append("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
     return lines
+
+
+def _uncertainty_lines(calibration, sigma) -> list[str]:
+    """The calibration method and the axis / angle uncertainty, for :func:`summary_lines`."""
+    how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used)"
+           if float(calibration.movement) > 0 else "the paper's, from the flexion-only hinge_cal window")
+    out = [f"  method       {how}"]
+    if sigma is not None:
+        d = np.diagonal(np.asarray(calibration.axis_cov, np.float64))
+        ax = np.degrees(np.sqrt([d[0] + d[1], d[2] + d[3]]))
+        out.append(f"  uncertainty  hinge axes {ax[0]:.1f} (thigh) / {ax[1]:.1f} (shank) deg; IE {sigma.ie:.1f}, AA {sigma.aa:.1f}, "
+                   f"FE {sigma.fe:.1f} deg RMS (1 sigma, from the axes)")
+    return out
 
 
 def check_writable(path: str) -> None:
@@ -118,8 +138,8 @@ def figure_format_of(path: str, source: str) -> str:
 
 
 #: options that do not change what ``estimate`` writes (left out of :func:`run_record`)
-_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "plot", "func", "command",
-                           "no_cache", "quiet", "scheduler"})
+_NOT_RECORDED = frozenset({"sessions", "out", "out_dir", "force", "strict", "max_gap", "max_ie_aa_sigma", "plot", "func",
+                           "command", "no_cache", "quiet", "scheduler"})
 
 
 def run_record(path: str, options: Mapping[str, Any]) -> dict:
@@ -170,7 +190,8 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         session, windows = load_file(path, options)
         given = calibration is not None
         if not given:
-            calibration = calibrate(session)  # warns about a poor fit
+            # the paper's flexion-only window where the recording has one, else its ordinary movement
+            calibration = calibrate(session, get("calibration_method") or "auto")  # warns about a poor fit
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params, correction, calibration = file_method(options, calibration)
     result = estimate(session, calibration, params)
@@ -195,7 +216,7 @@ def file_method(options: Mapping[str, Any], calibration):
     chosen correction, and its population calibration offsets fitted by ``kneejax tune`` applied."""
     params, correction = method(options)
     if options.get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
-        calibration = adjust_from_json(options["params"], calibration)
+        calibration = adjust_from_json(options["params"], calibration, options.get("knee") or "right")
     return params, correction, calibration
 
 
@@ -227,6 +248,17 @@ def finish_file(path: str, out: str | None, options: Mapping[str, Any], session,
     angles = np.asarray(result.angles, dtype=np.float64)
     strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
     problems += strap_warnings
+    sigma = None
+    if float(np.max(np.abs(np.asarray(calibration.axis_cov)))) > 0:
+        signals = Signals.from_session(session)
+        sigma = angle_uncertainty(lambda c: estimate(signals, c, params), calibration)
+        worst = max(sigma.ie, sigma.aa)
+        limit = MAX_IE_AA_SIGMA_DEG if get("max_ie_aa_sigma") is None else float(get("max_ie_aa_sigma"))
+        if worst > limit:
+            problems.append(
+                f"IE/AA not supported by the calibration: their uncertainty from the hinge axes' is IE {sigma.ie:.1f}, "
+                f"AA {sigma.aa:.1f} deg RMS (> {limit:g} deg)"
+            )
     if get("strict") and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
@@ -234,7 +266,7 @@ def finish_file(path: str, out: str | None, options: Mapping[str, Any], session,
         files.append((out, format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))))
         if record:
             files.append((record_path(out), json.dumps(run_record(path, options), indent=1) + "\n"))
-    lines = summary_lines(session, calibration, result, params.correction, options, angles)
+    lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma)
     lines.append(f"  straps       {strap_line}")
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
@@ -426,26 +458,27 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         outcomes of those that fail: the group in one vmapped call (:func:`kneejax.calibration.calibrate_many`),
         each file with the warnings :func:`kneejax.api.calibrate` would give it; one by one where
         the group's call fails, so that only the bad recording fails."""
-        cals = None
-        if calibration is None and len(members) > 1:
+        cals = {}  # member -> its calibration from the batched call (the paper's, for those with hinge_cal)
+        paper = [i for i, m in enumerate(members) if m[1].hinge_cal is not None]
+        if calibration is None and len(paper) > 1 and (options.get("calibration_method") or "auto") != "movement":
             try:
                 with _collect():  # its warnings carry the file names; each file gets its own below
-                    cals = unstack(calibrate_many([m[1] for m in members]))
+                    cals = dict(zip(paper, unstack(calibrate_many([members[i][1] for i in paper]))))
             except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
-                cals = None
+                cals = {}
         good, bad = [], []
         for i, (k, session, windows, problems) in enumerate(members):
             try:
                 if calibration is not None:
                     cal, new = calibration, calibration.warnings()
-                elif cals is not None:
+                elif i in cals:
                     cal, new = cals[i], cals[i].warnings()
                 else:
                     with _collect() as new:
-                        cal = calibrate(session)  # warns about a poor fit
+                        cal = calibrate(session, options.get("calibration_method") or "auto")  # warns about a poor fit
                 problems = problems + new
                 if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
-                    cal = adjust_from_json(options["params"], cal)
+                    cal = adjust_from_json(options["params"], cal, options.get("knee") or "right")
                 good.append((k, session, windows, cal, problems))
             except (SessionError, ValueError) as e:
                 bad.append(failed(k, str(e)))

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..session import Session, SessionError, check_signals, read_npz, sample_rate, validate_session
 from ..orientation import estimate_pair
-from ..windows import fill_windows, no_flexion_error
+from ..windows import fill_windows
 from ._common import ACC_UNITS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS, choice, err
 from .apdm import apdm_sensors, read_apdm
 from .csv import CSV_DEFAULT_COLUMNS, read_csv
@@ -153,8 +153,6 @@ def load_recording_dict(
     report = None
     if detect:
         d, report = fill_windows(d, still=still, hinge_cal=hinge_cal, source=source, input_notes=d.get("reader_notes", ()))
-        if report.hinge_cal is None:  # the paper's calibration needs a flexion-only movement
-            raise no_flexion_error(source, report)
     else:
         d = dict(d)
         if still is not None:
