@@ -9,16 +9,18 @@ vertical constraint from the orientations, a Cauchy loss (:func:`fit_hinge_axes`
 that wobble on the skin). The axes come out up to sign; :mod:`kneejax.calibration` resolves the
 signs.
 
-Starting points. The cost has local minima, so the solver starts from a few points that are
-already close to the answer rather than from many blind ones (:func:`hinge_starts`):
+Starting points. The cost has local minima, so the solver starts from points that are already
+close to the answer rather than from blind ones (:func:`hinge_starts`):
 
 * the closed-form axes of :func:`closed_form_axes`: squaring the constraint,
   ``|w x j|^2 = |w|^2 - (w . j)^2``, makes it *linear* in the two rank-one matrices ``j j^T``, so
   a 10-unknown linear least-squares problem gives both axes (exact on a noise-free hinge);
-* the same on the low-passed rates for the aided fit, with both relative signs (its vertical
-  term sees the sign).
+* the same on the low-passed rates (the aided fit's), and the 9 pairs of principal rate axes of
+  the two segments (for a movement far from a hinge, where the cost has several minima close in
+  cost); for the aided fit each with both relative signs (its vertical term sees the sign).
 
-The gyro-only fit runs first; the aided fit only where it is needed. Each solve stops at
+All starts are first screened on a subsample of the movement, and only the best one is solved on
+all samples. The gyro-only fit runs first; the aided fit only where it is needed. Each solve stops at
 convergence (:data:`FIT_RTOL`, :data:`FIT_ATOL`) or after :data:`FIT_MAX_STEPS`; the solver's
 result is kept and the best start is chosen NaN-safely among the converged ones
 (:func:`select_start`), so a start that diverges or gives NaN is never taken over a sound one,
@@ -61,6 +63,11 @@ AIDED_CAUCHY_SCALE = 0.2
 FIT_RTOL = 1e-5
 FIT_ATOL = 1e-5
 FIT_MAX_STEPS = 48
+#: the starts are first screened on every ``SCREEN_STRIDE``-th of the :data:`FIT_SAMPLES` samples
+#: (at most ``SCREEN_MAX_STEPS`` steps, tolerance ``SCREEN_TOL``); only the best is solved on all
+SCREEN_STRIDE = 8
+SCREEN_MAX_STEPS = 24
+SCREEN_TOL = 1e-4
 
 
 class FIT_RESULTS(eqx.Enumeration):
@@ -196,23 +203,33 @@ def closed_form_axes(
     return j_t, j_s
 
 
+def _principal_pairs(gyr_t: Float[Array, "M 3"], gyr_s: Float[Array, "M 3"]) -> Float[Array, "9 6"]:
+    """All 9 pairs of principal rate axes (eigenvectors of ``sum w w^T``) of the two segments."""
+    ev_t, ev_s = jnp.linalg.eigh(gyr_t.T @ gyr_t)[1].T, jnp.linalg.eigh(gyr_s.T @ gyr_s)[1].T  # rows: axes
+    return jnp.concatenate([jnp.repeat(ev_t, 3, axis=0), jnp.tile(ev_s, (3, 1))], axis=1)
+
+
 def hinge_starts(
     gyr_t: Float[Array, "M 3"],
     gyr_s: Float[Array, "M 3"],
     gyr_t_lp: Float[Array, "M 3"],
     gyr_s_lp: Float[Array, "M 3"],
     mask: Float[Array, " M"],
-) -> tuple[Float[Array, "1 6"], Float[Array, "2 6"]]:
+) -> tuple[Float[Array, "11 6"], Float[Array, "20 6"]]:
     """Starting points ``(j_T, j_S)`` of the gyro-only fit and of the aided fit.
 
-    Gyro-only fit: the closed form on the raw rates (:func:`closed_form_axes`). Aided fit: the
-    closed form on the low-passed rates (the rates that fit uses) with both relative signs (the
-    gyro term ignores signs, the vertical term does not).
+    Gyro-only fit: the closed form on the raw and on the low-passed rates
+    (:func:`closed_form_axes`) and the 9 pairs of principal rate axes. Aided fit: the closed form on
+    the low-passed rates and the 9 principal pairs of those rates, each with both relative signs
+    (the gyro term ignores signs, the vertical term does not). On a movement far from a hinge (a
+    human knee's coupling and soft tissue) the cost has several minima close in cost, and the
+    principal pairs reach the lowest where the closed form alone does not.
     """
     cf = jnp.concatenate(closed_form_axes(gyr_t, gyr_s, mask))
     cf_lp = jnp.concatenate(closed_form_axes(gyr_t_lp, gyr_s_lp, mask))
     flip = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0], cf.dtype)
-    return cf[None], jnp.stack([cf_lp, cf_lp * flip])
+    aided = jnp.concatenate([cf_lp[None], _principal_pairs(gyr_t_lp, gyr_s_lp)])
+    return jnp.concatenate([cf[None], cf_lp[None], _principal_pairs(gyr_t, gyr_s)]), jnp.concatenate([aided, aided * flip])
 
 
 # --------------------------------------------------------------------------- solve and choose
@@ -253,19 +270,19 @@ def select_start(costs: Float[Array, " K"], converged: Bool[Array, " K"]) -> tup
     return index, code
 
 
-def _best_of(residuals, starts: Float[Array, "K 6"], args) -> tuple[Float[Array, "6"], FIT_RESULTS]:
+def _best_of(
+    residuals, starts: Float[Array, "K 6"], args, max_steps: int = FIT_MAX_STEPS, tol: float = FIT_RTOL
+) -> tuple[Float[Array, "6"], FIT_RESULTS]:
     """Levenberg-Marquardt from each start (vmapped); the best solution (:func:`select_start`).
 
     The damped step is solved by its normal equations (6 unknowns, a Cholesky factorisation)
     rather than by a QR of the (M + 6) x 6 system every step; the radial rows keep them positive
     definite. Termination: optimistix' Cauchy test on the RMS of the relative changes.
     """
-    solver = optx.LevenbergMarquardt(
-        rtol=FIT_RTOL, atol=FIT_ATOL, norm=optx.rms_norm, linear_solver=lx.Normal(lx.Cholesky())
-    )
+    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, norm=optx.rms_norm, linear_solver=lx.Normal(lx.Cholesky()))
 
     def solve(x0):
-        sol = optx.least_squares(residuals, solver, x0, args, max_steps=FIT_MAX_STEPS, throw=False)
+        sol = optx.least_squares(residuals, solver, x0, args, max_steps=max_steps, throw=False)
         r = residuals(sol.value, args)
         return sol.value, jnp.sum(r * r), sol.result == optx.RESULTS.successful
 
@@ -274,10 +291,18 @@ def _best_of(residuals, starts: Float[Array, "K 6"], args) -> tuple[Float[Array,
     return xs[index], result
 
 
+def _screen_and_polish(residuals, starts, args) -> tuple[Float[Array, "6"], FIT_RESULTS]:
+    """All starts on every :data:`SCREEN_STRIDE`-th sample (loose tolerance), then the best of
+    them on all samples (:data:`FIT_RTOL`); the result code is the final solve's."""
+    coarse = tuple(a[::SCREEN_STRIDE] if jnp.ndim(a) == 2 else a for a in args)
+    x0, _ = _best_of(residuals, starts, coarse, SCREEN_MAX_STEPS, SCREEN_TOL)
+    return _best_of(residuals, x0[None], args)
+
+
 def _fit_from_starts(
     gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided
 ) -> HingeFit:
-    """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts.
+    """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts (:func:`_screen_and_polish`).
 
     The gyro-only fit runs first; the aided fit only where it is chosen (``lax.cond``: skipped
     when the gyro-only fit is kept; under ``vmap`` both run and the choice is made per element).
@@ -301,14 +326,14 @@ def _fit_from_starts(
         a, b = v_t @ normalize(x[:3]), v_s @ normalize(x[3:])
         return jnp.minimum(rms(a - b), rms(a + b))
 
-    best_g, result_g = _best_of(_gyro_lm_residuals, starts_gyro, args_g)
+    best_g, result_g = _screen_and_polish(_gyro_lm_residuals, starts_gyro, args_g)
     res_g = rms(_seel_residuals(best_g, args_g))
     rel_g = res_g / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
     gyro_ok = (rel_g <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(best_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
     aided = (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
     best, result = jax.lax.cond(
         aided,
-        lambda: _best_of(_aided_lm_residuals, starts_aided, args_a),
+        lambda: _screen_and_polish(_aided_lm_residuals, starts_aided, args_a),
         lambda: (best_g, result_g),
     )
     j_t, j_s = normalize(best[:3]), normalize(best[3:])

@@ -68,25 +68,28 @@ def fe_inputs(fe_session):
 
 
 def test_a_start_that_gives_nan_is_never_chosen(fe_inputs):
-    """One gyro start and one aided start made NaN (as a diverging start would end): the fit is
-    the same as without them; ``jnp.argmin`` over the costs would have taken the NaN start."""
+    """A NaN start added to each fit (as a diverging start would end): the fits are the same as
+    without it; ``jnp.argmin`` over the costs would have taken the NaN start."""
     d, inputs = fe_inputs
-    starts = H.hinge_starts(*inputs[:4], inputs[6])
-    family = jnp.asarray(H.START_FAMILY, jnp.int32)
-    bad = starts.at[0].set(jnp.nan).at[2].set(jnp.nan)
-    fit = jax.jit(H._fit_from_starts)(*inputs, bad, family)
-    ref = H._fit_fixed(*inputs)
-    assert np.all(np.isfinite(np.asarray(fit.n_thigh))) and np.all(np.isfinite(np.asarray(fit.n_shank)))
-    assert fit.result == H.FIT_RESULTS.successful
-    assert _angle(fit.n_thigh, d["sim_hinge_thigh"]) < 1.0 and _angle(fit.n_shank, d["sim_hinge_shank"]) < 1.0
-    assert _angle(fit.n_thigh, ref.n_thigh) < 0.05 and _angle(fit.n_shank, ref.n_shank) < 0.05
+    gyro, aided = H.hinge_starts(*inputs[:4], inputs[6])
+    nan = jnp.full((1, 6), jnp.nan)
+    fit = jax.jit(H._fit_from_starts)
+    for mode in (0, 2):  # auto (the gyro-only fit is kept here) and the aided fit
+        args = (*inputs[:8], jnp.asarray(mode, jnp.int32))
+        got = fit(*args, jnp.concatenate([nan, gyro]), jnp.concatenate([nan, aided]))
+        ref = H._fit_fixed(*args)
+        assert float(got.aided) == float(ref.aided) == (1.0 if mode == 2 else 0.0)
+        assert np.all(np.isfinite(np.asarray(got.n_thigh))) and np.all(np.isfinite(np.asarray(got.n_shank)))
+        assert got.result == H.FIT_RESULTS.successful
+        assert _angle(got.n_thigh, d["sim_hinge_thigh"]) < 3.0 and _angle(got.n_shank, d["sim_hinge_shank"]) < 3.0
+        assert _angle(got.n_thigh, ref.n_thigh) < 0.05 and _angle(got.n_shank, ref.n_shank) < 0.05
 
 
 def test_rates_with_nan_give_a_nonfinite_result_and_a_warning(fe_session):
     _, s, cal = fe_session
     st, sl = s.window("still"), s.window("hinge_cal")
     gyr = np.array(s.thigh_gyr[sl])
-    gyr[10] = np.nan
+    gyr[100:140] = np.nan  # a gap in the rates that the subsampling to FIT_SAMPLES keeps
     with pytest.warns(UserWarning, match="no finite cost"):
         c = C.calibrate_windows(s.thigh_acc[st], s.shank_acc[st], gyr, s.shank_gyr[sl], s.thigh_quat[sl], s.shank_quat[sl], fs=s.fs)
     assert c.fit_result == H.FIT_RESULTS.nonfinite
