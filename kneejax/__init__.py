@@ -13,7 +13,7 @@ are in ``docs/CONVENTIONS.md``.
 
 from .api import calibrate, estimate, for_knee, with_orientation
 from .batching import batch_windows
-from .calibration import Calibration, calibrate_many
+from .calibration import Calibration
 from .criteria import HingeCriteria, gate, hinge_criteria
 from .estimator import RESULTS, Result, Signals, estimate_signals
 from .frames import anatomical_frame, superior_axis
@@ -43,7 +43,6 @@ __all__ = [
     "anatomical_frame",
     "batch_windows",
     "calibrate",
-    "calibrate_many",
     "estimate",
     "estimate_long",
     "estimate_orientation",
