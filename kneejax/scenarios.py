@@ -13,6 +13,11 @@ truth does not see; ``noisy_filter`` replaces the vendor model by kneejax's own 
   and random walk: the correction is interpolated across long stretches of drift.
 * ``vertical_ie`` (failure 2): the knee straight, both segments vertical, turned in IE: Eqs. 10-11
   pass ("stationary") while the knee rotates, so the correction swallows the IE rotation.
+* ``vertical_aa`` (failure 2 in AA): the knee straight, both segments
+  vertical, moved in AA by +-2.5-5 deg (ROM about 10 deg): the thigh stays vertical and the shank
+  tilts by less than Eq. 11's 3 deg on average over the two IMUs, so Case 1a holds and the
+  correction swallows the AA movement; the rate condition of ``robust`` looks only at the turn
+  about the vertical, which AA is not. Score its AA slope and r, not only the RMS.
 * ``heading_180`` (failure 3): pure FE trials with the shank IMU's world frame turned so that the two
   vendor headings differ by 178-180 deg at the start (and drift through 180 deg): the minimal
   rotation of Eqs. 6-8 (``correction="absolute"``) is ill-conditioned there and injects a turn about
@@ -63,6 +68,10 @@ def vertical_ie(n_trials=4, seed=0):
     return sim.simulate_session("vertical_ie", n_trials=n_trials, seed=seed)
 
 
+def vertical_aa(n_trials=4, seed=0):
+    return sim.simulate_session("vertical_aa", n_trials=n_trials, seed=seed)
+
+
 def _world_heading(q_vendor, q_true):
     """Heading (rad) of the vendor world frame relative to the true one, per sample."""
     e = np.asarray(rot.quat_mul(q_vendor, rot.quat_conj(q_true)), np.float64)
@@ -108,6 +117,7 @@ SCENARIOS = {
     "paper_combined": (paper_combined, "combined 3D, Opal-like sensors", "paper"),
     "long_gaps": (long_gaps, "combined 3D, 40-60 s trials, 0.4-0.8 deg/s drift", "1"),
     "vertical_ie": (vertical_ie, "IE about the vertical, knee straight", "2"),
+    "vertical_aa": (vertical_aa, "AA moved with the knee straight and both segments vertical", "2 (AA)"),
     "heading_180": (heading_180, "pure FE, vendor headings ~180 deg apart", "3"),
     "noisy": (noisy, "combined 3D, consumer-grade sensors", "4"),
     "noisy_filter": (noisy_filter, "combined 3D, consumer-grade sensors, orientation from kneejax's filter", "4"),

@@ -88,9 +88,10 @@ from .files import atomic_write
 #: movements of Section 2.1's four testing sessions
 MOVEMENTS = ("pure_fe", "pure_ie", "pure_aa", "combined")
 #: movements beyond the paper's protocol (see :func:`_extra_trial`): ``gait``, slow gait-like knee
-#: cycles of a person (segment rates mostly under 30 deg/s), and ``vertical_ie``, the knee analog
-#: turned in IE with the knee straight and both segments vertical (accelerometers cannot see IE)
-EXTRA_MOVEMENTS = ("gait", "vertical_ie")
+#: cycles of a person (segment rates mostly under 30 deg/s), ``vertical_ie``, the knee analog
+#: turned in IE with the knee straight and both segments vertical (accelerometers cannot see IE),
+#: and ``vertical_aa``, moved in small AA there (the tilt stays within Eq. 11's 3 deg)
+EXTRA_MOVEMENTS = ("gait", "vertical_ie", "vertical_aa")
 #: encoder resolution of the CMM (Section 2), deg; ``truth_deg`` is quantised to it
 ENCODER_RESOLUTION_DEG = 0.0003
 #: knee centre in assembly coordinates, m, from the pivot on the vertical base axis
@@ -334,6 +335,9 @@ def _extra_trial(m, rng, movement, t0, t1):
       opens and closes the trial; in between the knee stays straight, both segments vertical, and
       turns in IE by +-15-35 deg (3-5 excursions). The accelerometers see no change (gravity is
       along the IE axis), so Eqs. 10-11 hold and Case 1a "updates" while the knee rotates.
+    * ``vertical_aa``: as ``vertical_ie``, with 3-5 AA excursions of +-2.5-5 deg instead: the thigh
+      stays vertical and the shank tilts by the AA angle, so Eq. 11's mean tilt of the two IMUs
+      stays under 3 deg and Case 1a "updates" while the knee moves in AA.
     """
     d = units.deg2rad
     dur = t1 - t0
@@ -348,11 +352,14 @@ def _extra_trial(m, rng, movement, t0, t1):
             m.bump(_FE, a, b - a, f)
             m.bump(_TILT_X, a, b - a, s)
         return
-    # vertical_ie
+    # vertical_ie, vertical_aa
     t_in, t_out = t0 + rng.uniform(1.5, 2.5), t1 - rng.uniform(1.5, 2.5)
     _flexions(m, rng, t0, t_in, d(rng.uniform(50, 90, 1)))
     _flexions(m, rng, t_out, t1, d(rng.uniform(50, 90, 1)))
     k = rng.integers(3, 6)
+    if movement == "vertical_aa":
+        m.tile(rng, _AA, t_in, t_out, _signs(rng, k) * d(rng.uniform(2.5, 5.0, k)))
+        return
     m.tile(rng, _IE, t_in, t_out, _signs(rng, k) * d(rng.uniform(15, 35, k)))
 
 

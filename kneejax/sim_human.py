@@ -1,0 +1,800 @@
+"""Human-leg simulator: thigh and shank IMUs on a walking, squatting, landing person, with known truth.
+
+Where :mod:`kneejax.sim` simulates the paper's knee analog (a hand-held serial chain), this module
+moves a person's leg through everyday and sports movements, so that calibration from ordinary
+movement and corrections that must hold through walking can be measured against a known truth.
+Sensor errors (:class:`kneejax.sim.SensorProfile`, ``_imu_errors``), the vendor orientation model
+(:func:`kneejax.sim.vendor_orientation`), the gyro from consecutive quaternions
+(:func:`kneejax.sim.gyro_from_quat`) and :func:`kneejax.sim.save_session` are kneejax.sim's own.
+
+The body (world: ``z`` up, ``x`` magnetic north; segment frames as ``docs/CONVENTIONS.md``)
+--------------------------------------------------------------------------------------------
+Every segment frame has ``X`` to the body's left, ``Y`` posterior, ``Z`` up in the standing pose::
+
+    R_W/pelvis = Rz(psi) Rz(rot) Ry(obliquity) Rx(tilt)                 (heading psi: walking path)
+    R_W/thigh  = R_W/pelvis Rz(hip_rot) Ry(hip_abd) Rx(-hip_flex) Ry(e)  (e: hinge frontal tilt)
+    R_W/shank  = R_W/thigh  Rx(FE) Rz(IE) Ry(AA)                        (the knee, Eqs. 1-4 frames)
+
+The thigh and shank frames are the *functional* anatomical frames of Eqs. 1-4: ``X`` the true
+hinge (flexion) axis, ``Z`` the still-pose vertical made orthogonal to it (a hinge tilted by
+``e`` in the frontal plane is exactly what Eqs. 1-4 build from a vertical and a hinge), so
+``R_AT/AS = R_W/thigh^T R_W/shank = Rx(FE) Rz(IE) Ry(AA)`` decomposes back into the truth exactly.
+The standing pose is FE = IE = AA = 0 with both segments vertical (up to ``e``).
+
+Angles are generated as clinical right-knee angles (positive IE internal, AA abduction, hip
+internal rotation and abduction); a ``side="left"`` leg is the mirror image (``M R M`` with
+``M = diag(-1, 1, 1)``: the ``y`` and ``z`` rotations and the ``x`` offsets change sign), so that
+``truth_deg`` is always in kneejax's computed convention (right-knee angles: on a left knee
+positive IE is external rotation; ``kneejax.angles.knee_signs("left")`` turns it clinical).
+
+The pelvis follows a path (walking, stairs, the flight of a drop landing) or, in closed-chain
+movements (squats, sit-to-stand, the landing itself), is placed so that the ankle stays fixed on
+the ground. IMU positions are differentiated twice numerically on a 4x finer grid (5-point
+stencil, after a 4 ms Gaussian smoothing that stands for the foot's compliance at impacts), so
+specific force and orientation agree to well below sensor noise; each IMU's gyro is
+``2 log(q_k* ⊗ q_k+1) fs`` of its own orientation (exact by construction).
+
+The knee (per subject, drawn from the seed; :class:`Subject`)
+-------------------------------------------------------------
+* FE: gait curves with a stance flexion of 12-22 deg and a swing peak of 55-68 deg, stride time,
+  peaks and timing varying from cycle to cycle (2% / 6% / 1%); squats to 80-110 deg, etc.
+* IE, coupled to FE: screw-home ``IE = s 20deg (1 - exp(-FE / 20deg)) + c FE`` (s 0.3-0.55,
+  c 0.03-0.07: internal with flexion, most of it in the first 20-30 deg), plus a stance-phase
+  rotation and load-dependent laxity; about 10-15 deg of IE range in gait.
+* AA, coupled to FE (``c_aa FE``, c_aa 0.04-0.10, random sign: varus or valgus coupling), a stance
+  "thrust" and laxity: about 5-10 deg of AA range in gait.
+* Soft tissue: each IMU rotates relative to its bone, a damped oscillation excited at each heel
+  strike / landing (thigh 8-14 Hz, 0.5-2 deg; shank 12-20 Hz, about half), about a random axis.
+* ``loose_strap`` (deg): a persistent oscillation of one IMU (``strap_segment``) about one axis
+  fixed in the sensor frame (the segment's long axis as the strap lets the IMU roll about it) at
+  ``strap_hz``, during every movement bout (not in the still stand).
+* IMUs on the lateral thigh (40-60% down) and lateral shank (20-40% down), 4-8 cm off the bone
+  axis; the sensor's ``z`` within 15 deg of the skin's outward normal and turned about it
+  uniformly at random (``mount="lateral"``) or uniformly random (``mount="random"``).
+
+The truth
+---------
+``truth="functional"``: the bone angles in the functional frames above. ``truth="mocap"``: the
+angles a lab's optical marker model reports: its frames differ from the functional ones by a
+rotation ``exp(r)`` (thigh) and ``exp(r + d)`` (shank) with ``r`` a population offset
+(``mocap_offset_deg``, right knee) plus per-subject scatter (``mocap_scatter_deg`` per axis) and
+``d`` a small per-segment difference, mirrored for a left knee (``(rx, ry, rz) -> (rx, -ry, -rz)``),
+angles zeroed at the standing pose as labs do. Both are always stored (``sim_truth_functional_deg``,
+``sim_truth_mocap_deg``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial.transform import Rotation
+
+from . import sim, units
+
+#: movements :func:`simulate_human` knows
+HUMAN_MOVEMENTS = ("walking", "squats", "sit_to_stand", "stairs", "drop_landing", "cutting")
+#: default duration (s) of the movement part of each protocol
+DEFAULT_DURATION_S = {"walking": 60.0, "squats": 40.0, "sit_to_stand": 40.0, "stairs": 60.0, "drop_landing": 45.0, "cutting": 50.0}
+#: sensor profiles by name (``sensors=``)
+SENSORS = ("consumer", "opal", "ideal")
+#: oversampling of the kinematics grid for the numerical accelerations
+OVERSAMPLE = 4
+#: population offset of a lab's marker-model knee frames from the functional ones, right knee,
+#: rotation vector in deg (thigh frame): a few degrees, mostly about the vertical and AP axes
+MOCAP_OFFSET_DEG = (0.5, 2.5, 4.0)
+
+_D = np.pi / 180.0
+_G = units.G
+
+
+class Subject(NamedTuple):
+    """One person, drawn from a seed (:func:`draw_subject`); lengths m, angles rad, times s."""
+
+    thigh_len: float
+    shank_len: float
+    hip_half_width: float
+    stride_s: float
+    speed: float
+    fe_stance: float
+    fe_swing: float
+    fe_heel: float
+    screw_home: float
+    ie_per_fe: float
+    aa_per_fe: float
+    ie_stance: float
+    aa_thrust: float
+    laxity_ie: float
+    laxity_aa: float
+    hinge_tilt: float
+    squat_depth: float
+    wobble_thigh: tuple  # (amplitude rad, frequency Hz, damping ratio)
+    wobble_shank: tuple
+    mocap_rotvec: np.ndarray  # (2, 3) rad: thigh, shank marker-model offsets, right-knee form
+
+
+def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: float = 1.5) -> Subject:
+    """A subject from ``seed`` (the same person whichever ``side`` is simulated)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
+    height = rng.uniform(1.55, 1.95)
+    r = rng.uniform
+    pop = np.asarray(mocap_offset_deg, float) * _D
+    off = pop + mocap_scatter_deg * _D * rng.standard_normal(3)
+    diff = 0.5 * _D * rng.standard_normal(3)
+    return Subject(
+        thigh_len=0.245 * height * r(0.95, 1.05),
+        shank_len=0.246 * height * r(0.95, 1.05),
+        hip_half_width=0.09 * height / 1.75,
+        stride_s=r(0.98, 1.2),
+        speed=r(1.1, 1.5) * height / 1.75,
+        fe_stance=r(12, 22) * _D,
+        fe_swing=r(55, 68) * _D,
+        fe_heel=r(2, 6) * _D,
+        screw_home=r(0.3, 0.55),
+        ie_per_fe=r(0.03, 0.07),
+        aa_per_fe=rng.choice([-1.0, 1.0]) * r(0.04, 0.10),
+        ie_stance=r(2, 4) * _D,
+        aa_thrust=r(0.5, 2.0) * _D,
+        laxity_ie=r(1.0, 2.5) * _D,
+        laxity_aa=r(0.5, 1.2) * _D,
+        hinge_tilt=r(-3, 3) * _D,
+        squat_depth=r(80, 110) * _D,
+        wobble_thigh=(r(0.5, 2.0) * _D, r(8, 14), r(0.15, 0.3)),
+        wobble_shank=(r(0.25, 1.0) * _D, r(12, 20), r(0.15, 0.3)),
+        mocap_rotvec=np.stack([off, off + diff]),
+    )
+
+
+def mirror_rotvec(rv):
+    """The rotation vector of the mirror image (sagittal plane, ``x -> -x``): ``(x, -y, -z)``."""
+    return np.asarray(rv) * np.array([1.0, -1.0, -1.0])
+
+
+# --------------------------------------------------------------------------- the track
+class _Track:
+    """Per-sample kinematic inputs on the fine grid (angles rad, clinical right-leg sense)."""
+
+    def __init__(self, n_fine, dt):
+        self.n, self.dt = n_fine, dt
+        self.t = np.arange(n_fine) * dt
+        z = lambda *s: np.zeros((n_fine, *s))  # noqa: E731
+        self.psi = z()           # heading, rad
+        self.pelvis = z(3)       # tilt (anterior +), obliquity, rotation
+        self.hip = z(3)          # flexion, abduction, internal rotation
+        self.knee = z(3)         # FE, IE (internal +), AA (abduction +)
+        self.vel = z(3)          # pelvis velocity (world), m/s, where the pelvis leads
+        self.offset = z(3)       # pelvis position offsets (bob, sway), m, world
+        self.ankle_fixed = np.zeros(n_fine, bool)  # closed chain: the ankle stays where it is
+        self.coupling = np.ones(n_fine)            # 0 where the knee is driven as a pure hinge
+        self.active = z()        # 0/1 movement (loose strap envelope), smoothed later
+        self.impacts = []        # (time s, scale) heel strikes / landings
+
+    def idx(self, t0, t1):
+        return slice(int(round(t0 / self.dt)), int(round(t1 / self.dt)))
+
+
+def _vm(phase, centre, width):
+    """Periodic bump ``exp((cos 2pi(phase - centre) - 1) / (2 pi width)^2)``, 1 at ``centre``."""
+    return np.exp((np.cos(2 * np.pi * (phase - centre)) - 1.0) / (2 * np.pi * width) ** 2)
+
+
+def _smoothstep(x):
+    """C2 ramp 0 -> 1 on [0, 1] (``6x^5 - 15x^4 + 10x^3``)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x**3 * (10 - 15 * x + 6 * x * x)
+
+
+def _window(t, t0, t1, ramp):
+    """1 inside [t0, t1], smooth ramps of ``ramp`` s inside the edges, 0 outside."""
+    return _smoothstep((t - t0) / ramp) * _smoothstep((t1 - t) / ramp)
+
+
+def _phase(rng, t, t0, t1, stride_s, cv=0.02):
+    """Gait phase over [t0, t1] (cycles from 0), stride times varying by ``cv``; and heel-strike times."""
+    n = int(np.ceil((t1 - t0) / stride_s)) + 2
+    durs = stride_s * (1 + cv * rng.standard_normal(n))
+    edges = t0 + np.concatenate([[0.0], np.cumsum(durs)])
+    ph = np.interp(t, edges, np.arange(n + 1.0))
+    return ph, edges[edges < t1]
+
+
+def _per_cycle(rng, phase, cv, n_cycles):
+    """A factor ``1 + cv N(0, 1)`` per cycle, blended smoothly (C2) from one cycle to the next."""
+    f = 1 + cv * rng.standard_normal(n_cycles + 3)
+    k = np.clip(np.floor(phase).astype(int), 0, n_cycles + 1)
+    w = _smoothstep(phase - np.floor(phase))
+    return f[k] * (1 - w) + f[k + 1] * w
+
+
+def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_st, fe_sw, st_c=0.14, sw_c=0.71, hip_amp=20 * _D,
+          hip_mean=10 * _D, bob=0.02, turn=None, rise=0.0, ramp=1.2, impact=1.0, ie_extra=0.0):
+    """Gait cycles over [t0, t1] (walking, running, stairs): knee, hip, pelvis and path.
+
+    ``fe_st``/``fe_sw``: stance / swing FE peaks at phases ``st_c``/``sw_c``; ``turn``: (time, angle,
+    duration) heading changes; ``rise``: vertical climb per stride (stairs), m.
+    """
+    sl = tr.idx(t0, t1)
+    t = tr.t[sl]
+    ph, strikes = _phase(rng, t, t0, t1, stride_s)
+    nc = int(np.ceil(ph.max())) + 1
+    env = _window(t, t0, t1, ramp)
+    f_st, f_sw = _per_cycle(rng, ph, 0.06, nc), _per_cycle(rng, ph, 0.04, nc)
+    dc = 0.01 * _per_cycle(rng, ph, 1.0, nc) - 0.01  # timing jitter of the peaks (phase units)
+    fe = subj.fe_heel + (fe_st - subj.fe_heel) * f_st * _vm(ph, st_c + dc, 0.055) + (fe_sw - subj.fe_heel) * f_sw * _vm(ph, sw_c + dc, 0.085)
+    tr.knee[sl, 0] += env * fe
+    load = _vm(ph, 0.12, 0.06) + 0.8 * _vm(ph, 0.45, 0.06)  # double-hump vertical load in stance
+    lax = _per_cycle(rng, ph, 1.0, nc) - 1.0
+    lax2 = _per_cycle(rng, ph, 1.0, nc) - 1.0
+    tr.knee[sl, 1] += env * (subj.ie_stance * np.sin(2 * np.pi * (ph - 0.1)) * _vm(ph, 0.3, 0.12) + subj.laxity_ie * lax * load + ie_extra)
+    tr.knee[sl, 2] += env * (subj.aa_thrust * _vm(ph, 0.2, 0.07) + subj.laxity_aa * lax2 * load)
+    tr.hip[sl, 0] += env * (hip_mean + hip_amp * np.cos(2 * np.pi * (ph - 0.9)) * _per_cycle(rng, ph, 0.04, nc))
+    tr.hip[sl, 1] += env * (-4 * _D * _vm(ph, 0.25, 0.12) + 3 * _D * _vm(ph, 0.7, 0.1))
+    tr.hip[sl, 2] += env * 4 * _D * np.cos(2 * np.pi * (ph - 0.2))
+    tr.pelvis[sl, 0] += env * 2 * _D * np.cos(4 * np.pi * ph)
+    tr.pelvis[sl, 1] += env * 3 * _D * np.sin(2 * np.pi * ph)
+    tr.pelvis[sl, 2] += env * 4 * _D * np.cos(2 * np.pi * ph)
+    psi = tr.psi[sl]
+    if turn:
+        for tt, ang, dur in turn:
+            psi = psi + ang * _smoothstep((t - tt) / dur)
+    tr.psi[sl] = psi
+    tr.psi[sl.stop:] = psi[-1]
+    v = speed * env
+    fwd = np.stack([np.sin(psi), -np.cos(psi), np.zeros_like(psi)], -1)  # body -Y: Rz(psi) (0, -1, 0)
+    tr.vel[sl] += v[:, None] * fwd
+    tr.vel[sl, 2] += env * rise / stride_s
+    lat = np.stack([np.cos(psi), np.sin(psi), 0 * psi], -1)  # body +X (left) in the world
+    tr.offset[sl] += (env * bob * np.cos(4 * np.pi * (ph - 0.3)))[:, None] * np.array([0, 0, 1.0])
+    tr.offset[sl] += (env * 0.02 * np.sin(2 * np.pi * ph))[:, None] * lat
+    tr.active[sl] = np.maximum(tr.active[sl], env)
+    for s in strikes:
+        if t0 + 0.5 * ramp < s < t1 - 0.5 * ramp:
+            tr.impacts.append((s, impact))
+    return strikes
+
+
+def _flexion_only(tr, rng, t0, t1):
+    """The flexion-only calibration movement (``hinge_cal``): the knee a pure hinge (IE = AA = 0).
+
+    Standing on the other leg: 8 flexions to 70-100 deg with the hip flexing 10-40 deg, while over
+    the first 60% the hip abducts / rotates (+-8-15 deg) and the body turns (+-15-30 deg), so the
+    thigh also turns about axes other than the hinge (Seel et al. 2014) and the hinge leaves the
+    horizontal (its vertical component changes sign: the relative sign is observable).
+    """
+    sl = tr.idx(t0, t1)
+    t = tr.t[sl]
+    k = 8
+    w = rng.uniform(0.8, 1.2, k)
+    edges = t0 + (t1 - t0) * np.concatenate([[0], np.cumsum(w) / w.sum()])
+    for a, b in zip(edges[:-1], edges[1:]):
+        x = np.clip((t - a) / (b - a), 0, 1)
+        bump = np.sin(np.pi * x) ** 4
+        tr.knee[sl, 0] += rng.uniform(70, 100) * _D * bump
+        tr.hip[sl, 0] += rng.uniform(10, 40) * _D * bump
+    tm = t0 + 0.6 * (t1 - t0)
+    for col, lo, hi, target in ((1, 8, 15, tr.hip), (2, 8, 15, tr.hip), (None, 15, 30, None)):
+        n = 3
+        e = t0 + (tm - t0) * np.arange(n + 1) / n
+        sgn = rng.choice([-1.0, 1.0])
+        for i, (a, b) in enumerate(zip(e[:-1], e[1:])):
+            x = np.clip((t - a) / (b - a), 0, 1)
+            amp = sgn * (-1) ** i * rng.uniform(lo, hi) * _D * np.sin(np.pi * x) ** 4
+            if target is None:
+                tr.psi[sl] += amp
+            else:
+                target[sl, col] += amp
+    tr.coupling[sl] = 0.0
+    tr.active[sl] = np.maximum(tr.active[sl], _window(t, t0, t1, 0.5))
+
+
+def _squats(tr, rng, subj, t0, t1):
+    """Squats: 2.5-4 s each, FE to the subject's depth (+-10%), shank leaning forward by 25-35% of FE."""
+    sl = tr.idx(t0, t1)
+    t = tr.t[sl]
+    n = max(int((t1 - t0) / rng.uniform(2.5, 4.0)), 1)
+    w = rng.uniform(0.85, 1.15, n)
+    edges = t0 + (t1 - t0) * np.concatenate([[0], np.cumsum(w) / w.sum()])
+    lean = rng.uniform(0.25, 0.35)
+    valgus = rng.uniform(0, 4) * _D
+    for a, b in zip(edges[:-1], edges[1:]):
+        x = np.clip((t - a) / (b - a), 0, 1)
+        bump = np.sin(np.pi * x) ** 2 * (x > 0) * (x < 1)
+        bump = _smoothstep(np.sin(np.pi * x) ** 2)
+        fe = subj.squat_depth * rng.uniform(0.9, 1.1) * bump
+        thigh_pitch = fe * (1 - lean)
+        tilt = 0.3 * thigh_pitch
+        tr.knee[sl, 0] += fe
+        tr.knee[sl, 2] += valgus * bump * rng.uniform(0.7, 1.3)
+        tr.pelvis[sl, 0] += tilt
+        tr.hip[sl, 0] += thigh_pitch + tilt
+        tr.hip[sl, 1] += 6 * _D * bump  # feet apart, knees out
+    tr.ankle_fixed[sl] = True
+    tr.active[sl] = np.maximum(tr.active[sl], _window(t, t0, t1, 0.5))
+
+
+def _sit_to_stand(tr, rng, subj, t0, t1):
+    """Sit-to-stand: sit down (1.5-2.5 s), sit (1.5-3 s), stand up (1.2-2 s), stand (1-2 s), repeated.
+
+    Sitting: FE 90-100 deg, the shank 5-12 deg forward, the thigh horizontal-ish; the trunk leans
+    forward (pelvis anterior tilt up to 25-35 deg) around seat-off.
+    """
+    sl = tr.idx(t0, t1)
+    t = tr.t[sl]
+    a = t0
+    while True:
+        down, sit, up, stand = rng.uniform(1.5, 2.5), rng.uniform(1.5, 3), rng.uniform(1.2, 2.0), rng.uniform(1.0, 2.0)
+        if a + down + sit + up > t1:
+            break
+        fe_sit = rng.uniform(90, 100) * _D
+        shank = rng.uniform(5, 12) * _D
+        lean = rng.uniform(25, 35) * _D
+        prof = _smoothstep((t - a) / down) * _smoothstep((a + down + sit + up - t) / up)
+        seat = np.exp(-0.5 * ((t - (a + down)) / 0.4) ** 2) + np.exp(-0.5 * ((t - (a + down + sit)) / 0.4) ** 2)
+        fe = fe_sit * prof
+        tr.knee[sl, 0] += fe
+        tp = fe * (fe_sit - shank) / fe_sit
+        tilt = lean * seat + 0.1 * tp
+        tr.pelvis[sl, 0] += tilt
+        tr.hip[sl, 0] += tp + tilt
+        a += down + sit + up + stand
+    tr.ankle_fixed[sl] = True
+    tr.active[sl] = np.maximum(tr.active[sl], _window(t, t0, t1, 0.5))
+
+
+def _stairs(tr, rng, subj, t0, t1):
+    """Stair ascent, a turn, descent (0.17 m rise, 2 steps per stride), repeated over [t0, t1]."""
+    a = t0
+    while a + 16 < t1:
+        n = int(rng.integers(4, 7))  # strides per flight
+        stride = rng.uniform(1.1, 1.4)
+        up = n * stride + 1.0
+        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_st=rng.uniform(55, 65) * _D,
+              fe_sw=rng.uniform(90, 100) * _D, st_c=0.02, sw_c=0.68, hip_amp=28 * _D, hip_mean=30 * _D,
+              rise=0.34, bob=0.01, ramp=0.8)
+        a += up + 0.5
+        turn_s = rng.uniform(1.5, 2.5)
+        sl = tr.idx(a, tr.t[-1] + tr.dt)
+        tr.psi[sl] += np.pi * _smoothstep((tr.t[sl] - a) / turn_s)
+        a += turn_s + 0.5
+        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_st=rng.uniform(80, 90) * _D,
+              fe_sw=rng.uniform(85, 95) * _D, st_c=0.55, sw_c=0.8, hip_amp=12 * _D, hip_mean=20 * _D,
+              rise=-0.34, bob=0.01, ramp=0.8, impact=1.5)
+        a += up + 0.5
+        sl = tr.idx(a, tr.t[-1] + tr.dt)
+        tr.psi[sl] += np.pi * _smoothstep((tr.t[sl] - a) / turn_s)
+        a += turn_s + 1.0
+
+
+def _drop_landing(tr, rng, subj, t0, t1):
+    """Drop landings from a 0.3 m box: step off, fall, land (knee to 60-90 deg, valgus, IE), recover,
+    step back up onto the box; 8-10 s each."""
+    a = t0
+    while a + 8 < t1:
+        h = rng.uniform(0.25, 0.35)
+        t_off = a + 0.6
+        t_fall = np.sqrt(2 * h / _G)
+        t_land = t_off + t_fall
+        fe_max = rng.uniform(60, 90) * _D
+        sl = tr.idx(a, a + 8)
+        t = tr.t[sl]
+        # pre-landing: leg lifted and flexing slightly, then extending to ~15 deg at contact
+        pre = np.exp(-0.5 * ((t - (t_off - 0.05)) / 0.15) ** 2)
+        tr.knee[sl, 0] += 25 * _D * pre
+        tr.hip[sl, 0] += 20 * _D * pre
+        # landing: fast flexion (peak after 0.2-0.3 s), held, back up over ~1 s
+        x = (t - t_land)
+        land = np.where(x > 0, 1 - np.exp(-np.maximum(x, 0) / 0.08), 0.0) * _smoothstep((t_land + 1.6 - t) / 1.0)
+        land = gaussian_filter1d(land, 0.004 / tr.dt)
+        tr.knee[sl, 0] += (fe_max - 15 * _D) * land + 15 * _D * np.clip(_smoothstep((t - (t_off - 0.1)) / 0.2) * _smoothstep((t_land + 1.6 - t) / 1.0), 0, 1)
+        tr.hip[sl, 0] += 0.8 * fe_max * land
+        tr.pelvis[sl, 0] += 0.3 * fe_max * land
+        tr.knee[sl, 2] += rng.uniform(2, 8) * _D * land  # valgus collapse
+        tr.knee[sl, 1] += rng.uniform(3, 8) * _D * land * rng.choice([-1.0, 1.0])
+        # flight: free fall while the pelvis leads; after contact the foot is on the ground
+        fall = (t > t_off) & (t < t_land)
+        tr.vel[sl, 2] += np.where(fall, -_G * (t - t_off), 0.0)
+        tr.vel[sl, 1] += np.where(fall, -0.8, 0.0)
+        grounded = (t >= t_land) & (t < t_land + 2.6)
+        tr.ankle_fixed[sl] |= grounded
+        tr.impacts.append((t_land, 4.0))
+        # step back up: walk back onto the box
+        tb = t_land + 3.0
+        up = _smoothstep((t - tb) / 1.6)
+        bump = np.sin(np.pi * np.clip((t - tb) / 1.6, 0, 1)) ** 2
+        tr.knee[sl, 0] += 60 * _D * bump
+        tr.hip[sl, 0] += 55 * _D * bump
+        tr.vel[sl, 2] += np.gradient(h * up, tr.dt)
+        tr.vel[sl, 1] += np.gradient(0.8 * t_fall * up, tr.dt)
+        tr.impacts.append((tb + 1.0, 1.0))
+        tr.active[sl] = np.maximum(tr.active[sl], _window(t, a, a + 6.0, 0.4))
+        a += rng.uniform(8, 10)
+
+
+def _cutting(tr, rng, subj, t0, t1):
+    """Cutting: a 3-stride run-up (stride 0.7 s, 3 m/s), a plant with a 45-90 deg change of direction
+    (knee to 45-60 deg, valgus and IE), two strides away, decelerate, walk back; 12-15 s each."""
+    a = t0
+    while a + 12 < t1:
+        stride = rng.uniform(0.65, 0.75)
+        run = 3 * stride
+        cut = rng.choice([-1.0, 1.0]) * rng.uniform(45, 90) * _D
+        strikes = _gait(tr, rng, subj, a, a + run + 2 * stride + 0.4, stride_s=stride, speed=rng.uniform(2.5, 3.5),
+                        fe_st=rng.uniform(35, 45) * _D, fe_sw=rng.uniform(80, 95) * _D, st_c=0.18, sw_c=0.66,
+                        hip_amp=25 * _D, hip_mean=15 * _D, bob=0.04, ramp=0.6, impact=2.5,
+                        turn=[(a + run + 0.02, cut, 0.35)])
+        tc = a + run + 0.1
+        sl = tr.idx(a, a + run + 2 * stride + 0.4)
+        t = tr.t[sl]
+        plant = np.exp(-0.5 * ((t - tc) / 0.09) ** 2)
+        tr.knee[sl, 0] += rng.uniform(10, 20) * _D * plant
+        tr.knee[sl, 2] += rng.uniform(3, 8) * _D * plant
+        tr.knee[sl, 1] += rng.uniform(5, 10) * _D * plant * np.sign(cut) + rng.uniform(-5, 5) * _D * np.exp(-0.5 * ((t - tc - 0.15) / 0.08) ** 2)
+        tr.hip[sl, 2] += 10 * _D * plant * np.sign(cut)
+        tr.impacts.append((tc - 0.08, 3.0))
+        a += run + 2 * stride + 0.8
+        walk = rng.uniform(5, 7)
+        _gait(tr, rng, subj, a, a + walk, stride_s=subj.stride_s, speed=subj.speed, fe_st=subj.fe_stance,
+              fe_sw=subj.fe_swing, turn=[(a + 0.3, np.pi - cut, 2.0)])
+        a += walk + rng.uniform(1.0, 2.0)
+
+
+def _walking(tr, rng, subj, t0, t1):
+    """Walking bouts of 15-25 s (straight, gentle curves and 180 deg turns), 2-3 s stands between."""
+    a = t0
+    while a + 8 < t1:
+        dur = min(rng.uniform(15, 25), t1 - a)
+        turns = []
+        tt = a + rng.uniform(4, 7)
+        while tt < a + dur - 4:
+            big = rng.uniform() < 0.5
+            ang = rng.choice([-1.0, 1.0]) * (np.pi if big else rng.uniform(20, 60) * _D)
+            turns.append((tt, ang, rng.uniform(2.0, 3.0) if big else rng.uniform(2, 4)))
+            tt += rng.uniform(5, 9)
+        _gait(tr, rng, subj, a, a + dur, stride_s=subj.stride_s, speed=subj.speed, fe_st=subj.fe_stance,
+              fe_sw=subj.fe_swing, turn=turns)
+        a += dur + rng.uniform(2, 3)
+
+
+_BUILDERS = {"walking": _walking, "squats": _squats, "sit_to_stand": _sit_to_stand, "stairs": _stairs,
+             "drop_landing": _drop_landing, "cutting": _cutting}
+
+
+# --------------------------------------------------------------------------- rotations (NumPy, float64)
+def _rx(a):
+    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def _ry(a):
+    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _rz(a):
+    c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _mm(*ms):
+    out = ms[0]
+    for m in ms[1:]:
+        out = np.einsum("...ij,...jk->...ik", out, m)
+    return out
+
+
+def _mv(m, v):
+    return np.einsum("...ij,...j->...i", m, v)
+
+
+def _quat(R):
+    """Scalar-first quaternions of rotation matrices, sign-continuous along the first axis."""
+    q = Rotation.from_matrix(R).as_quat()[..., [3, 0, 1, 2]]
+    if q.ndim == 2:
+        flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], -1) < 0, -1.0, 1.0))
+        q[1:] *= flip[:, None]
+    return q
+
+
+def _rotvec_matrix(rv):
+    return Rotation.from_rotvec(rv).as_matrix()
+
+
+def decompose(R):
+    """FE, IE, AA (rad) of ``R = Rx(FE) Rz(IE) Ry(AA)`` (as :func:`kneejax.angles.decompose_xzy`)."""
+    fe = np.arctan2(R[..., 2, 1], R[..., 1, 1])
+    ie = np.arctan2(-R[..., 0, 1], np.hypot(R[..., 1, 1], R[..., 2, 1]))
+    aa = np.arctan2(R[..., 0, 2], R[..., 0, 0])
+    return np.stack([fe, ie, aa], -1)
+
+
+def _mount(rng, kind, side_sign):
+    """Sensor -> segment rotation matrix: lateral skin (z outward, random turn about it) or random."""
+    if kind == "random":
+        return Rotation.random(random_state=rng).as_matrix()
+    if kind != "lateral":
+        raise ValueError(f"mount must be 'lateral' or 'random', got {kind!r}")
+    normal = np.array([-side_sign, 0.0, 0.0])  # lateral: -X on a right leg
+    tilt = Rotation.from_rotvec(rng.uniform(0, 15) * _D * np.array([0, *_unit2(rng)]))
+    about = Rotation.from_rotvec(rng.uniform(0, 2 * np.pi) * np.array([0, 0, 1.0]))
+    # sensor z -> normal: a fixed rotation taking e_z to the normal
+    base = Rotation.align_vectors([normal], [[0, 0, 1.0]])[0]
+    return (tilt * base * about).as_matrix()
+
+
+def _unit2(rng):
+    a = rng.uniform(0, 2 * np.pi)
+    return np.cos(a), np.sin(a)
+
+
+def _unit3(rng):
+    u = rng.standard_normal(3)
+    return u / np.linalg.norm(u)
+
+
+def _profile(sensors):
+    if isinstance(sensors, sim.SensorProfile):
+        return sensors
+    if sensors == "consumer":
+        return sim.SensorProfile.consumer()
+    if sensors == "opal":
+        return sim.SensorProfile()
+    if sensors == "ideal":
+        return sim.SensorProfile.ideal()
+    raise ValueError(f"sensors must be one of {SENSORS} or a SensorProfile, got {sensors!r}")
+
+
+def _wobble(t, impacts, amp, freq, zeta):
+    """Damped oscillation (rad) after each impact: ``A s exp(-zeta w t) sin(w_d t)``, onset smoothed."""
+    out = np.zeros_like(t)
+    w = 2 * np.pi * freq
+    wd = w * np.sqrt(1 - zeta**2)
+    for ti, scale in impacts:
+        x = t - ti
+        m = (x > 0) & (x < 8 / (zeta * w))
+        xm = x[m]
+        out[m] += amp * scale * (1 - np.exp(-(xm / 0.008) ** 2)) * np.exp(-zeta * w * xm) * np.sin(wd * xm)
+    return out
+
+
+# --------------------------------------------------------------------------- session
+def simulate_human(
+    movement: str,
+    seed: int = 0,
+    *,
+    fs: float = 100.0,
+    duration_s: float | None = None,
+    still_s: float = 5.0,
+    calibration_movement: bool = False,
+    cal_s: float = 20.0,
+    side: str = "right",
+    sensors="consumer",
+    loose_strap: float = 0.0,
+    strap_hz: float = 10.0,
+    strap_segment: str = "thigh",
+    truth: str = "functional",
+    tissue: bool = True,
+    knee3d: bool = True,
+    mount: str = "lateral",
+    mocap_offset_deg=MOCAP_OFFSET_DEG,
+    mocap_scatter_deg: float = 1.5,
+    sway: bool = True,
+    acc_range: float | None = None,
+) -> dict:
+    """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
+
+    Protocol: ``still_s`` of quiet standing (0: none), then optionally ``cal_s`` of the flexion-only
+    calibration movement (``hinge_cal``), then ``duration_s`` (default per movement,
+    :data:`DEFAULT_DURATION_S`) of ``movement`` (one of :data:`HUMAN_MOVEMENTS`) in bouts, each
+    bout a ``trials`` window. With ``calibration_movement=False`` no ``hinge_cal`` key is written:
+    the recording holds only the stand and the movement.
+
+    Args:
+        movement: one of :data:`HUMAN_MOVEMENTS`.
+        seed: the subject (:func:`draw_subject`: lengths, speed, ranges, couplings, axis offsets)
+            and everything random in the run (mounting, sensor errors, cycle-to-cycle variation).
+            The same seed on ``side="left"`` is the same person's mirror-image leg.
+        fs: sample rate, Hz.
+        duration_s: seconds of movement after the stand and calibration movement.
+        still_s: quiet stand at the start, s (kept still, with 0.2 deg of postural sway if
+            ``sway``), ``still`` key when > 0.
+        calibration_movement: include the flexion-only movement (``hinge_cal``).
+        cal_s: its duration, s.
+        side: ``"right"`` or ``"left"`` leg.
+        sensors: ``"consumer"`` (:meth:`SensorProfile.consumer`), ``"opal"`` (``SensorProfile()``),
+            ``"ideal"`` (no errors; ``thigh_quat`` is then the truth) or a ``SensorProfile``.
+        loose_strap: amplitude (deg) of a loose strap's oscillation; 0 = off.
+        strap_hz: its frequency, Hz.
+        strap_segment: ``"thigh"`` or ``"shank"``.
+        truth: ``"functional"`` or ``"mocap"``: which angles ``truth_deg`` holds.
+        tissue: soft-tissue wobble at impacts.
+        knee3d: ``False`` makes the knee a pure hinge (IE = AA = 0 throughout): for exactness tests.
+        mount: ``"lateral"`` (on the skin, random turn about its normal) or ``"random"``.
+        mocap_offset_deg: the population's marker-model offset (right knee, rotation vector, deg).
+        mocap_scatter_deg: per-subject scatter of it, deg per axis.
+        sway: postural sway in the still stand.
+        acc_range: accelerometer full scale, m/s^2 per axis; ``None``: 16 g, unlimited for
+            ``sensors="ideal"``; ``inf``: unlimited.
+
+    Returns:
+        A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
+        ``hinge_cal`` when there is one, ``trials``, ``truth_deg`` [FE, IE, AA] deg in kneejax's
+        computed convention), and the truth: ``true_n_thigh``, ``true_n_shank`` (unit hinge axes,
+        sensor frames, signed as kneejax's: flexion positive), ``true_z_thigh``, ``true_z_shank``
+        (unit superior axes ``Z`` of Eqs. 1-4, sensor frames), ``true_mocap_n_*``/``true_mocap_z_*``
+        (the marker model's axes), ``sim_true_{thigh,shank}_quat`` (sensor -> true world),
+        ``sim_truth_functional_deg``, ``sim_truth_mocap_deg``, ``sim_mocap_rotvec`` (2, 3) rad,
+        ``sim_strap_axis`` (sensor frame), ``sim_side``, ``sim_movement``, ``sim_seed``,
+        ``sim_subject_*`` (the drawn :class:`Subject` scalars).
+    """
+    if movement not in HUMAN_MOVEMENTS:
+        raise ValueError(f"movement must be one of {HUMAN_MOVEMENTS}, got {movement!r}")
+    if side not in ("right", "left"):
+        raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+    if truth not in ("functional", "mocap"):
+        raise ValueError(f"truth must be 'functional' or 'mocap', got {truth!r}")
+    if strap_segment not in ("thigh", "shank"):
+        raise ValueError(f"strap_segment must be 'thigh' or 'shank', got {strap_segment!r}")
+    profile = _profile(sensors)
+    if acc_range is None:
+        acc_range = np.inf if (isinstance(sensors, str) and sensors == "ideal") else 16 * units.G
+    duration_s = DEFAULT_DURATION_S[movement] if duration_s is None else float(duration_s)
+    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg)
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(8)]
+    r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
+    sgn = 1.0 if side == "right" else -1.0
+
+    # ---- timeline: the stand, the calibration movement, the movement, a short stand at the end
+    k_still = int(round(still_s * fs))
+    k_cal = int(round(cal_s * fs)) if calibration_movement else 0
+    gap = int(round(1.0 * fs))  # standing still between the parts
+    k_cal0 = k_still + (gap if k_still else 0)
+    k_move0 = k_cal0 + (k_cal + gap if k_cal else 0)
+    n = k_move0 + int(round(duration_s * fs)) + int(round(1.0 * fs))
+    K = OVERSAMPLE
+    dt = 1.0 / (fs * K)
+    pad = 8 * K
+    m = K * (n + 1) + 2 * pad
+    tr = _Track(m, dt)
+    t_off = pad * dt  # sample k of the output is fine index pad + K k
+    if k_cal:
+        _flexion_only(tr, r_cal, t_off + k_cal0 / fs, t_off + (k_cal0 + k_cal) / fs)
+    t0, t1 = t_off + k_move0 / fs, t_off + (n - int(round(1.0 * fs))) / fs
+    _BUILDERS[movement](tr, r_motion, subj, t0, t1)
+    if sway and k_still:
+        ts = tr.t
+        s_env = _window(ts, t_off, t_off + k_still / fs, 0.5)
+        for col in (0, 1):
+            f = r_env.uniform(0.2, 0.5)
+            tr.pelvis[:, col] += s_env * 0.2 * _D * np.sin(2 * np.pi * f * ts + r_env.uniform(0, 2 * np.pi))
+
+    # ---- the knee's coupling (screw-home, varus/valgus coupling) on every FE but the pure hinge's
+    fe = tr.knee[:, 0]
+    ie = tr.knee[:, 1] + tr.coupling * (subj.screw_home * 20 * _D * (1 - np.exp(-fe / (20 * _D))) + subj.ie_per_fe * fe)
+    aa = tr.knee[:, 2] + tr.coupling * subj.aa_per_fe * fe
+    if not knee3d:
+        ie, aa = 0 * ie, 0 * aa
+    # mirror for a left leg: y/z rotations and x offsets change sign
+    knee = np.stack([fe, sgn * ie, sgn * aa], -1)
+    hip = tr.hip * np.array([1.0, sgn, sgn])
+    pel = tr.pelvis * np.array([1.0, sgn, sgn])
+    e_tilt = sgn * subj.hinge_tilt
+
+    R_wp = _mm(_rz(tr.psi), _rz(pel[:, 2]), _ry(pel[:, 1]), _rx(pel[:, 0]))
+    R_wt = _mm(R_wp, _rz(hip[:, 2]), _ry(hip[:, 1]), _rx(-hip[:, 0]), _ry(np.full(m, e_tilt)))
+    R_ts = _mm(_rx(knee[:, 0]), _rz(knee[:, 1]), _ry(knee[:, 2]))
+    R_ws = _mm(R_wt, R_ts)
+
+    # ---- positions: the pelvis leads, or the ankle stays on the ground (closed chain)
+    hip_off = _mv(R_wp, np.array([-sgn * subj.hip_half_width, 0.0, 0.0]))
+    hip_to_ankle = _mv(R_wt, np.array([0, 0, -subj.thigh_len])) + _mv(R_ws, np.array([0, 0, -subj.shank_len]))
+    pelvis = np.zeros((m, 3))
+    pelvis[0] = [0.0, 0.0, subj.thigh_len + subj.shank_len + 0.1]
+    base = pelvis[0] - tr.offset[0]
+    ankle = None
+    for i in range(1, m):
+        if tr.ankle_fixed[i]:
+            if ankle is None:
+                ankle = pelvis[i - 1] + hip_off[i - 1] + hip_to_ankle[i - 1]
+            pelvis[i] = ankle - hip_off[i] - hip_to_ankle[i]
+            base = pelvis[i] - tr.offset[i]
+        else:
+            ankle = None
+            base = base + tr.vel[i] * dt
+            pelvis[i] = base + tr.offset[i]
+    hip_c = pelvis + hip_off
+    knee_c = hip_c + _mv(R_wt, np.array([0, 0, -subj.thigh_len]))
+
+    # ---- IMUs: lateral, with soft-tissue wobble and the loose strap (sensor-frame rotations)
+    mounts = np.stack([_mount(r_mount, mount, sgn), _mount(r_mount, mount, sgn)])  # sensor -> segment
+    lever = np.array([
+        [-sgn * r_mount.uniform(0.06, 0.09), r_mount.uniform(-0.03, 0.03), -r_mount.uniform(0.4, 0.6) * subj.thigh_len],
+        [-sgn * r_mount.uniform(0.04, 0.07), r_mount.uniform(-0.03, 0.03), -r_mount.uniform(0.2, 0.4) * subj.shank_len],
+    ])
+    pos = np.stack([hip_c + _mv(R_wt, lever[0]), knee_c + _mv(R_ws, lever[1])])
+    pos = gaussian_filter1d(pos, 0.004 / dt, axis=1, mode="nearest")
+    acc = (-pos[:, 4:] + 16 * pos[:, 3:-1] - 30 * pos[:, 2:-2] + 16 * pos[:, 1:-3] - pos[:, :-4]) / (12 * dt * dt)
+    acc = np.pad(acc, ((0, 0), (2, 2), (0, 0)), mode="edge")
+    strap_axis = mounts[0 if strap_segment == "thigh" else 1].T @ np.array([0, 0, 1.0])  # segment long axis, sensor frame
+    active = tr.active  # smooth ramps in and out of every bout
+    R_seg = (R_wt, R_ws)
+    wob = (subj.wobble_thigh, subj.wobble_shank)
+    idx = pad + K * np.arange(n + 1)
+    out = {"fs": np.float64(fs)}
+    dip = profile.earth_dip
+    b_earth = profile.earth_field * np.array([np.cos(dip), 0.0, -np.sin(dip)])
+    dipole_pos = np.array([r_env.uniform(-2, 2), r_env.uniform(-2, 2), -r_env.uniform(0.3, 0.6)])
+    dipole_m = profile.dipole_moment * _unit3(r_env)
+    imus = []
+    for i, seg in enumerate(("thigh", "shank")):
+        rv = np.zeros((m, 3))
+        if tissue:
+            amp, f, z = wob[i]
+            rv += _wobble(tr.t, tr.impacts, amp, f, z)[:, None] * _unit3(r_mount)
+        if loose_strap and seg == strap_segment:
+            rv += (loose_strap * _D * active * np.sin(2 * np.pi * strap_hz * tr.t))[:, None] * strap_axis
+        R_sensor = _mm(R_seg[i], mounts[i][None], _rotvec_matrix(rv))  # sensor -> world
+        Rk = R_sensor[idx]
+        q = _quat(Rk)
+        with jax.enable_x64(True):
+            gyr = np.asarray(sim.gyro_from_quat(q, fs))
+        f_w = acc[i][idx[:-1]] + np.array([0.0, 0.0, _G])
+        b_w = b_earth + np.asarray(sim.dipole_field(pos[i][idx[:-1]], dipole_pos, dipole_m))
+        Rt = np.swapaxes(Rk[:-1], -1, -2)
+        imus.append({"quat": q[:-1], "gyr": gyr, "acc": _mv(Rt, f_w), "mag": _mv(Rt, b_w)})
+    p = profile
+    errors = {
+        "gyr": (p.gyr_noise, p.gyr_bias, p.gyr_bias_rw, p.gyr_scale, p.gyr_misalign),
+        "acc": (p.acc_noise, p.acc_bias, 0.0, p.acc_scale, p.acc_misalign),
+        "mag": (p.mag_noise, p.mag_hard_iron, 0.0, 0.0, 0.0),
+    }
+    for i, seg in enumerate(("thigh", "shank")):
+        for kind, err in errors.items():
+            out[f"{seg}_{kind}"] = sim._imu_errors(imus[i][kind], r_imu[i], fs, *err)
+        if np.isfinite(acc_range):  # the accelerometer saturates (landings reach 10-20 g at the shank)
+            out[f"{seg}_acc"] = np.clip(out[f"{seg}_acc"], -acc_range, acc_range)
+        out[f"{seg}_quat"] = sim.vendor_orientation(imus[i]["quat"], fs, r_ven[i], profile)
+        out[f"sim_true_{seg}_quat"] = imus[i]["quat"]
+        out[f"true_n_{seg}"] = mounts[i].T @ np.array([1.0, 0, 0])
+        out[f"true_z_{seg}"] = mounts[i].T @ np.array([0, 0, 1.0])
+        out[f"sim_pos_{seg}"] = pos[i][idx[:-1]]
+
+    # ---- truth: functional and marker-model angles
+    sk = idx[:-1]
+    functional = decompose(R_ts[sk])
+    rvec = subj.mocap_rotvec if side == "right" else mirror_rotvec(subj.mocap_rotvec)
+    off_t, off_s = _rotvec_matrix(rvec[0]), _rotvec_matrix(rvec[1])
+    R_mocap = _mm(off_t.T[None], R_ts[sk], off_s[None])
+    mocap = decompose(R_mocap) - decompose(off_t.T @ off_s)
+    for i, (seg, off) in enumerate((("thigh", off_t), ("shank", off_s))):
+        out[f"true_mocap_n_{seg}"] = mounts[i].T @ off[:, 0]
+        out[f"true_mocap_z_{seg}"] = mounts[i].T @ off[:, 2]
+    out["sim_truth_functional_deg"] = np.degrees(functional)
+    out["sim_truth_mocap_deg"] = np.degrees(mocap)
+    out["truth_deg"] = out["sim_truth_mocap_deg" if truth == "mocap" else "sim_truth_functional_deg"].copy()
+    if k_still:
+        out["still"] = np.array([0, k_still], np.int64)
+    if k_cal:
+        out["hinge_cal"] = np.array([k_cal0, k_cal0 + k_cal], np.int64)
+    out["trials"] = _bouts(active[sk], k_move0)
+    out["sim_mocap_rotvec"] = rvec
+    out["sim_strap_axis"] = strap_axis
+    out["sim_strap_hz"] = np.float64(strap_hz if loose_strap else 0.0)
+    out["sim_lever_thigh"], out["sim_lever_shank"] = lever
+    out["sim_side"], out["sim_movement"], out["sim_seed"] = np.array(side), np.array(movement), np.array(int(seed))
+    out["sim_truth"] = np.array(truth)
+    for k, v in subj._asdict().items():
+        if np.ndim(v) == 0:
+            out[f"sim_subject_{k}"] = np.float64(v)
+    return out
+
+
+def _bouts(active, k0, level=0.5, min_len=20):
+    """``[start, stop)`` windows where the movement envelope exceeds ``level`` (after ``k0``)."""
+    a = np.asarray(active) > level
+    a[:k0] = False
+    d = np.diff(np.concatenate([[0], a.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    keep = (stops - starts) >= min_len
+    return np.stack([starts[keep], stops[keep]], -1).astype(np.int64).reshape(-1, 2)
