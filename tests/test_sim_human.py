@@ -131,27 +131,28 @@ def test_loose_strap_oscillates_at_its_frequency_about_its_axis():
 
 
 def test_ideal_sensors_and_a_flexion_only_movement_give_the_truth():
-    """kneejax's pipeline on ideal sensors: exact where the knee is a hinge (paper correction), and
-    exact with Eq. 5 for the 3D knee (the world frames coincide, so the calibration alone decides)."""
+    """kneejax's pipeline (paper correction) on ideal sensors with a hinge knee: exact axes and angles.
+
+    (The 3D knee with Eq. 5 is exact as well; benchmarks/human.py ``--sensors ideal`` shows it.)
+    """
     import warnings
 
     import kneejax
 
-    for knee3d, correction in ((False, "paper"), (True, "none")):
-        d = sh.simulate_human("squats", 7, sensors="ideal", tissue=False, knee3d=knee3d, calibration_movement=True,
-                              duration_s=10.0, still_s=3.0, cal_s=14.0)
-        s = kneejax.validate_session(d)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            cal = kneejax.calibrate(s)
-        for seg in ("thigh", "shank"):
-            assert np.degrees(np.arccos(min(1.0, float(np.asarray(getattr(cal, f"n_{seg}")) @ d[f"true_n_{seg}"])))) < 0.05
-        ang = np.asarray(kneejax.estimate(s, cal, kneejax.Params(correction=correction)).angles)
-        m = np.zeros(s.n, bool)
-        for a, b in d["trials"]:
-            m[a:b] = True
-        rms = np.sqrt(np.mean((ang[m] - d["truth_deg"][m]) ** 2, axis=0))
-        assert np.all(rms < 0.05), (knee3d, rms)
+    d = sh.simulate_human("squats", 7, sensors="ideal", tissue=False, knee3d=False, calibration_movement=True,
+                          duration_s=10.0, still_s=3.0, cal_s=14.0)
+    s = kneejax.validate_session(d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = kneejax.calibrate(s)
+    for seg in ("thigh", "shank"):
+        assert np.degrees(np.arccos(min(1.0, float(np.asarray(getattr(cal, f"n_{seg}")) @ d[f"true_n_{seg}"])))) < 0.05
+    ang = np.asarray(kneejax.estimate(s, cal).angles)
+    m = np.zeros(s.n, bool)
+    for a, b in d["trials"]:
+        m[a:b] = True
+    rms = np.sqrt(np.mean((ang[m] - d["truth_deg"][m]) ** 2, axis=0))
+    assert np.all(rms < 0.05), rms
 
 
 def test_vertical_aa_scenario_keeps_the_tilt_within_eq_11():

@@ -1,0 +1,297 @@
+"""Human-leg benchmark: hinge-axis errors and FE / IE / AA RMS and r on simulated people (issue 15).
+
+    python benchmarks/human.py [--small] [--movements walking squats ...] [--seeds 1 2 3]
+                               [--truth functional|mocap] [--sensors consumer|opal|ideal]
+                               [--options paper robust ...] [--no-qmt] [--analog] [--json OUT]
+                               [--write-docs]
+
+Sessions: :func:`kneejax.sim_human.simulate_human`, one per movement x protocol x subject (seed):
+protocols "cal" (a still stand, then a flexion-only calibration movement, then the movement),
+"nocal" (the stand and the movement only: no ``hinge_cal`` anywhere), each with the loose strap
+off and on (``--strap DEG`` at 10 Hz on the thigh IMU). Consumer sensors by default.
+
+Each method is a row of :data:`OPTIONS`: a name, what it is, and a function from the session dict
+to an :class:`Estimate` (angles, degrees, kneejax's computed convention; and the hinge / superior
+axes it used, sensor frames, for the axis errors). Add a calibration or correction option by one
+line there. ``qmt`` (Olsson's hinge fit + ``headingCorrection``, as
+``benchmarks/qmt_side_by_side.py``) is added where qmt is installed.
+
+Reported per (movement, protocol, strap, method), pooled over the subjects: hinge-axis error (deg,
+thigh / shank, vs ``true_n_*``, sign ignored), superior-axis error (vs ``true_z_*``), RMS error FE /
+IE / AA (deg, over the movement bouts, root mean square over the subjects), Pearson r per axis
+(mean over the subjects), and the true range (p2-p98) of IE and AA. ``--analog`` adds the knee
+analog's ``vertical_aa`` scenario (AA moved with the leg vertical): AA slope and r per method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import kneejax  # noqa: E402
+from kneejax import sim_human  # noqa: E402
+
+DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
+BEGIN, END = "<!-- table:begin (benchmarks/human.py --write-docs) -->", "<!-- table:end -->"
+#: estimated in one padded call per length bucket (few compilations)
+BUCKET = 4096
+
+
+class Estimate(NamedTuple):
+    """What a method returns: angles (N, 3) deg [FE, IE, AA] and the axes it used (sensor frames).
+
+    ``n_thigh`` ... ``z_shank`` may be ``None`` (then no axis error is reported); ``note`` says e.g.
+    where a window came from.
+    """
+
+    angles: np.ndarray
+    n_thigh: np.ndarray | None = None
+    n_shank: np.ndarray | None = None
+    z_thigh: np.ndarray | None = None
+    z_shank: np.ndarray | None = None
+    note: str = ""
+
+
+# --------------------------------------------------------------------------- kneejax's options
+def with_windows(d: dict) -> tuple[dict, str]:
+    """``d`` with ``still`` and ``hinge_cal``: the given ones, else detected (``kneejax.fill_windows``),
+    else, where detection fails, the first movement bout as ``hinge_cal`` (what a user does)."""
+    if "still" in d and "hinge_cal" in d:
+        return d, "given"
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out, rep = kneejax.fill_windows(d, source="human")
+        return out, f"detected hinge_cal {rep.hinge_cal[0] / float(d['fs']):.1f}-{rep.hinge_cal[1] / float(d['fs']):.1f} s"
+    except Exception as e:  # noqa: BLE001 - the fallback is the point
+        out = dict(d)
+        a, b = d["trials"][0]
+        out["hinge_cal"] = np.array([a, min(b, a + int(30 * float(d["fs"])))], np.int64)
+        return out, f"first bout as hinge_cal (detection failed: {type(e).__name__})"
+
+
+def estimate_padded(s, cal, params) -> np.ndarray:
+    """kneejax.estimate of the whole recording in one window padded to a multiple of BUCKET."""
+    length = -(-s.n // BUCKET) * BUCKET
+    batch, _ = kneejax.batch_windows(s, np.array([[0, s.n]]), length=length)
+    r = kneejax.estimate(batch, cal, params)
+    return np.asarray(r.angles, np.float64)[0, : s.n]
+
+
+def calibration_axes(cal) -> dict:
+    """Hinge and superior axes (sensor frames, unit) of a kneejax Calibration."""
+    from kneejax.frames import anatomical_frame
+
+    out = {}
+    for seg in ("thigh", "shank"):
+        f = np.asarray(anatomical_frame(getattr(cal, f"a0_{seg}"), getattr(cal, f"n_{seg}")), np.float64)
+        out[f"n_{seg}"], out[f"z_{seg}"] = f[0], f[2]
+    return out
+
+
+def kneejax_option(correction: str = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
+    """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``)."""
+
+    def run(d: dict) -> Estimate:
+        dd, note = with_windows(d)
+        s = kneejax.validate_session(dd, source="human")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cal = kneejax.calibrate(s) if calibrate is None else calibrate(s)
+        ang = estimate_padded(s, cal, kneejax.Params(correction=correction))
+        return Estimate(ang, note=note, **calibration_axes(cal))
+
+    return run
+
+
+#: name -> (what it is, session dict -> Estimate). One line per option; the first is the baseline.
+OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
+    "paper": ("the default path: still + hinge_cal (given, detected, or the first bout), correction paper", kneejax_option("paper")),
+    "robust": ("the same calibration, correction robust", kneejax_option("robust")),
+    "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),
+}
+
+
+# --------------------------------------------------------------------------- qmt
+def qmt_option(qmt) -> Callable[[dict], Estimate]:
+    """qmt's knee pipeline: Olsson on ``hinge_cal`` where there is one, else on the whole recording
+    with the sample selection of qmt's full-body example (as on real walking)."""
+    from qmt_side_by_side import OLSSON_KNEE, qmt_knee
+
+    def run(d: dict) -> Estimate:
+        still = tuple(d["still"]) if "still" in d else (0, int(float(d["fs"])))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if "hinge_cal" in d:
+                qa, info = qmt_knee(qmt, d, still, tuple(d["hinge_cal"]), {"quiet": True})
+            else:
+                qa, info = qmt_knee(qmt, d, still, None, OLSSON_KNEE)
+        z = {f"z_{seg}": np.asarray(d[f"{seg}_acc"][slice(*still)].mean(0)) for seg in ("thigh", "shank")}
+        return Estimate(qa, np.asarray(info["j_thigh"]), np.asarray(info["j_shank"]), **z)
+
+    return run
+
+
+# --------------------------------------------------------------------------- scoring
+def axis_error_deg(u, v) -> float:
+    """Angle between two axes, deg, sign ignored; NaN where ``u`` is missing."""
+    if u is None:
+        return float("nan")
+    u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    c = abs(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v))
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
+def bout_mask(d: dict) -> np.ndarray:
+    m = np.zeros(len(d["thigh_gyr"]), bool)
+    for a, b in d["trials"]:
+        m[a:b] = True
+    return m
+
+
+def score(est: Estimate, d: dict) -> dict:
+    """Axis errors, RMS and r per axis of one estimate over the session's movement bouts."""
+    m = bout_mask(d)
+    e, t = est.angles[m], np.asarray(d["truth_deg"], np.float64)[m]
+    ok = np.all(np.isfinite(e), axis=1)
+    err = (e - t + 180.0) % 360.0 - 180.0
+    rms = np.sqrt(np.mean(err[ok] ** 2, axis=0)) if ok.all() else np.full(3, np.nan)
+    r = np.array([np.corrcoef(e[ok, i], t[ok, i])[0, 1] if np.std(e[ok, i]) > 0 else np.nan for i in range(3)])
+    out = {"rms": rms, "r": r, "note": est.note}
+    for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
+        out[k] = axis_error_deg(getattr(est, k), d[f"true_{k}"])
+    return out
+
+
+def pooled(rows: list[dict]) -> dict:
+    """Subjects pooled: RMS root-mean-square, r mean, axis errors mean."""
+    out = {"rms": np.sqrt(np.mean([r["rms"] ** 2 for r in rows], axis=0)), "r": np.mean([r["r"] for r in rows], axis=0)}
+    for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
+        out[k] = float(np.mean([r[k] for r in rows]))
+    out["notes"] = sorted({r["note"] for r in rows if r["note"]})
+    return out
+
+
+def run(args) -> tuple[dict, dict]:
+    methods = {k: v[1] for k, v in OPTIONS.items() if k in args.options}
+    if not args.no_qmt:
+        try:
+            import qmt
+
+            methods["qmt"] = qmt_option(qmt)
+        except ImportError:
+            print("qmt not installed: its rows are left out", file=sys.stderr)
+    res, ranges = {}, {}
+    for mv in args.movements:
+        for proto in args.protocols:
+            for strap in args.straps:
+                key = (mv, proto, strap)
+                for seed in args.seeds:
+                    t0 = time.perf_counter()
+                    d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
+                                                 sensors=args.sensors, truth=args.truth, duration_s=args.duration)
+                    m = bout_mask(d)
+                    ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
+                    for name, fn in methods.items():
+                        try:
+                            sc = score(fn(d), d)
+                        except Exception as e:  # noqa: BLE001 - a failing method is a result
+                            sc = {"rms": np.full(3, np.nan), "r": np.full(3, np.nan), "note": f"failed: {type(e).__name__}: {e}"[:120],
+                                  **{k: float("nan") for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")}}
+                        res.setdefault(key + (name,), []).append(sc)
+                    print(f"  {mv} {proto} strap {strap:g} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    return {k: pooled(v) for k, v in res.items()}, {k: np.mean(v, axis=0) for k, v in ranges.items()}
+
+
+def _f(x, nd=2):
+    return "n/a" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def table(res: dict, ranges: dict, methods: list[str]) -> str:
+    lines = ["| movement | protocol | strap | method | hinge err T / S | sup. err T / S | RMS FE / IE / AA | r FE / IE / AA | true IE / AA range |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for (mv, proto, strap), rng in ranges.items():
+        rr = f"{rng[1, 1] - rng[0, 1]:.1f} / {rng[1, 2] - rng[0, 2]:.1f}"
+        for meth in methods:
+            v = res.get((mv, proto, strap, meth))
+            if v is None:
+                continue
+            lines.append(
+                f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {_f(v['n_thigh'], 1)} / {_f(v['n_shank'], 1)} | "
+                f"{_f(v['z_thigh'], 1)} / {_f(v['z_shank'], 1)} | {' / '.join(_f(x) for x in v['rms'])} | {' / '.join(_f(x) for x in v['r'])} | {rr} |")
+    return "\n".join(lines)
+
+
+def analog(methods: list[str], seeds) -> str:
+    """AA slope and r on the knee analog's vertical_aa scenario, per kneejax option."""
+    from kneejax import metrics, scenarios
+
+    lines = ["| method | AA RMS | AA slope | AA r | IE RMS | FE RMS |", "|---|---|---|---|---|---|"]
+    for meth in methods:
+        if meth not in OPTIONS:
+            continue
+        est, tru, msk = [], [], []
+        for seed in seeds:
+            d = scenarios.build("vertical_aa", None, seed=seed)
+            est.append(OPTIONS[meth][1](d).angles)
+            tru.append(np.asarray(d["truth_deg"], np.float64))
+            msk.append(bout_mask(d))
+        e, t, m = (np.concatenate(x) for x in (est, tru, msk))
+        a = metrics.agreement(e, t, m).as_dict()
+        lines.append(f"| {meth} | {a['AA']['rms']:.2f} | {a['AA']['slope']:.2f} | {a['AA']['r']:.2f} | {a['IE']['rms']:.2f} | {a['FE']['rms']:.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--small", action="store_true", help="walking and drop landings, strap off, seeds 1 2, 30 s")
+    p.add_argument("--movements", nargs="+", default=list(sim_human.HUMAN_MOVEMENTS), choices=sim_human.HUMAN_MOVEMENTS)
+    p.add_argument("--protocols", nargs="+", default=["cal", "nocal"], choices=["cal", "nocal"])
+    p.add_argument("--strap", type=float, default=3.0, help="loose-strap amplitude, deg, for the strap-on rows (0: no such rows)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--duration", type=float, default=None, help="movement seconds per session (default: per movement)")
+    p.add_argument("--truth", default="functional", choices=["functional", "mocap"])
+    p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
+    p.add_argument("--options", nargs="+", default=list(OPTIONS), choices=list(OPTIONS))
+    p.add_argument("--no-qmt", action="store_true")
+    p.add_argument("--analog", action="store_true", help="also the knee analog's vertical_aa scenario (AA slope, r)")
+    p.add_argument("--json", help="write the pooled numbers here")
+    p.add_argument("--write-docs", action="store_true", help="replace the table in docs/human.md")
+    a = p.parse_args(argv)
+    if a.small:
+        a.movements, a.seeds, a.duration, a.strap = ["walking", "drop_landing"], a.seeds[:2], a.duration or 30.0, 0.0
+    a.straps = [0.0] + ([a.strap] if a.strap else [])
+    res, ranges = run(a)
+    methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
+    cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    block = (f"{table(res, ranges, methods)}\n\nErrors in degrees; {a.sensors} sensors, truth {a.truth}, seeds {a.seeds}. "
+             f"Made by `{cmd.strip()}`.")
+    notes = sorted({n for v in res.values() for n in v["notes"] if not n.startswith("detected")})
+    if notes:
+        block += "\n\nNotes: " + "; ".join(notes)
+    if a.analog:
+        block += "\n\nKnee analog, `vertical_aa` (AA moved with the leg vertical), seeds pooled:\n\n" + analog(methods, a.seeds)
+    print(block)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({" ".join(map(str, k)): {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()} for k, v in res.items()}, f, indent=1)
+    if a.write_docs:
+        doc = open(DOC).read()
+        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
+        with open(DOC, "w") as f:
+            f.write(doc[:i] + "\n" + block + "\n" + doc[j:])
+        print(f"wrote the table into {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
