@@ -1,14 +1,14 @@
 """Human-leg benchmark: hinge-axis errors and FE / IE / AA RMS and r on simulated people (issue 15).
 
     python benchmarks/human.py [--small] [--movements walking squats ...] [--seeds 1 2 3]
-                               [--truth functional|mocap] [--sensors consumer|opal|ideal]
+                               [--straps 0 3] [--truth functional|mocap] [--sensors consumer|opal|ideal]
                                [--options paper robust ...] [--no-qmt] [--analog] [--json OUT]
                                [--write-docs]
 
 Sessions: :func:`kneejax.sim_human.simulate_human`, one per movement x protocol x subject (seed):
 protocols "cal" (a still stand, then a flexion-only calibration movement, then the movement),
 "nocal" (the stand and the movement only: no ``hinge_cal`` anywhere), each with the loose strap
-off and on (``--strap DEG`` at 10 Hz on the thigh IMU). Consumer sensors by default.
+off and on (``--straps 0 3``: amplitudes in deg, 10 Hz, thigh IMU). Consumer sensors by default.
 
 Each method is a row of :data:`OPTIONS`: a name, what it is, and a function from the session dict
 to an :class:`Estimate` (angles, degrees, kneejax's computed convention; and the hinge / superior
@@ -31,14 +31,15 @@ import os
 import sys
 import time
 import warnings
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import kneejax  # noqa: E402
-from kneejax import sim_human  # noqa: E402
+import kneejax
+from kneejax import sim_human
 
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
 BEGIN, END = "<!-- table:begin (benchmarks/human.py --write-docs) -->", "<!-- table:end -->"
@@ -98,15 +99,30 @@ def calibration_axes(cal) -> dict:
     return out
 
 
-def kneejax_option(correction: str = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
-    """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``)."""
+#: (id of the session dict, calibration function) -> (Session, Calibration, note): options that share
+#: a calibration compute it once per session (cleared for every new session)
+_CALIBRATIONS: dict = {}
 
-    def run(d: dict) -> Estimate:
+
+def calibrated(d: dict, calibrate: Callable | None = None):
+    """``(Session, Calibration, note)`` of a session dict: windows (:func:`with_windows`), then
+    ``calibrate(session)`` (default ``kneejax.calibrate``), once per session and function."""
+    key = (id(d), calibrate)
+    if key not in _CALIBRATIONS:
         dd, note = with_windows(d)
         s = kneejax.validate_session(dd, source="human")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cal = kneejax.calibrate(s) if calibrate is None else calibrate(s)
+        _CALIBRATIONS[key] = (s, cal, note)
+    return _CALIBRATIONS[key]
+
+
+def kneejax_option(correction: str = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
+    """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``)."""
+
+    def run(d: dict) -> Estimate:
+        s, cal, note = calibrated(d, calibrate)
         ang = estimate_padded(s, cal, kneejax.Params(correction=correction))
         return Estimate(ang, note=note, **calibration_axes(cal))
 
@@ -197,6 +213,7 @@ def run(args) -> tuple[dict, dict]:
                 key = (mv, proto, strap)
                 for seed in args.seeds:
                     t0 = time.perf_counter()
+                    _CALIBRATIONS.clear()
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration)
                     m = bout_mask(d)
@@ -241,6 +258,7 @@ def analog(methods: list[str], seeds) -> str:
             continue
         est, tru, msk = [], [], []
         for seed in seeds:
+            _CALIBRATIONS.clear()
             d = scenarios.build("vertical_aa", None, seed=seed)
             est.append(OPTIONS[meth][1](d).angles)
             tru.append(np.asarray(d["truth_deg"], np.float64))
@@ -256,7 +274,7 @@ def main(argv=None) -> int:
     p.add_argument("--small", action="store_true", help="walking and drop landings, strap off, seeds 1 2, 30 s")
     p.add_argument("--movements", nargs="+", default=list(sim_human.HUMAN_MOVEMENTS), choices=sim_human.HUMAN_MOVEMENTS)
     p.add_argument("--protocols", nargs="+", default=["cal", "nocal"], choices=["cal", "nocal"])
-    p.add_argument("--strap", type=float, default=3.0, help="loose-strap amplitude, deg, for the strap-on rows (0: no such rows)")
+    p.add_argument("--straps", type=float, nargs="+", default=[0.0, 3.0], help="loose-strap amplitudes, deg (0: off), one row set each")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--duration", type=float, default=None, help="movement seconds per session (default: per movement)")
     p.add_argument("--truth", default="functional", choices=["functional", "mocap"])
@@ -268,14 +286,13 @@ def main(argv=None) -> int:
     p.add_argument("--write-docs", action="store_true", help="replace the table in docs/human.md")
     a = p.parse_args(argv)
     if a.small:
-        a.movements, a.seeds, a.duration, a.strap = ["walking", "drop_landing"], a.seeds[:2], a.duration or 30.0, 0.0
-    a.straps = [0.0] + ([a.strap] if a.strap else [])
+        a.movements, a.seeds, a.duration, a.straps = ["walking", "drop_landing"], a.seeds[:2], a.duration or 30.0, [0.0]
     res, ranges = run(a)
     methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
     block = (f"{table(res, ranges, methods)}\n\nErrors in degrees; {a.sensors} sensors, truth {a.truth}, seeds {a.seeds}. "
              f"Made by `{cmd.strip()}`.")
-    notes = sorted({n for v in res.values() for n in v["notes"] if not n.startswith("detected")})
+    notes = sorted({n for v in res.values() for n in v["notes"] if n != "given" and not n.startswith("detected")})
     if notes:
         block += "\n\nNotes: " + "; ".join(notes)
     if a.analog:
@@ -285,7 +302,8 @@ def main(argv=None) -> int:
         with open(a.json, "w") as f:
             json.dump({" ".join(map(str, k)): {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()} for k, v in res.items()}, f, indent=1)
     if a.write_docs:
-        doc = open(DOC).read()
+        with open(DOC) as f:
+            doc = f.read()
         i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
         with open(DOC, "w") as f:
             f.write(doc[:i] + "\n" + block + "\n" + doc[j:])

@@ -65,19 +65,20 @@ angles zeroed at the standing pose as labs do. Both are always stored (``sim_tru
 
 from __future__ import annotations
 
+import itertools
 from typing import NamedTuple
 
 import jax
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
-from scipy.spatial.transform import Rotation
-
+from . import rotations as rot
 from . import sim, units
 
 #: movements :func:`simulate_human` knows
 HUMAN_MOVEMENTS = ("walking", "squats", "sit_to_stand", "stairs", "drop_landing", "cutting")
 #: default duration (s) of the movement part of each protocol
 DEFAULT_DURATION_S = {"walking": 60.0, "squats": 40.0, "sit_to_stand": 40.0, "stairs": 60.0, "drop_landing": 45.0, "cutting": 50.0}
+#: the shortest ``duration_s`` that holds one bout of each movement, s
+MIN_DURATION_S = {"walking": 4.0, "squats": 3.0, "sit_to_stand": 8.0, "stairs": 16.0, "drop_landing": 8.0, "cutting": 14.0}
 #: sensor profiles by name (``sensors=``)
 SENSORS = ("consumer", "opal", "ideal")
 #: oversampling of the kinematics grid for the numerical accelerations
@@ -159,7 +160,7 @@ class _Track:
     def __init__(self, n_fine, dt):
         self.n, self.dt = n_fine, dt
         self.t = np.arange(n_fine) * dt
-        z = lambda *s: np.zeros((n_fine, *s))  # noqa: E731
+        z = lambda *s: np.zeros((n_fine, *s))
         self.psi = z()           # heading, rad
         self.pelvis = z(3)       # tilt (anterior +), obliquity, rotation
         self.hip = z(3)          # flexion, abduction, internal rotation
@@ -172,7 +173,7 @@ class _Track:
         self.impacts = []        # (time s, scale) heel strikes / landings
 
     def idx(self, t0, t1):
-        return slice(int(round(t0 / self.dt)), int(round(t1 / self.dt)))
+        return slice(round(t0 / self.dt), round(t1 / self.dt))
 
 
 def _vm(phase, centre, width):
@@ -268,7 +269,7 @@ def _flexion_only(tr, rng, t0, t1):
     k = 8
     w = rng.uniform(0.8, 1.2, k)
     edges = t0 + (t1 - t0) * np.concatenate([[0], np.cumsum(w) / w.sum()])
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in itertools.pairwise(edges):
         x = np.clip((t - a) / (b - a), 0, 1)
         bump = np.sin(np.pi * x) ** 4
         tr.knee[sl, 0] += rng.uniform(70, 100) * _D * bump
@@ -278,7 +279,7 @@ def _flexion_only(tr, rng, t0, t1):
         n = 3
         e = t0 + (tm - t0) * np.arange(n + 1) / n
         sgn = rng.choice([-1.0, 1.0])
-        for i, (a, b) in enumerate(zip(e[:-1], e[1:])):
+        for i, (a, b) in enumerate(itertools.pairwise(e)):
             x = np.clip((t - a) / (b - a), 0, 1)
             amp = sgn * (-1) ** i * rng.uniform(lo, hi) * _D * np.sin(np.pi * x) ** 4
             if target is None:
@@ -298,7 +299,7 @@ def _squats(tr, rng, subj, t0, t1):
     edges = t0 + (t1 - t0) * np.concatenate([[0], np.cumsum(w) / w.sum()])
     lean = rng.uniform(0.25, 0.35)
     valgus = rng.uniform(0, 4) * _D
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in itertools.pairwise(edges):
         x = np.clip((t - a) / (b - a), 0, 1)
         bump = np.sin(np.pi * x) ** 2 * (x > 0) * (x < 1)
         bump = _smoothstep(np.sin(np.pi * x) ** 2)
@@ -346,15 +347,17 @@ def _sit_to_stand(tr, rng, subj, t0, t1):
 def _stairs(tr, rng, subj, t0, t1):
     """Stair ascent, a turn, descent (0.17 m rise, 2 steps per stride), repeated over [t0, t1]."""
     a = t0
-    while a + 16 < t1:
-        n = int(rng.integers(4, 7))  # strides per flight
-        stride = rng.uniform(1.1, 1.4)
+    while True:
+        stride, turn_s = rng.uniform(1.1, 1.4), rng.uniform(1.5, 2.5)
+        fit = int((t1 - a - 2 * turn_s - 4.5) // (2 * stride))  # strides per flight that still fit
+        if fit < 2:
+            break
+        n = min(int(rng.integers(4, 7)), fit)  # strides per flight
         up = n * stride + 1.0
         _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_st=rng.uniform(55, 65) * _D,
               fe_sw=rng.uniform(90, 100) * _D, st_c=0.02, sw_c=0.68, hip_amp=28 * _D, hip_mean=30 * _D,
               rise=0.34, bob=0.01, ramp=0.8)
         a += up + 0.5
-        turn_s = rng.uniform(1.5, 2.5)
         sl = tr.idx(a, tr.t[-1] + tr.dt)
         tr.psi[sl] += np.pi * _smoothstep((tr.t[sl] - a) / turn_s)
         a += turn_s + 0.5
@@ -371,7 +374,7 @@ def _drop_landing(tr, rng, subj, t0, t1):
     """Drop landings from a 0.3 m box: step off, fall, land (knee to 60-90 deg, valgus, IE), recover,
     step back up onto the box; 8-10 s each."""
     a = t0
-    while a + 8 < t1:
+    while a + 8 <= t1:
         h = rng.uniform(0.25, 0.35)
         t_off = a + 0.6
         t_fall = np.sqrt(2 * h / _G)
@@ -386,7 +389,7 @@ def _drop_landing(tr, rng, subj, t0, t1):
         # landing: fast flexion (peak after 0.2-0.3 s), held, back up over ~1 s
         x = (t - t_land)
         land = np.where(x > 0, 1 - np.exp(-np.maximum(x, 0) / 0.08), 0.0) * _smoothstep((t_land + 1.6 - t) / 1.0)
-        land = gaussian_filter1d(land, 0.004 / tr.dt)
+        land = _gauss_smooth(land, 0.004 / tr.dt)
         tr.knee[sl, 0] += (fe_max - 15 * _D) * land + 15 * _D * np.clip(_smoothstep((t - (t_off - 0.1)) / 0.2) * _smoothstep((t_land + 1.6 - t) / 1.0), 0, 1)
         tr.hip[sl, 0] += 0.8 * fe_max * land
         tr.pelvis[sl, 0] += 0.3 * fe_max * land
@@ -414,16 +417,18 @@ def _drop_landing(tr, rng, subj, t0, t1):
 
 def _cutting(tr, rng, subj, t0, t1):
     """Cutting: a 3-stride run-up (stride 0.7 s, 3 m/s), a plant with a 45-90 deg change of direction
-    (knee to 45-60 deg, valgus and IE), two strides away, decelerate, walk back; 12-15 s each."""
+    (knee to 45-60 deg, valgus and IE), two strides away, decelerate, walk back; 10-14 s each."""
     a = t0
-    while a + 12 < t1:
-        stride = rng.uniform(0.65, 0.75)
+    while True:
+        stride, walk, pause = rng.uniform(0.65, 0.75), rng.uniform(5, 7), rng.uniform(1.0, 2.0)
         run = 3 * stride
+        if a + run + 2 * stride + 0.8 + walk + pause > t1:
+            break
         cut = rng.choice([-1.0, 1.0]) * rng.uniform(45, 90) * _D
-        strikes = _gait(tr, rng, subj, a, a + run + 2 * stride + 0.4, stride_s=stride, speed=rng.uniform(2.5, 3.5),
-                        fe_st=rng.uniform(35, 45) * _D, fe_sw=rng.uniform(80, 95) * _D, st_c=0.18, sw_c=0.66,
-                        hip_amp=25 * _D, hip_mean=15 * _D, bob=0.04, ramp=0.6, impact=2.5,
-                        turn=[(a + run + 0.02, cut, 0.35)])
+        _gait(tr, rng, subj, a, a + run + 2 * stride + 0.4, stride_s=stride, speed=rng.uniform(2.5, 3.5),
+              fe_st=rng.uniform(35, 45) * _D, fe_sw=rng.uniform(80, 95) * _D, st_c=0.18, sw_c=0.66,
+              hip_amp=25 * _D, hip_mean=15 * _D, bob=0.04, ramp=0.6, impact=2.5,
+              turn=[(a + run + 0.02, cut, 0.35)])
         tc = a + run + 0.1
         sl = tr.idx(a, a + run + 2 * stride + 0.4)
         t = tr.t[sl]
@@ -434,16 +439,15 @@ def _cutting(tr, rng, subj, t0, t1):
         tr.hip[sl, 2] += 10 * _D * plant * np.sign(cut)
         tr.impacts.append((tc - 0.08, 3.0))
         a += run + 2 * stride + 0.8
-        walk = rng.uniform(5, 7)
         _gait(tr, rng, subj, a, a + walk, stride_s=subj.stride_s, speed=subj.speed, fe_st=subj.fe_stance,
               fe_sw=subj.fe_swing, turn=[(a + 0.3, np.pi - cut, 2.0)])
-        a += walk + rng.uniform(1.0, 2.0)
+        a += walk + pause
 
 
 def _walking(tr, rng, subj, t0, t1):
     """Walking bouts of 15-25 s (straight, gentle curves and 180 deg turns), 2-3 s stands between."""
     a = t0
-    while a + 8 < t1:
+    while a + 4 <= t1:
         dur = min(rng.uniform(15, 25), t1 - a)
         turns = []
         tt = a + rng.uniform(4, 7)
@@ -490,7 +494,8 @@ def _mv(m, v):
 
 def _quat(R):
     """Scalar-first quaternions of rotation matrices, sign-continuous along the first axis."""
-    q = Rotation.from_matrix(R).as_quat()[..., [3, 0, 1, 2]]
+    with jax.enable_x64(True):
+        q = np.array(rot.matrix_to_quat(np.asarray(R, np.float64)))
     if q.ndim == 2:
         flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], -1) < 0, -1.0, 1.0))
         q[1:] *= flip[:, None]
@@ -498,7 +503,27 @@ def _quat(R):
 
 
 def _rotvec_matrix(rv):
-    return Rotation.from_rotvec(rv).as_matrix()
+    """Rodrigues' formula for (..., 3) rotation vectors (rad), exact at zero."""
+    rv = np.asarray(rv, np.float64)
+    th = np.linalg.norm(rv, axis=-1)[..., None, None]
+    k = np.zeros(rv.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -rv[..., 2], rv[..., 1], -rv[..., 0]
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = rv[..., 2], -rv[..., 1], rv[..., 0]
+    small = th < 1e-8
+    a = np.where(small, 1 - th**2 / 6, np.sin(th) / np.where(small, 1.0, th))
+    b = np.where(small, 0.5 - th**2 / 24, (1 - np.cos(th)) / np.where(small, 1.0, th) ** 2)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def _gauss_smooth(x, sigma, axis=0):
+    """Gaussian smoothing along ``axis`` (std ``sigma`` samples, edges held), as ``scipy.ndimage``'s."""
+    r = int(4.0 * sigma + 0.5)
+    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    w /= w.sum()
+    x = np.moveaxis(np.asarray(x, np.float64), axis, -1)
+    xp = np.concatenate([np.repeat(x[..., :1], r, -1), x, np.repeat(x[..., -1:], r, -1)], -1)
+    out = np.apply_along_axis(lambda v: np.convolve(v, w, mode="valid"), -1, xp)
+    return np.moveaxis(out, -1, axis)
 
 
 def decompose(R):
@@ -512,15 +537,14 @@ def decompose(R):
 def _mount(rng, kind, side_sign):
     """Sensor -> segment rotation matrix: lateral skin (z outward, random turn about it) or random."""
     if kind == "random":
-        return Rotation.random(random_state=rng).as_matrix()
+        with jax.enable_x64(True):
+            return np.asarray(rot.quat_to_matrix(sim._random_quat(rng)))
     if kind != "lateral":
         raise ValueError(f"mount must be 'lateral' or 'random', got {kind!r}")
-    normal = np.array([-side_sign, 0.0, 0.0])  # lateral: -X on a right leg
-    tilt = Rotation.from_rotvec(rng.uniform(0, 15) * _D * np.array([0, *_unit2(rng)]))
-    about = Rotation.from_rotvec(rng.uniform(0, 2 * np.pi) * np.array([0, 0, 1.0]))
-    # sensor z -> normal: a fixed rotation taking e_z to the normal
-    base = Rotation.align_vectors([normal], [[0, 0, 1.0]])[0]
-    return (tilt * base * about).as_matrix()
+    tilt = _rotvec_matrix(rng.uniform(0, 15) * _D * np.array([0, *_unit2(rng)]))
+    about = _rotvec_matrix(rng.uniform(0, 2 * np.pi) * np.array([0, 0, 1.0]))
+    base = _ry(np.array(-side_sign * np.pi / 2))  # sensor z onto the lateral normal (-X on a right leg)
+    return tilt @ base @ about
 
 
 def _unit2(rng):
@@ -640,18 +664,20 @@ def simulate_human(
     if acc_range is None:
         acc_range = np.inf if (isinstance(sensors, str) and sensors == "ideal") else 16 * units.G
     duration_s = DEFAULT_DURATION_S[movement] if duration_s is None else float(duration_s)
+    if not duration_s >= MIN_DURATION_S[movement]:
+        raise ValueError(f"duration_s={duration_s:g} is too short for {movement!r}: one bout needs at least {MIN_DURATION_S[movement]:g} s")
     subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(8)]
     r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
     sgn = 1.0 if side == "right" else -1.0
 
     # ---- timeline: the stand, the calibration movement, the movement, a short stand at the end
-    k_still = int(round(still_s * fs))
-    k_cal = int(round(cal_s * fs)) if calibration_movement else 0
-    gap = int(round(1.0 * fs))  # standing still between the parts
+    k_still = round(still_s * fs)
+    k_cal = round(cal_s * fs) if calibration_movement else 0
+    gap = round(1.0 * fs)  # standing still between the parts
     k_cal0 = k_still + (gap if k_still else 0)
     k_move0 = k_cal0 + (k_cal + gap if k_cal else 0)
-    n = k_move0 + int(round(duration_s * fs)) + int(round(1.0 * fs))
+    n = k_move0 + round(duration_s * fs) + round(1.0 * fs)
     K = OVERSAMPLE
     dt = 1.0 / (fs * K)
     pad = 8 * K
@@ -660,7 +686,7 @@ def simulate_human(
     t_off = pad * dt  # sample k of the output is fine index pad + K k
     if k_cal:
         _flexion_only(tr, r_cal, t_off + k_cal0 / fs, t_off + (k_cal0 + k_cal) / fs)
-    t0, t1 = t_off + k_move0 / fs, t_off + (n - int(round(1.0 * fs))) / fs
+    t0, t1 = t_off + k_move0 / fs, t_off + (n - round(1.0 * fs)) / fs
     _BUILDERS[movement](tr, r_motion, subj, t0, t1)
     if sway and k_still:
         ts = tr.t
@@ -713,7 +739,7 @@ def simulate_human(
         [-sgn * r_mount.uniform(0.04, 0.07), r_mount.uniform(-0.03, 0.03), -r_mount.uniform(0.2, 0.4) * subj.shank_len],
     ])
     pos = np.stack([hip_c + _mv(R_wt, lever[0]), knee_c + _mv(R_ws, lever[1])])
-    pos = gaussian_filter1d(pos, 0.004 / dt, axis=1, mode="nearest")
+    pos = _gauss_smooth(pos, 0.004 / dt, axis=1)
     acc = (-pos[:, 4:] + 16 * pos[:, 3:-1] - 30 * pos[:, 2:-2] + 16 * pos[:, 1:-3] - pos[:, :-4]) / (12 * dt * dt)
     acc = np.pad(acc, ((0, 0), (2, 2), (0, 0)), mode="edge")
     strap_axis = mounts[0 if strap_segment == "thigh" else 1].T @ np.array([0, 0, 1.0])  # segment long axis, sensor frame

@@ -83,6 +83,11 @@ def test_protocol_keys():
     assert "still" not in d and tuple(d["hinge_cal"]) == (0, 1000)
     with pytest.raises(ValueError, match="movement"):
         sh.simulate_human("jogging", 1)
+    with pytest.raises(ValueError, match="too short"):
+        sh.simulate_human("stairs", 1, duration_s=10.0)
+    # every movement, at its shortest, holds a bout
+    for mv, dur in sh.MIN_DURATION_S.items():
+        assert len(sh.simulate_human(mv, 1, duration_s=dur, still_s=0.0)["trials"]) >= 1, mv
 
 
 def test_reproducible_by_seed_and_subjects_differ():

@@ -35,11 +35,29 @@ def run_reproduce(args) -> int:
 
 def run_simulate(args) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
+    if args.human:
+        return _simulate_human(args)
+    fs = 128.0 if args.fs is None else args.fs
     for k, mv in enumerate(args.movements):
-        d = sim.simulate_session(mv, n_trials=args.trials, seed=args.seed + k, fs=args.fs)
+        d = sim.simulate_session(mv, n_trials=args.trials, seed=args.seed + k, fs=fs)
         path = os.path.join(args.out_dir, f"{mv}.npz")
         sim.save_session(path, d)
-        print(f"wrote {path}: {args.trials} trials, {len(d['thigh_gyr'])} samples at {args.fs:g} Hz")
+        print(f"wrote {path}: {args.trials} trials, {len(d['thigh_gyr'])} samples at {fs:g} Hz")
+    return 0
+
+
+def _simulate_human(args) -> int:
+    """``simulate --human MOVEMENT ...``: one recording of a simulated person per movement."""
+    from .. import sim_human
+
+    fs = 100.0 if args.fs is None else args.fs
+    for k, mv in enumerate(args.human):
+        d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
+                                     side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth)
+        path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
+        sim.save_session(path, d)
+        cal = "with" if "hinge_cal" in d else "without"
+        print(f"wrote {path}: {len(d['trials'])} bouts, {len(d['thigh_gyr'])} samples at {fs:g} Hz, {cal} a calibration movement")
     return 0
 
 
@@ -60,6 +78,16 @@ def add_command(sub) -> None:
     s.add_argument("--movements", nargs="+", default=list(MOVEMENTS), choices=MOVEMENTS)
     s.add_argument("--trials", type=int, default=50)
     s.add_argument("--seed", type=int, default=100)
-    s.add_argument("--fs", type=float, default=128.0)
+    s.add_argument("--fs", type=float, default=None, help="sample rate, Hz (default 128; 100 with --human)")
+    from ..sim_human import HUMAN_MOVEMENTS, SENSORS
+
+    s.add_argument("--human", nargs="+", choices=HUMAN_MOVEMENTS, metavar="MOVEMENT",
+                   help=f"simulated people instead of the knee analog, one recording per movement ({', '.join(HUMAN_MOVEMENTS)})")
+    s.add_argument("--calibration-movement", action="store_true", help="--human: a flexion-only movement (hinge_cal) after the still stand")
+    s.add_argument("--side", choices=("right", "left"), default="right", help="--human: which leg")
+    s.add_argument("--sensors", choices=SENSORS, default="consumer", help="--human: sensor grade")
+    s.add_argument("--loose-strap", type=float, default=0.0, metavar="DEG", help="--human: loose-strap oscillation of the thigh IMU, deg (10 Hz)")
+    s.add_argument("--truth", choices=("functional", "mocap"), default="functional", help="--human: truth_deg in the functional or a marker-model frame")
+    s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
