@@ -2,6 +2,7 @@
 
     python benchmarks/human.py [--small] [--movements walking squats ...] [--seeds 1 2 3]
                                [--straps 0 3] [--truth functional|mocap] [--sensors consumer|opal|ideal]
+                               [--no-tissue] [--knee 3d|hinge]
                                [--options paper robust ...] [--no-qmt] [--analog] [--json OUT]
                                [--write-docs]
 
@@ -215,7 +216,8 @@ def run(args) -> tuple[dict, dict]:
                     t0 = time.perf_counter()
                     _CALIBRATIONS.clear()
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
-                                                 sensors=args.sensors, truth=args.truth, duration_s=args.duration)
+                                                 sensors=args.sensors, truth=args.truth, duration_s=args.duration,
+                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d")
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -279,6 +281,8 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=None, help="movement seconds per session (default: per movement)")
     p.add_argument("--truth", default="functional", choices=["functional", "mocap"])
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
+    p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
+    p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=list(OPTIONS), choices=list(OPTIONS))
     p.add_argument("--no-qmt", action="store_true")
     p.add_argument("--analog", action="store_true", help="also the knee analog's vertical_aa scenario (AA slope, r)")
@@ -290,7 +294,8 @@ def main(argv=None) -> int:
     res, ranges = run(a)
     methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    block = (f"{table(res, ranges, methods)}\n\nErrors in degrees; {a.sensors} sensors, truth {a.truth}, seeds {a.seeds}. "
+    extra = ("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
+    block = (f"{table(res, ranges, methods)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, seeds {a.seeds}. "
              f"Made by `{cmd.strip()}`.")
     notes = sorted({n for v in res.values() for n in v["notes"] if n != "given" and not n.startswith("detected")})
     if notes:
