@@ -169,7 +169,7 @@ class _Track:
         self.offset = z(3)       # pelvis position offsets (bob, sway), m, world
         self.ankle_fixed = np.zeros(n_fine, bool)  # closed chain: the ankle stays where it is
         self.coupling = np.ones(n_fine)            # 0 where the knee is driven as a pure hinge
-        self.active = z()        # 0/1 movement (loose strap envelope), smoothed later
+        self.active = z()        # movement envelope 0..1 with smooth ramps (the loose strap follows it)
         self.impacts = []        # (time s, scale) heel strikes / landings
 
     def idx(self, t0, t1):
