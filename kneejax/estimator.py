@@ -16,6 +16,7 @@ long recordings) are in :mod:`kneejax.api`.
 
 from __future__ import annotations
 
+import weakref
 from typing import NamedTuple
 
 import equinox as eqx
@@ -27,25 +28,48 @@ from jaxtyping import Array, Bool, Float
 from . import corrections, units
 from ._xla import stage, stage_token
 from .angles import decompose_xzy_soa, knee_rotation_soa
-from .calibration import Calibration
-from .case2 import continuous_signs_soa, interpolate_corrections_soa
+from .calibration import MIN_IDENTIFIABILITY, MIN_SIGN_AGREEMENT, Calibration
+from .case2 import continuous_signs_soa
 from .corrections import hinge_axes_in_world_soa
 from .criteria import hinge_criteria
 from .params import Params
 from .session import Session
 from .soa import split
 
+#: samples per compiled call of :func:`kneejax.estimate`: a longer recording is processed in pieces of this
+#: length (:func:`kneejax.long.estimate_long`; 17 min at 128 Hz), a larger batch of trials in groups of at most
+#: this many samples (bounded memory; calls of this size also stay in the CPU's caches,
+#: docs/performance.md)
+PIECE = 1 << 17
 SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")
 
 
 class RESULTS(eqx.Enumeration):
-    """Result codes of :func:`estimate` (as ``optimistix.RESULTS``)."""
+    """Result codes of :func:`estimate_signals` (as ``optimistix.RESULTS``), one per recording or trial.
+
+    Computed inside the compiled estimate (:func:`result_code`), so a vmapped batch of trials
+    carries one code per trial (``result.result == RESULTS.successful`` is then an array);
+    ``RESULTS[code]`` is the message of a single code. Where several apply, the first of this
+    order wins: ``nonfinite``, ``ill_conditioned``, ``no_updates``, ``long_gap``. Like
+    optimistix's ``throw``, :func:`kneejax.api.estimate` can raise instead (``throw=True``,
+    ``RESULTS.error_if``).
+    """
 
     successful = ""
     no_updates = (
         "the hinge criteria (Eqs. 10-13) never held: no world-frame correction could be computed, "
         "the angles are the uncorrected Eq. 5"
     )
+    long_gap = (
+        "the longest stretch without a hinge update exceeds Params.max_gap_s (--max-gap): the correction "
+        "is interpolated over long drift"
+    )
+    ill_conditioned = (
+        "the calibration is poorly conditioned: the movement did not identify the hinge axes "
+        f"(identifiability below {MIN_IDENTIFIABILITY:g}) or their relative sign (sign agreement below "
+        f"{MIN_SIGN_AGREEMENT:g}); the angles may be wrong throughout"
+    )
+    nonfinite = "non-finite (NaN or inf) angles: the inputs or the calibration hold non-finite values"
 
 
 class Signals(eqx.Module):
@@ -67,9 +91,24 @@ class Signals(eqx.Module):
     @classmethod
     def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> "Signals":
         """The samples ``[start, stop)`` of a session with orientations (:func:`kneejax.api.with_orientation`
-        gives them to one without), as float32 JAX arrays."""
-        idx = np.arange(session.n)[start:stop]
-        return take(session_fields(session), idx, np.ones(len(idx), bool), session.fs)
+        gives them to one without), as float32 JAX arrays.
+
+        Slices, not gathers: one float32 cast and one transfer per field. The whole session's
+        signals are kept while the session lives (a session is immutable), so estimating the same
+        session again (other parameters, a tuning loop, a benchmark) converts nothing.
+        """
+        whole = start in (0, None) and (stop is None or stop >= session.n)
+        if whole:
+            cached = _FROM_SESSION.get(id(session))
+            if cached is not None and cached[0]() is session:
+                return cached[1]
+        fields = session_fields(session)
+        out = {k: jnp.asarray(v[start:stop]) for k, v in fields.items()}
+        n = out["thigh_gyr"].shape[0]
+        signals = cls(valid=jnp.asarray(np.ones(n, bool)), fs=jnp.asarray(np.float32(session.fs)), **out)
+        if whole:
+            _remember(session, signals)
+        return signals
 
 
 class Result(eqx.Module):
@@ -84,7 +123,9 @@ class Result(eqx.Module):
         update_share: share of valid samples that are updates.
         longest_gap_s: longest stretch without an update, s.
         calibration_residual: the hinge fit's RMS residual, rad/s.
-        result: a :class:`RESULTS` code.
+        result: a :class:`RESULTS` code (one per trial when batched).
+        corrected: static; False where no correction was applied (``correction="none"``, Eq. 5):
+            :attr:`correction_wxyz` is then the identity, not a correction.
     """
 
     fe: Float[Array, "*B N"]
@@ -98,6 +139,7 @@ class Result(eqx.Module):
     longest_gap_s: Float[Array, "*B"]
     calibration_residual: Float[Array, "*B"]
     result: RESULTS
+    corrected: bool = eqx.field(static=True, default=True)
 
     @property
     def angles(self) -> Float[Array, "*B N 3"]:
@@ -108,7 +150,7 @@ class Result(eqx.Module):
     def correction(self) -> Float[Array, "*B N 4"]:
         """``C_WT/WS`` per sample as unit quaternions ``(w, x, y, z)``, stacked outside the compiled
         function: a stacked output inside it makes XLA recompute the Case 2 slerp once per
-        component and again for Eq. 9 (about a third of the hard path's time, docs/performance.md)."""
+        component and again for Eq. 9 (docs/performance.md)."""
         return jnp.stack(self.correction_wxyz, axis=-1)
 
     @property
@@ -138,10 +180,14 @@ class Updates(NamedTuple):
         cut = lambda x: x[context:-context]  # noqa: E731
         return Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
 
-    def chained(self, ref=None) -> "Updates":
+    def chained(self, ref=None, variant=None) -> "Updates":
         """With the measured corrections' signs chained, each in its predecessor's hemisphere
-        (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece)."""
-        return self._replace(measured=continuous_signs_soa(self.measured, ref))
+        (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece;
+        ``variant``: the correction variant, whose :meth:`~kneejax.corrections.base.AbstractCorrection.chain`
+        is used, default the Case 2 chaining)."""
+        if variant is None:
+            return self._replace(measured=continuous_signs_soa(self.measured, ref))
+        return self._replace(measured=variant.chain(self.measured, ref))
 
 
 def measure_updates(signals: Signals, calibration: Calibration, params: Params) -> Updates:
@@ -161,7 +207,7 @@ def measure_updates(signals: Signals, calibration: Calibration, params: Params) 
     thigh_quat, shank_quat = split(signals.thigh_quat), split(signals.shank_quat)
     a, b = stage(hinge_axes_in_world_soa, thigh_quat, shank_quat, split(calibration.n_thigh), split(calibration.n_shank),
                  token=token)
-    measured = corrections.variant(params.correction).measure(a, b, case1a + case1b, params.window_s * signals.fs, token)
+    measured = corrections.variant(params.correction).measure_signals(a, b, case1a + case1b, signals, calibration, params, token)
     return Updates(case1a, case1b, measured, thigh_quat, shank_quat, valid)
 
 
@@ -170,17 +216,21 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
     states at the borders of a piece of a longer recording (:class:`~kneejax.case2.Case2State`)."""
     weight = u.weight
     token = stage_token(params)
-    corr, tau_p, _ = interpolate_corrections_soa(u.measured, weight, before, after, u.valid, token=token)
+    variant = corrections.variant(params.correction)
+    corr, tau_p = variant.interpolate(u.measured, weight, u.valid, fs, params, before, after, token=token)
+    if not variant.applied:  # Eq. 5: what is reported is what was applied, the identity
+        one, zero = jnp.ones_like(corr[0]), jnp.zeros_like(corr[0])
+        corr = (one, zero, zero, zero)
     q = stage(knee_rotation_soa, u.thigh_quat, u.shank_quat, split(calibration.q_at_t), split(calibration.q_as_s),
-              corr if corrections.variant(params.correction).applied else None, token=token)
-    fe, ie, aa = decompose_xzy_soa(q)
+              corr if variant.applied else None, token=token)
+    fe, ie, aa = (units.rad2deg(x) for x in decompose_xzy_soa(q))
     n_valid = jnp.maximum(jnp.sum(u.valid), 1.0)
     share = jnp.sum(weight) / n_valid
     longest = jnp.max(tau_p * u.valid) / fs
     return Result(
-        fe=units.rad2deg(fe),
-        ie=units.rad2deg(ie),
-        aa=units.rad2deg(aa),
+        fe=fe,
+        ie=ie,
+        aa=aa,
         case1a=u.case1a,
         case1b=u.case1b,
         correction_wxyz=tuple(corr),
@@ -188,22 +238,66 @@ def finish(u: Updates, calibration: Calibration, params: Params, fs, before=None
         update_share=share,
         longest_gap_s=longest,
         calibration_residual=calibration.residual_rms,
-        result=RESULTS.where(jnp.sum(weight) > 0, RESULTS.successful, RESULTS.no_updates),
+        result=result_code((fe, ie, aa), u.valid, jnp.sum(weight), longest, calibration, params),
+        corrected=variant.applied,
     )
+
+
+def result_code(
+    angles: tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]],
+    valid: Float[Array, " N"],
+    updates: Float[Array, ""],
+    longest_gap_s: Float[Array, ""],
+    calibration: Calibration,
+    params: Params,
+) -> RESULTS:
+    """The :class:`RESULTS` code of one recording (traceable: inside jit, vmapped per trial).
+
+    Args:
+        angles: FE, IE, AA per sample (any unit).
+        valid: 1 for real samples, 0 for padding (padding never makes a result non-finite).
+        updates: the summed update weight (Case 1a + Case 1b) over the recording.
+        longest_gap_s: the longest stretch without an update, s (against ``params.max_gap_s``).
+        calibration: its ``identifiability`` and ``sign_agreement`` against
+            :data:`~kneejax.calibration.MIN_IDENTIFIABILITY` / :data:`~kneejax.calibration.MIN_SIGN_AGREEMENT`
+            (a NaN in either counts as poorly conditioned).
+        params: ``max_gap_s``, and the variant: with no correction applied (Eq. 5) neither
+            ``no_updates`` nor ``long_gap`` applies.
+    """
+    real = valid > 0
+    finite = jnp.all(jnp.stack([jnp.isfinite(a) | ~real for a in angles]))
+    sound = (calibration.identifiability >= MIN_IDENTIFIABILITY) & (jnp.abs(calibration.sign_agreement) >= MIN_SIGN_AGREEMENT)
+    code = RESULTS.successful
+    if corrections.variant(params.correction).applied:
+        code = RESULTS.where(longest_gap_s > params.max_gap_s, RESULTS.long_gap, code)
+        code = RESULTS.where(updates > 0, code, RESULTS.no_updates)
+    code = RESULTS.where(sound, code, RESULTS.ill_conditioned)
+    return RESULTS.where(finite, code, RESULTS.nonfinite)
 
 
 def estimate_signals(signals: Signals, calibration: Calibration, params: Params) -> Result:
     """The whole per-sample pipeline for one recording (pure; jit / vmap / grad friendly)."""
-    return finish(measure_updates(signals, calibration, params).chained(), calibration, params, signals.fs)
-
-
-# plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
+    u = measure_updates(signals, calibration, params).chained(variant=corrections.variant(params.correction))
+    return finish(u, calibration, params, signals.fs)
 
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
 # static field), and its dispatch is cheaper than eqx.filter_jit's
 estimate_one = jax.jit(estimate_signals)
 estimate_batch = jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None)))
+
+
+#: id(session) -> (weak reference to the session, its Signals): :meth:`Signals.from_session`
+_FROM_SESSION: dict[int, tuple] = {}
+
+
+def _remember(session: Session, signals: Signals) -> None:
+    key = id(session)
+    try:
+        ref = weakref.ref(session, lambda _, key=key: _FROM_SESSION.pop(key, None))
+    except TypeError:  # not weakly referenceable: no cache
+        return
+    _FROM_SESSION[key] = (ref, signals)
 
 
 def session_fields(session: Session) -> dict[str, np.ndarray]:

@@ -8,7 +8,8 @@ import warnings
 
 from ..api import calibrate, with_orientation
 from ..files import session_files
-from ..outputs import batch_outputs, check_outputs, estimate_file, figure_format_of, left_out, up_to_date
+from .. import progress
+from ..outputs import batch_outputs, check_outputs, estimate_file, estimate_files, figure_format_of, left_out, up_to_date
 from ..readers import load_with_options
 from ..session import SessionError
 from .common import CliError, add_reader_arguments, add_result_arguments
@@ -16,7 +17,8 @@ from .common import CliError, add_reader_arguments, add_result_arguments
 
 def add_command(sub) -> None:
     e = sub.add_parser("estimate", help="knee angles of session NPZ files, written as CSV")
-    e.add_argument("sessions", nargs="+", help="session NPZ files or folders of them (see docs/CONVENTIONS.md)")
+    e.add_argument("sessions", nargs="*", help="session NPZ files or folders of them (see docs/CONVENTIONS.md); "
+                   "none for an Xsens pair given as --thigh THIGH.txt --shank SHANK.txt")
     e.add_argument("--out", help="output CSV for one session (t,fe,ie,aa,case1a,case1b,update; degrees)")
     e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
@@ -25,11 +27,34 @@ def add_command(sub) -> None:
     add_result_arguments(e)
     e.add_argument("--plot", help="also write a figure (PNG, PDF or SVG; needs matplotlib); one session only")
     add_reader_arguments(e)
+    e.add_argument("--scheduler", metavar="ADDRESS",
+                   help="batch mode on a Dask cluster (tcp://HOST:PORT of its scheduler; needs kneejax[dask]); the "
+                   "workers read the inputs, this process writes the outputs (docs/performance.md)")
     e.set_defaults(func=run_estimate)
 
 
+def _xsens_pair(args) -> list[str] | None:
+    """``[THIGH.txt]`` when no session is named and ``--thigh`` / ``--shank`` are the two files of an
+    Xsens MT Manager export (the format is told from the file; the shank's file travels as the
+    ``shank`` option); else ``None``."""
+    if args.sessions:
+        return None
+    if not (args.thigh or args.shank):
+        raise CliError("give the recording(s): session files or folders, or an Xsens pair as --thigh THIGH.txt --shank SHANK.txt")
+    missing = [f"--{role}" for role in ("thigh", "shank") if not getattr(args, role)]
+    if missing:
+        raise CliError(f"an Xsens pair needs both sensors' files: {' and '.join(missing)} missing (--thigh THIGH.txt --shank SHANK.txt)")
+    for role in ("thigh", "shank"):
+        path = getattr(args, role)
+        if not os.path.exists(path):
+            raise SessionError(f"{path}: file not found (the {role} sensor's export, --{role})")
+    return [args.thigh]
+
+
 def run_estimate(args) -> int:
-    files = session_files(args.sessions)
+    pair = _xsens_pair(args)
+    files = pair if pair is not None else session_files(args.sessions)
+    shank_file = [args.shank] if pair is not None else []  # an input too: never overwritten
     left = left_out(args.sessions)
     if args.plot and (len(files) != 1 or args.out_dir):
         raise CliError("--plot takes exactly one session")
@@ -47,7 +72,7 @@ def run_estimate(args) -> int:
     if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
         raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
     if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
-        check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns])
+        check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns, *shank_file])
         if args.plot:
             figure_format_of(args.plot, files[0])
     calibration = None
@@ -58,7 +83,7 @@ def run_estimate(args) -> int:
             calibration = calibrate(with_orientation(cal_session, recompute=args.orientation == "recompute"))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
-        lines, problems = estimate_file(files[0], args.out, vars(args), calibration, files)
+        lines, problems = estimate_file(files[0], args.out, vars(args), calibration, [*files, *shank_file])
         print(f"kneejax estimate: {files[0]} -> {args.out}")
         print("\n".join(lines))
         for p in problems:
@@ -67,20 +92,32 @@ def run_estimate(args) -> int:
 
     deps = [p for p in (args.calibration, args.params) if p]
     outs = batch_outputs(files, args.out_dir)
-    rows = []
+    options = vars(args)
+    rows: list = [None] * len(files)
+    jobs, todo = [], []
     for k, (path, out) in enumerate(zip(files, outs)):
-        if not args.force and up_to_date(path, out, deps, vars(args)):
-            rows.append((path, "skipped", "output up to date (--force to redo)"))
-            continue
-        print(f"[{k + 1}/{len(files)}] {path}", flush=True)
-        try:
-            lines, problems = estimate_file(path, out, vars(args), calibration, files, record=True)
-            print("\n".join(lines))
-            rows.append((path, "ok", "; ".join(problems) if problems else f"-> {out}"))
-        except (SessionError, ValueError) as e:
-            _failed(rows, path, str(e))
-        except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
-            _failed(rows, path, f"{path}: unexpected {type(e).__name__}: {e}")
+        if not args.force and up_to_date(path, out, deps, options):
+            rows[k] = (path, "skipped", "output up to date (--force to redo)")
+        else:
+            jobs.append((path, out))
+            todo.append(k)
+    if getattr(args, "scheduler", None):
+        from ..distributed import estimate_files_dask  # dask, distributed
+
+        outcomes = estimate_files_dask(args.scheduler, jobs, options, calibration, [*files, *shank_file])
+    else:
+        outcomes = estimate_files(jobs, options, calibration, [*files, *shank_file])
+    with progress.bar(len(jobs), "kneejax estimate", unit="file") as bar:
+        for done in outcomes:
+            k = todo[done.index]
+            bar.update(1)
+            progress.write(f"[{k + 1}/{len(files)}] {done.path}")
+            if done.status == "ok":
+                progress.write("\n".join(done.lines))
+                rows[k] = (done.path, "ok", done.detail)
+            else:
+                _failed(rows, k, done.path, done.detail)
+    rows = [r for r in rows if r is not None]
     width = max(len(r[0]) for r in rows)
     print("\nsummary:")
     for path, status, detail in rows:
@@ -91,12 +128,11 @@ def run_estimate(args) -> int:
     return 1 if failed else 0
 
 
-
-def _failed(rows: list, path: str, message: str) -> None:
+def _failed(rows: list, k: int, path: str, message: str) -> None:
     """Batch mode: record a failed file, and say so on stdout (the progress) and stderr."""
-    rows.append((path, "FAILED", message))
-    print(f"  error: {message}", flush=True)
-    print(f"kneejax estimate: error: {message}", file=sys.stderr, flush=True)
+    rows[k] = (path, "FAILED", message)
+    progress.write(f"  error: {message}")
+    progress.write(f"kneejax estimate: error: {message}", file=sys.stderr)
 
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
 import numpy as np
 
+from .. import progress
 from ..files import session_files
 from ..session import load_session
 from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
@@ -36,6 +38,8 @@ def add_arguments(p) -> None:
                    help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
                         "and the rate condition's limit; random: all of them)")
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
+    p.add_argument("--correction", choices=("paper", "smoother"), default="paper",
+                   help="correction the fit runs; smoother: also fit its noise and weight parameters (docs/corrections.md)")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 
@@ -63,9 +67,12 @@ def cli_tune(args) -> int:
     hold = prepare([load_session(f) for f in hold_files]) if hold_files else None
     print(f"  training set: {train.n_windows} trial windows in {len(train.groups)} batches, {train.n_samples} samples", flush=True)
     paper = Tunable.paper()
+    if getattr(args, "correction", "paper") != "paper":
+        paper = dataclasses.replace(paper, correction=args.correction)
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
-              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen)
+              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
+              print_fn=progress.write)
     sets = {"training": train} if hold is None else {"training": train, "held-out": hold}
     columns = {"paper's defaults": paper, "gradient fit": res.tunable}
     searches = {}
