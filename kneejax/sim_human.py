@@ -70,6 +70,7 @@ from typing import NamedTuple
 
 import jax
 import numpy as np
+
 from . import rotations as rot
 from . import sim, units
 
@@ -160,7 +161,9 @@ class _Track:
     def __init__(self, n_fine, dt):
         self.n, self.dt = n_fine, dt
         self.t = np.arange(n_fine) * dt
-        z = lambda *s: np.zeros((n_fine, *s))
+        def z(*s):
+            return np.zeros((n_fine, *s))
+
         self.psi = z()           # heading, rad
         self.pelvis = z(3)       # tilt (anterior +), obliquity, rotation
         self.hip = z(3)          # flexion, abduction, internal rotation

@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.outputs",),
     ("kneejax.evaluation",),
     ("kneejax.plots", "kneejax.figures"),
-    ("kneejax.sim", "kneejax.scenarios"),
+    ("kneejax.sim", "kneejax.sim_human", "kneejax.scenarios"),
     ("kneejax.api",),
     ("kneejax.batching",),
     ("kneejax.long",),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 
-from .. import sim
+from .. import sim, sim_human
 from ..evaluation import DATA_DIR, MOVEMENTS, format_tables, load_sessions, results_json, evaluate_session
 from ..figures import write_figures  # matplotlib is imported when figures are made
 from ..files import atomic_write
@@ -47,8 +47,6 @@ def run_simulate(args) -> int:
 
 def _simulate_human(args) -> int:
     """``simulate --human MOVEMENT ...``: one recording of a simulated person per movement."""
-    from .. import sim_human
-
     fs = 100.0 if args.fs is None else args.fs
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
@@ -78,13 +76,11 @@ def add_command(sub) -> None:
     s.add_argument("--trials", type=int, default=50)
     s.add_argument("--seed", type=int, default=100)
     s.add_argument("--fs", type=float, default=None, help="sample rate, Hz (default 128; 100 with --human)")
-    from ..sim_human import HUMAN_MOVEMENTS, SENSORS
-
-    s.add_argument("--human", nargs="+", choices=HUMAN_MOVEMENTS, metavar="MOVEMENT",
-                   help=f"simulated people instead of the knee analog, one recording per movement ({', '.join(HUMAN_MOVEMENTS)})")
+    s.add_argument("--human", nargs="+", choices=sim_human.HUMAN_MOVEMENTS, metavar="MOVEMENT",
+                   help=f"simulated people instead of the knee analog, one recording per movement ({', '.join(sim_human.HUMAN_MOVEMENTS)})")
     s.add_argument("--calibration-movement", action="store_true", help="--human: a flexion-only movement (hinge_cal) after the still stand")
     s.add_argument("--side", choices=("right", "left"), default="right", help="--human: which leg")
-    s.add_argument("--sensors", choices=SENSORS, default="consumer", help="--human: sensor grade")
+    s.add_argument("--sensors", choices=sim_human.SENSORS, default="consumer", help="--human: sensor grade")
     s.add_argument("--loose-strap", type=float, default=0.0, metavar="DEG", help="--human: loose-strap oscillation of the thigh IMU, deg (10 Hz)")
     s.add_argument("--truth", choices=("functional", "mocap"), default="functional", help="--human: truth_deg in the functional or a marker-model frame")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
