@@ -417,16 +417,23 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
             return failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
 
-    def calibrated(members):
+    def calibrated(members, size: int = 0):
         """``(k, session, windows, calibration, warnings)`` per member that calibrates, and the
-        outcomes of those that fail: the group in one vmapped call (:func:`kneejax.calibration.calibrate_many`),
-        each file with the warnings :func:`kneejax.api.calibrate` would give it; one by one where
-        the group's call fails, so that only the bad recording fails."""
+        outcomes of those that fail.
+
+        A group (``size`` > 0) in one vmapped call (:func:`kneejax.calibration.calibrate_many`)
+        of always ``size`` rows, padded with copies: a vmapped call's rows do not depend on one
+        another but its rounding depends on its batch size, so a recording's calibration, hence
+        its CSV, is the same whichever recordings share its group (a rerun of part of a batch, a
+        Dask chunk). Each file gets the warnings :func:`kneejax.api.calibrate` would give it;
+        one by one where the group's call fails, so that only the bad recording fails.
+        """
         cals = None
-        if calibration is None and len(members) > 1:
+        if calibration is None and size:
             try:
+                sessions = [m[1] for m in members]
                 with _collect():  # its warnings carry the file names; each file gets its own below
-                    cals = unstack(calibrate_many([m[1] for m in members]))
+                    cals = unstack(calibrate_many(sessions + [sessions[-1]] * (size - len(sessions))))[:len(sessions)]
             except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
                 cals = None
         good, bad = [], []
@@ -450,7 +457,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         return good, bad
 
     def run(length):
-        members, bad = calibrated(pending.pop(length))
+        members, bad = calibrated(pending.pop(length), group_size(length, n_devices))
         yield from bad
         if not members:
             return
