@@ -17,8 +17,10 @@ The same outputs, records and skip/resume rules as the local batch
 The workers read the inputs by the paths given (a shared file system, or the same paths on each
 worker), need kneejax installed, and use their own compilation cache
 (:mod:`kneejax.cache`; ``KNEEJAX_NO_CACHE`` in the workers' environment, or ``no_cache`` in the
-options, switches it off there). A recording's angles do not depend on which other recordings
-share its call, so the CSVs are byte for byte those of the local batch (tests/test_distributed.py).
+options, switches it off there). A recording's calibration and angles do not depend on which
+other recordings share its calls (calls of a fixed size per length bucket,
+:func:`kneejax.outputs.estimate_files`), so the CSVs are byte for byte those of the local batch
+(tests/test_distributed.py).
 """
 
 from __future__ import annotations
