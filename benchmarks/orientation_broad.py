@@ -51,16 +51,19 @@ from kneejax.orientation import estimate_orientation, orientation_errors  # noqa
 from kneejax.rotations import quat_mul  # noqa: E402
 
 try:
-    import vqf as _vqf
     from importlib.metadata import version as _version
+
+    import vqf as _vqf
 
     _VQF_VERSION = _version("vqf")
 except ImportError:  # optional benchmark dependency
     _vqf = None
     _VQF_VERSION = None
 
-# kneejax's 9D world is x = magnetic north, z up (NWU); BROAD/VQF use east-north-up: q_ENU = Rz(90°) ⊗ q_NWU
+# kneejax's 9D world is east-north-up as BROAD's and VQF's; the simulation's truth is x = magnetic
+# north, z up (NWU): q_ENU = Rz(90°) ⊗ q_NWU
 _NWU_TO_ENU = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
+_ENU_TO_NWU = _NWU_TO_ENU * np.array([1, -1, -1, -1])
 
 
 def rms_deg(x, mask):
@@ -119,8 +122,7 @@ def evaluate(name, gyr, acc, mag, fs, q_ref, mask, dtype, repeat, ref_frame="ENU
     q6, sps6, first6 = run_kneejax(gyr, acc, None, fs, dtype, repeat)
     q9, sps9, first9 = run_kneejax(gyr, acc, mag, fs, dtype, repeat)
     row["kj6"] = errors(q6, q_ref, mask)
-    to_ref_kj = _NWU_TO_ENU if ref_frame == "ENU" else np.array([1.0, 0, 0, 0])
-    to_ref_vqf = np.array([1.0, 0, 0, 0]) if ref_frame == "ENU" else _NWU_TO_ENU * np.array([1, -1, -1, -1])
+    to_ref_kj = to_ref_vqf = np.array([1.0, 0, 0, 0]) if ref_frame == "ENU" else _ENU_TO_NWU
     row["kj9"] = errors(q9, q_ref, mask, enu_q=np.asarray(quat_mul(to_ref_kj, q9)))
     row["kj_sps6"], row["kj_sps9"] = sps6, sps9
     row["kj_first_call_s"] = first9
@@ -138,8 +140,7 @@ def evaluate(name, gyr, acc, mag, fs, q_ref, mask, dtype, repeat, ref_frame="ENU
         }
         # agreement of the two implementations (max angle between the quaternions)
         row["max_diff_deg_6d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q6 * v6, -1)), 0, 1))).max())
-        q9e = np.asarray(quat_mul(_NWU_TO_ENU, q9))
-        row["max_diff_deg_9d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q9e * v9, -1)), 0, 1))).max())
+        row["max_diff_deg_9d"] = float(units.rad2deg(2 * np.arccos(np.clip(np.abs(np.sum(q9 * v9, -1)), 0, 1))).max())
     return row
 
 
@@ -335,8 +336,8 @@ def main(argv=None):
         print("worst BROAD ratio kneejax/vqf: " + ", ".join(f"{k} {v:.3f}" for k, v in worst.items()))
         ok = all(max(r["ratio"][k] for r in rows) <= 1.2 for k in ("incl6", "incl9", "head9"))
         print("done-when (6D/9D inclination and 9D heading ratios <= 1.2 on every trial):", "MET" if ok else "NOT MET")
-        print("max quaternion difference kneejax vs vqf (deg): 6D %.4f, 9D %.4f"
-              % (max(r["max_diff_deg_6d"] for r in rows), max(r["max_diff_deg_9d"] for r in rows)))
+        d6, d9 = max(r["max_diff_deg_6d"] for r in rows), max(r["max_diff_deg_9d"] for r in rows)
+        print(f"max quaternion difference kneejax vs vqf (deg): 6D {d6:.4f}, 9D {d9:.4f}")
     if batch:
         print()
         msg = (f"one vmapped 9D call over {batch['imus']} IMUs x {batch['n']} samples: "

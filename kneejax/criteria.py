@@ -34,6 +34,15 @@ How the paper's formulas are read:
   see, while a common turn of both segments (the assembly or the body turning, which moves both
   world frames alike) and slow hinge motion keep their Case 1a updates. The window keeps the slow
   turning points of a rotation out as well.
+* Tilt-rate condition (an extension, off by default: ``Params.still_tilt_rate_max = inf``; on for
+  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s): Eq. 11 lets each segment tilt
+  by up to 3 deg, and an AA movement with the leg near the vertical stays within that, so it
+  passes as "stationary" too, and the rate condition above does not see it (it is a turn about the
+  horizontal). Case 1a then also needs the relative turn about the third axis,
+  ``|w_T . m_T - w_S . m_S|`` with ``m = n x z / |n x z|`` (the axis perpendicular to the hinge and
+  the superior axis: anterior-posterior in the still pose, the axis of AA there), averaged by the
+  same window, to be at most that limit. A common tilt of both segments and flexion about the
+  hinge keep their updates.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -43,9 +52,10 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from . import units
+from ._numerics import eps
 from .params import Params
 from .recurrences import ew_two_sided_mean
 from . import soa
@@ -64,7 +74,7 @@ class HingeCriteria(eqx.Module):
         return self.case1a + self.case1b
 
 
-def gate(value: Float[Array, "..."], threshold: Float[Array, ""], temperature: Float[Array, ""], *, upper: bool) -> Float[Array, "..."]:
+def gate(value: Float[Array, "..."], threshold: Float[ArrayLike, ""], temperature: Float[ArrayLike, ""], *, upper: bool) -> Float[Array, "..."]:
     """Weight of ``value <= threshold`` (``upper=True``) or ``value >= threshold`` (``upper=False``).
 
     Hard (``temperature == 0``): the paper's comparison as 0/1. Soft: ``sigmoid(margin / (T * |threshold|))``
@@ -73,7 +83,7 @@ def gate(value: Float[Array, "..."], threshold: Float[Array, ""], temperature: F
     """
     margin = (threshold - value) if upper else (value - threshold)
     hard = (margin >= 0).astype(value.dtype)
-    scale = temperature * jnp.maximum(jnp.abs(threshold), 1e-6)
+    scale = temperature * jnp.maximum(jnp.abs(threshold), eps(value.dtype))
     soft_on = scale > 0
     soft = jax.nn.sigmoid(margin / jnp.where(soft_on, scale, 1.0))
     return jnp.where(soft_on, soft, hard)
@@ -126,13 +136,17 @@ def hinge_criteria(
     # rate condition (off by default): the relative turn about the superior axes (the vertical)
     zt, zs = soa.normalize(a0t), soa.normalize(a0s)
     case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, zt) - soa.dot(sw, zs)), params, fs, valid)
+    # tilt-rate condition (off by default): the relative turn about m = n x z (AA in the still pose)
+    mt, ms = soa.normalize(soa.cross(nt, zt)), soa.normalize(soa.cross(ns, zs))
+    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, mt) - soa.dot(sw, ms)), params, fs, valid,
+                                      limit=params.still_tilt_rate_limit)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
     # Eq. 13: both angular velocities predominantly along the hinge (absolute alignment)
     align = 0.5 * (
-        jnp.abs(soa.dot(tw, nt)) / jnp.maximum(rate_t, 1e-9)
-        + jnp.abs(soa.dot(sw, ns)) / jnp.maximum(rate_s, 1e-9)
+        jnp.abs(soa.dot(tw, nt)) / jnp.maximum(rate_t, eps(rate_t.dtype) ** 2)
+        + jnp.abs(soa.dot(sw, ns)) / jnp.maximum(rate_s, eps(rate_s.dtype) ** 2)
     )
     # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
     eq13 = gate(align, params.align_min, T, upper=False)
@@ -140,7 +154,7 @@ def hinge_criteria(
     return HingeCriteria(case1a=case1a, case1b=case1b)
 
 
-def still_rate_gate(turn, params: Params, fs=None, valid=None):
+def still_rate_gate(turn, params: Params, fs=None, valid=None, limit=None):
     """The rate condition of the stationary case (1 everywhere while it is off).
 
     ``turn`` (rad/s, per sample) is the relative turn about the vertical (:func:`hinge_criteria`);
@@ -148,9 +162,10 @@ def still_rate_gate(turn, params: Params, fs=None, valid=None):
     most the limit ``params.still_rate_limit`` (``still_rate_max``, or for the ``"robust"`` preset
     ``ROBUST_STILL_RATE`` where that field is ``inf``). An infinite limit gives exactly 1 (and zero
     gradients), so the paper's path is unchanged. ``valid`` (1 for real samples, 0 for padding)
-    weights the window, so padding does not enter it.
+    weights the window, so padding does not enter it. ``limit``: another limit (rad/s) for the same
+    window and gate (the tilt-rate condition's, ``params.still_tilt_rate_limit``).
     """
-    limit = params.still_rate_limit
+    limit = params.still_rate_limit if limit is None else limit
     on = jnp.isfinite(limit)
     safe_limit = jnp.where(on, limit, 1.0)  # double where: no inf / inf in the soft gate
 

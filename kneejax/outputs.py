@@ -21,7 +21,7 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
 from .batching import BUCKET_BASE, BUCKET_FACTOR, PIECE, bucket_length, estimate_padded, group_size, padded_fields, recording_sharding
 from .calibration import calibrate_many, unstack
@@ -29,7 +29,8 @@ from .diagnostics import loose_straps, wobble_lines
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
-from .params import Params, adjust_from_json, load_params
+from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
+from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .readers import EXTENSIONS, load_with_options
 from .estimator import RESULTS
 from .session import SessionError
@@ -39,10 +40,6 @@ class OutputError(ValueError):
     """A problem with a run's outputs or its result, reported in one line (nothing is written)."""
 
 
-#: default of ``--max-gap`` (s): the Case 2 interpolation bridges a linear heading drift exactly;
-#: what it misses grows with the gap (an Opal-like random walk of 0.05 deg/sqrt(s): about 0.15 deg
-#: in the middle of a 30 s gap; a consumer-grade 0.2 deg/sqrt(s): about 0.55 deg)
-MAX_GAP_S = 30.0
 
 
 #: one CSV row: t (s), FE, IE, AA (deg), Case 1a, Case 1b, update (0/1)
@@ -114,8 +111,6 @@ def check_outputs(outputs, inputs) -> None:
 
 
 def figure_format_of(path: str, source: str) -> str:
-    from .plots import figure_format  # matplotlib
-
     try:
         return figure_format(path)
     except RuntimeError as e:  # matplotlib missing
@@ -179,10 +174,8 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params, correction, calibration = file_method(options, calibration)
     result = estimate(session, calibration, params)
-    lines, problems, files = finish_file(path, out, options, session, windows, calibration, result, correction, problems, record)
+    lines, problems, files = finish_file(path, out, options, session, windows, calibration, result, params, problems, record)
     if plot:
-        from .plots import render_figure  # matplotlib
-
         figure = render_figure(session, for_knee(result, get("knee") or "right"), calibration, fmt)
         files.append((plot, figure))
     write_files(files)
@@ -211,11 +204,13 @@ def method(options: Mapping[str, Any]) -> tuple[Params, str]:
     get = options.get
     params = load_params(get("params")) if get("params") else Params()
     correction = "none" if get("no_correction") else (get("correction") or params.correction)
-    return dataclasses.replace(params, correction=correction), correction
+    params = dataclasses.replace(params, correction=correction,
+                                 max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
+    return params, correction
 
 
 def finish_file(path: str, out: str | None, options: Mapping[str, Any], session, windows, calibration, result,
-                correction: str, problems: list[str], record: bool = False):
+                params: Params, problems: list[str], record: bool = False):
     """After the estimate of one recording: the checks, the CSV text (and the run record), the summary.
 
     Returns ``(summary lines, warnings, files)`` with ``files`` a list of ``(path, text or bytes)`` to
@@ -223,29 +218,23 @@ def finish_file(path: str, out: str | None, options: Mapping[str, Any], session,
     ``strict`` where there are warnings (nothing to write).
     """
     get = options.get
-    max_gap = MAX_GAP_S if get("max_gap") is None else float(get("max_gap"))
     result = for_knee(result, get("knee") or "right")
+    problem = result_problem(result, calibration, params)
+    if result.result == RESULTS.nonfinite:
+        raise OutputError(f"{path}: {problem}; nothing written")
+    if problem:
+        problems = [*problems, problem]
     angles = np.asarray(result.angles, dtype=np.float64)
-    if not np.all(np.isfinite(angles)):
-        bad = int(np.flatnonzero(~np.isfinite(angles).all(axis=1))[0])
-        raise OutputError(f"{path}: non-finite angles from sample {bad} on; nothing written")
-    if not (result.result == RESULTS.successful):
-        problems.append(RESULTS[result.result])
-    elif float(result.longest_gap_s) > max_gap:
-        problems.append(
-            f"longest stretch without a hinge update is {float(result.longest_gap_s):.1f} s (> {max_gap:g} s): "
-            "the correction is interpolated over long drift"
-        )
     strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
     problems += strap_warnings
-    if get("strict") and problems and correction != "none":
+    if get("strict") and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
     files = []
     if out:
         files.append((out, format_csv(session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b))))
         if record:
             files.append((record_path(out), json.dumps(run_record(path, options), indent=1) + "\n"))
-    lines = summary_lines(session, calibration, result, correction, options, angles)
+    lines = summary_lines(session, calibration, result, params.correction, options, angles)
     lines.append(f"  straps       {strap_line}")
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
@@ -259,6 +248,21 @@ def write_files(files) -> None:
         atomic_write_all(items)
     except OSError as e:
         raise OutputError(f"{e.filename}: cannot write ({e.strerror}); nothing written") from None
+
+
+def result_problem(result, calibration, params: Params) -> str | None:
+    """The message of one recording's :class:`~kneejax.estimator.RESULTS` code with its figures, or ``None``
+    when it is ``successful`` (the code is the estimate's own; nothing is recomputed here)."""
+    code = result.result
+    if code == RESULTS.successful:
+        return None
+    detail = ""
+    if code == RESULTS.long_gap:
+        detail = f" (longest gap {float(result.longest_gap_s):.1f} s > {float(params.max_gap_s):g} s)"
+    elif code == RESULTS.ill_conditioned:
+        detail = (f" (identifiability {float(calibration.identifiability):.3g}, sign agreement "
+                  f"{float(calibration.sign_agreement):.2f})")
+    return RESULTS[code] + detail
 
 
 def left_out(paths) -> list[str]:
@@ -407,7 +411,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
     def finish(k, session, windows, cal, result, problems):
         path, out = jobs[k]
         try:
-            lines, problems, files = finish_file(path, out, options, session, windows, cal, result, correction, problems, True)
+            lines, problems, files = finish_file(path, out, options, session, windows, cal, result, params, problems, True)
             if write:
                 write_files(files)
                 files = []

@@ -16,14 +16,14 @@ from jaxtyping import Array, ArrayLike, Float
 from . import soa
 from .soa import atan2, split  # noqa: F401  (re-exported: the array forms use them too)
 
-_EPS = 1e-12
+from ._numerics import eps
 
 
 def safe_norm(v: Float[ArrayLike, "... n"], axis: int = -1, keepdims: bool = False) -> Float[Array, "..."]:
     """Euclidean norm whose gradient is finite (zero) at ``v = 0``."""
     v = jnp.asarray(v)
     sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
-    nonzero = sq > _EPS * _EPS
+    nonzero = sq > eps(sq.dtype) ** 4
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
 
 
@@ -69,11 +69,6 @@ def quat_conj(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
 def quat_normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Unit quaternion along ``q``; the zero quaternion becomes the identity."""
     return jnp.stack(soa.quat_normalize(split(q)), axis=-1)
-
-
-def quat_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Float[Array, "... 4"]:
-    """Identity quaternions of the given batch shape."""
-    return jnp.zeros(shape + (4,), dtype=dtype).at[..., 0].set(1.0)
 
 
 def quat_rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:

@@ -1,4 +1,4 @@
-"""Simulated sessions for the correction's failure modes (issue 9) and for the paper's own conditions.
+"""Simulated sessions for the correction's failure modes (docs/corrections.md) and for the paper's own conditions.
 
 Each scenario is a function ``(n_trials, seed) -> session dict`` built from
 :func:`kneejax.sim.simulate_session` options only (nothing is added to the simulator); two of them
@@ -94,14 +94,11 @@ def noisy_filter(n_trials=4, seed=0):
     filter defines it); ``sim_true_*_quat`` and the truth are unchanged.
     """
     out = noisy(n_trials=n_trials, seed=seed)
-    out["thigh_quat"], out["shank_quat"] = estimate_pair(
-        out["thigh_gyr"], out["shank_gyr"], out["thigh_acc"], out["shank_acc"], float(out["fs"]),
-        out["thigh_mag"], out["shank_mag"],
-    )
+    out["thigh_quat"], out["shank_quat"] = estimate_pair(out)
     return out
 
 
-#: name -> (builder, what it is, failure mode of issue 9 or "paper")
+#: name -> (builder, what it is, failure mode (docs/corrections.md) or "paper")
 SCENARIOS = {
     "paper_fe": (paper_fe, "pure FE, Opal-like sensors", "paper"),
     "paper_ie": (paper_ie, "pure IE, Opal-like sensors", "paper"),
