@@ -46,9 +46,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy_baseline as nb  # noqa: E402
 
 import kneejax  # noqa: E402
-from kneejax import evaluation as reproduce, metrics, sim  # noqa: E402
+from kneejax import evaluation as reproduce  # noqa: E402
+from kneejax import metrics, sim  # noqa: E402
 from kneejax.batching import PIECE  # noqa: E402
-from kneejax.estimator import estimate_batch as _estimate_batch, estimate_signals  # noqa: E402
+from kneejax.estimator import estimate_batch as _estimate_batch  # noqa: E402
+from kneejax.estimator import estimate_signals  # noqa: E402
 
 FS = 128.0
 HOUR = int(3600 * FS)

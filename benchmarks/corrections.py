@@ -27,7 +27,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import kneejax  # noqa: E402
-from kneejax import evaluation as reproduce, scenarios  # noqa: E402
+from kneejax import evaluation as reproduce  # noqa: E402
+from kneejax import scenarios
 
 VARIANTS = ("paper", "absolute", "heading", "windowed", "robust")
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "corrections.md")

@@ -69,7 +69,8 @@ def xla_mib(sig, cal, params, mode: str) -> float:
     call over the whole recording, or the larger of the two per-piece functions."""
     import jax
 
-    from kneejax import estimator as est, long as pl
+    from kneejax import estimator as est
+    from kneejax import long as pl
     from kneejax.batching import PIECE
     from kneejax.case2 import Case2State
 

@@ -28,7 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from corrections import score_exact
 
 import kneejax
-from kneejax import evaluation as reproduce, sim
+from kneejax import evaluation as reproduce
+from kneejax import sim
 from kneejax.calibration import Calibration
 
 C = sim.SensorProfile.consumer()
@@ -50,7 +51,8 @@ CALS = ("kneejax", "true hinge", "true superior", "true both")
 
 def with_true_axes(d, cal, hinge, superior):
     """``cal`` with the simulator's hinge and/or superior axes (sensor frames)."""
-    f = lambda k: jnp.asarray(d[k], jnp.float32)
+    def f(k):
+        return jnp.asarray(d[k], jnp.float32)
     nt, ns = (f("sim_hinge_thigh"), f("sim_hinge_shank")) if hinge else (cal.n_thigh, cal.n_shank)
     at, as_ = cal.a0_thigh, cal.a0_shank
     if superior:
@@ -68,7 +70,8 @@ def main(argv=None):
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     p.add_argument("--factors", nargs="+", default=list(FACTORS), choices=list(FACTORS))
     a = p.parse_args(argv)
-    fmt = lambda v: " / ".join(f"{x:.2f}" for x in np.sqrt(np.mean(np.square(v), axis=0)))
+    def fmt(v):
+        return " / ".join(f"{x:.2f}" for x in np.sqrt(np.mean(np.square(v), axis=0)))
     print("| error source changed | calibration | paper | exact C | cal err hinge T / S, superior T / S |")
     print("|---|---|---|---|---|")
     for name in a.factors:

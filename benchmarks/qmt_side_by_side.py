@@ -34,7 +34,8 @@ import warnings
 import numpy as np
 
 import kneejax
-from kneejax import orientation, readers as io, sim, windows
+from kneejax import orientation, sim, windows
+from kneejax import readers as io
 
 QMT_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "qmt", "full_body_example_data.mat")
 #: qmt's full-body example, settings of jointAxisEstHingeOlsson for the knee (lower_leg_*)

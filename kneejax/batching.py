@@ -7,8 +7,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import cache
 from .calibration import Calibration
@@ -16,7 +16,6 @@ from .estimator import PIECE, Result, Signals, estimate_batch, estimate_signals,
 from .long import estimate_long
 from .params import Params
 from .session import Session
-
 
 
 def estimate_groups(batch: Signals, calibration: Calibration, params: Params, group: int) -> Result:

@@ -36,7 +36,6 @@ from .hinge_fit import (  # noqa: F401
 from .rotations import matrix_to_quat, quat_rotate
 from .session import Session, SessionError
 
-
 #: below this identifiability the calibration movement does not identify the hinge axes, and below
 #: this sign agreement their relative sign is uncertain: :meth:`Calibration.warnings`, and the
 #: estimate's result code ``ill_conditioned`` (:class:`kneejax.estimator.RESULTS`)
@@ -74,10 +73,10 @@ class Calibration(eqx.Module):
             (:func:`kneejax.movement_calibration.calibrate_movement`), 0 for the flexion-only window.
     """
 
-    a0_thigh: Float[Array, "3"]
-    a0_shank: Float[Array, "3"]
-    n_thigh: Float[Array, "3"]
-    n_shank: Float[Array, "3"]
+    a0_thigh: Float[Array, 3]
+    a0_shank: Float[Array, 3]
+    n_thigh: Float[Array, 3]
+    n_shank: Float[Array, 3]
     residual_rms: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     identifiability: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.ones(()))
     sign_agreement: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.ones(()))
@@ -89,12 +88,12 @@ class Calibration(eqx.Module):
     movement: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
 
     @property
-    def q_at_t(self) -> Float[Array, "4"]:
+    def q_at_t(self) -> Float[Array, 4]:
         """``q_AT/T``: thigh sensor -> thigh anatomical coordinates (Eq. 4)."""
         return matrix_to_quat(anatomical_frame(self.a0_thigh, self.n_thigh))
 
     @property
-    def q_as_s(self) -> Float[Array, "4"]:
+    def q_as_s(self) -> Float[Array, 4]:
         """``q_AS/S``: shank sensor -> shank anatomical coordinates (Eq. 3)."""
         return matrix_to_quat(anatomical_frame(self.a0_shank, self.n_shank))
 
@@ -118,8 +117,8 @@ class Calibration(eqx.Module):
 
 
 def relative_sign(
-    n_thigh: Float[Array, "3"],
-    n_shank: Float[Array, "3"],
+    n_thigh: Float[Array, 3],
+    n_shank: Float[Array, 3],
     thigh_quat: Float[Array, "N 4"],
     shank_quat: Float[Array, "N 4"],
     mask: Float[Array, " N"] | None = None,

@@ -67,11 +67,11 @@ class Case2State(NamedTuple):
     prod: Float[Array, ""]
 
     @classmethod
-    def empty(cls, dtype=jnp.float32) -> "Case2State":
+    def empty(cls, dtype=jnp.float32) -> Case2State:
         """The state before a recording's first sample (after its last): no update seen."""
         return cls(tuple(jnp.zeros((), dtype) for _ in range(5)), jnp.ones((), dtype))
 
-    def then(self, summary: "Case2State") -> "Case2State":
+    def then(self, summary: Case2State) -> Case2State:
         """The state after a piece with ``summary``, entered in this state."""
         return Case2State(tuple(summary.prod * v + s for v, s in zip(self.x, summary.x)), summary.prod * self.prod)
 

@@ -25,7 +25,8 @@ other recordings share its calls (calls of a fixed size per length bucket,
 
 from __future__ import annotations
 
-from typing import Any, Iterator, Mapping
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import jax
 import numpy as np

@@ -89,7 +89,7 @@ class Signals(eqx.Module):
     fs: Float[Array, "*B"]
 
     @classmethod
-    def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> "Signals":
+    def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> Signals:
         """The samples ``[start, stop)`` of a session with orientations (:func:`kneejax.api.with_orientation`
         gives them to one without), as float32 JAX arrays.
 
@@ -173,14 +173,14 @@ class Updates(NamedTuple):
     def weight(self) -> Float[Array, " N"]:
         return self.case1a + self.case1b
 
-    def trim(self, context: int) -> "Updates":
+    def trim(self, context: int) -> Updates:
         """Without ``context`` samples at either end (the context of a piece, :func:`kneejax.long.estimate_long`)."""
         if not context:
             return self
         cut = lambda x: x[context:-context]  # noqa: E731
         return Updates(*(tuple(map(cut, f)) if isinstance(f, tuple) else cut(f) for f in self))
 
-    def chained(self, ref=None, variant=None) -> "Updates":
+    def chained(self, ref=None, variant=None) -> Updates:
         """With the measured corrections' signs chained, each in its predecessor's hemisphere
         (:func:`~kneejax.case2.continuous_signs_soa`; ``ref``: the last one before a piece;
         ``variant``: the correction variant, whose :meth:`~kneejax.corrections.base.AbstractCorrection.chain`

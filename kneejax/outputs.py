@@ -16,24 +16,34 @@ import os
 import threading
 import warnings
 from collections import deque
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ._version import __version__
 from .api import calibrate, estimate, for_knee, with_orientation
-from .batching import BUCKET_BASE, BUCKET_FACTOR, PIECE, bucket_length, estimate_padded, group_size, padded_fields, recording_sharding
+from .batching import (
+    BUCKET_BASE,
+    BUCKET_FACTOR,
+    PIECE,
+    bucket_length,
+    estimate_padded,
+    group_size,
+    padded_fields,
+    recording_sharding,
+)
 from .calibration import calibrate_many, unstack
 from .diagnostics import loose_straps, wobble_lines
+from .estimator import RESULTS, Signals
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
-from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
-from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
-from .readers import EXTENSIONS, load_with_options
-from .estimator import RESULTS, Signals
 from .movement_calibration import angle_uncertainty
+from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
+from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
+from .readers import EXTENSIONS, load_with_options
 from .session import SessionError
 
 

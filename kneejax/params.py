@@ -13,8 +13,8 @@ import math
 import os
 
 import equinox as eqx
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import units
@@ -152,7 +152,7 @@ class Params(eqx.Module):
         }
 
     @classmethod
-    def from_json_dict(cls, d: dict, source: str = "<dict>") -> "Params":
+    def from_json_dict(cls, d: dict, source: str = "<dict>") -> Params:
         """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
                  "still_rate_max_dps", "window_s", "max_gap_s", "still_tilt_rate_max_dps", *SMOOTHER_FIELDS}

@@ -116,7 +116,7 @@ def render_figure(session, result, calibration, fmt: str = "png", title: str | N
     a.grid(alpha=0.3)
 
     a = ax[1]
-    for row, (name, m, col) in enumerate((("Case 1a", c1a, "C3"), ("Case 1b", c1b, "C4"), ("update", c1a | c1b, "k"))):
+    for row, (_name, m, col) in enumerate((("Case 1a", c1a, "C3"), ("Case 1b", c1b, "C4"), ("update", c1a | c1b, "k"))):
         bars = [(s / fs, max(e - s, 1) / fs) for s, e in _runs(m)]
         a.broken_barh(bars, (2 - row - 0.35, 0.7), color=col)
     a.set_yticks([2, 1, 0], ["Case 1a", "Case 1b", "update"], fontsize=8)

@@ -372,7 +372,7 @@ def _couple_body(m, rng, body):
     """
     c_ie = rng.uniform(*body.screw_home)
     c_aa = rng.choice([-1.0, 1.0]) * rng.uniform(*body.varus_valgus)
-    for dof, prim, t0, dur, amp in [t for t in m.terms if t[0] == _FE]:
+    for _dof, prim, t0, dur, amp in [t for t in m.terms if t[0] == _FE]:
         m.terms.append((_IE, prim, t0, dur, c_ie * amp))
         m.terms.append((_AA, prim, t0, dur, c_aa * amp))
         if prim is _bump and body.laxity > 0:

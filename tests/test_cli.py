@@ -125,9 +125,9 @@ def test_knee_left_negates_ie_and_aa(session_file, tmp_path):
     right, left = tmp_path / "right.csv", tmp_path / "left.csv"
     assert main(["estimate", str(path), "--out", str(right)]) == 0
     assert main(["estimate", str(path), "--out", str(left), "--knee", "left"]) == 0
-    r, l = (np.loadtxt(p, delimiter=",", skiprows=1) for p in (right, left))
-    np.testing.assert_array_equal(l[:, [0, 1, 4, 5, 6]], r[:, [0, 1, 4, 5, 6]])  # t, FE, flags
-    np.testing.assert_array_equal(l[:, 2:4], -r[:, 2:4])
+    r, lft = (np.loadtxt(p, delimiter=",", skiprows=1) for p in (right, left))
+    np.testing.assert_array_equal(lft[:, [0, 1, 4, 5, 6]], r[:, [0, 1, 4, 5, 6]])  # t, FE, flags
+    np.testing.assert_array_equal(lft[:, 2:4], -r[:, 2:4])
 
 
 def test_atomic_write_leaves_nothing_on_interruption(tmp_path):

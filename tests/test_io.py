@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import kneejax
-from kneejax import readers as io, units
+from kneejax import readers as io
+from kneejax import units
 
 
 def _signals(n=400, fs=100.0, seed=0):

@@ -7,13 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
 from conftest import trial_mask
+from test_reference_numpy import make_session
 
 import kneejax
-import reference_numpy as ref
 from kneejax import rotations as R
 from kneejax.estimator import estimate_one
-from test_reference_numpy import make_session
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_vmap_batch_equals_single_and_padding_is_inert(fe_session):
     batch, lengths = kneejax.batch_windows(s, windows, length=length)
     out = kneejax.estimate(batch, cal)
     assert out.fe.shape == (len(windows), length)
-    for k, (a, b) in enumerate(windows):
+    for k, (a, _b) in enumerate(windows):
         single = kneejax.estimate(kneejax.Signals.from_session(s, a, a + length), cal)
         n = lengths[k]
         if n == length:

@@ -10,11 +10,11 @@ import pytest
 
 import kneejax
 from kneejax import rotations as R
+from kneejax.corrections import CORRECTIONS
 from kneejax.corrections.heading import heading_correction_soa
 from kneejax.corrections.paper import aligned_correction_soa
 from kneejax.corrections.windowed import smoothed_correction_soa
 from kneejax.criteria import hinge_criteria
-from kneejax.corrections import CORRECTIONS
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.soa import split
 

@@ -108,7 +108,7 @@ def test_session_checks_run_before_detection(sim_session, change, field, words):
 
 # --------------------------------------------------------------------------- recordings shaped like real ones
 # a stand at the start, then movement; with or without a flexion-only movement (tests/leg_recordings.py)
-from leg_recordings import leg_recording
+from leg_recordings import leg_recording  # noqa: E402
 
 FS = 100.0
 

@@ -1,13 +1,12 @@
 """kneejax._xla.stage: the same values and gradients as the plain function, batched token or not."""
 
-import kneejax
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kneejax._xla import stage, stage_token
+import kneejax
 from kneejax import soa
+from kneejax._xla import stage, stage_token
 
 
 def _inputs(n=64, seed=0):

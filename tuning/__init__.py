@@ -9,10 +9,21 @@ See docs/tuning.md.
 """
 
 from .fit import FitResult, fit
-from .loss import load_tuned, save_tuned, tunable_from_json, tunable_to_json
-from .loss import SPAN, TrainingSet, Tunable, adjust_calibration, hard_rms, loss, prepare, session_rms
+from .loss import (
+    SPAN,
+    TrainingSet,
+    Tunable,
+    adjust_calibration,
+    hard_rms,
+    load_tuned,
+    loss,
+    prepare,
+    save_tuned,
+    session_rms,
+    tunable_from_json,
+    tunable_to_json,
+)
 from .search import SearchResult, grid_search, random_search
-
 
 __all__ = [
     "SPAN", "FitResult", "SearchResult", "TrainingSet", "Tunable", "adjust_calibration",

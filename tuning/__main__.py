@@ -8,7 +8,6 @@ import sys
 from kneejax import sim
 from kneejax.cli.tune import add_arguments, cli_tune
 
-
 #: trial (bout) duration range per movement of the population, s: walking bouts are long, the
 #: vertical-pose IE trials of the knee analog keep the simulator's default (10.5-13.5 s)
 TRIAL_S = {"gait": (40.0, 60.0), "vertical_ie": (10.5, 13.5)}

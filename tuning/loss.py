@@ -40,12 +40,13 @@ import numpy as np
 from jaxtyping import Array, Float
 
 import kneejax
-from kneejax.files import atomic_write
 from kneejax import units
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import trial_windows
-from kneejax.params import SMOOTHER_FIELDS as _SMOOTHER_FIELDS, knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
+from kneejax.files import atomic_write
+from kneejax.params import SMOOTHER_FIELDS as _SMOOTHER_FIELDS
+from kneejax.params import knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
@@ -100,18 +101,18 @@ class Tunable(eqx.Module):
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
-    thresholds: Float[Array, "4"]
+    thresholds: Float[Array, 4]
     log_temperature: Float[Array, ""]
     hinge_offsets: Float[Array, "2 2"]
-    superior_offsets: Float[Array, "2"]
+    superior_offsets: Float[Array, 2]
     still_rate: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     window: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     still_rate_on: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
-    smoother: Float[Array, "6"] = eqx.field(default_factory=lambda: jnp.zeros(len(SMOOTHER_FIELDS), jnp.float32))
+    smoother: Float[Array, 6] = eqx.field(default_factory=lambda: jnp.zeros(len(SMOOTHER_FIELDS), jnp.float32))
     correction: str = eqx.field(default="paper", static=True)
 
     @classmethod
-    def paper(cls, temperature: float = 0.1) -> "Tunable":
+    def paper(cls, temperature: float = 0.1) -> Tunable:
         """The paper's thresholds and the calibration as it comes (all offsets zero)."""
         return cls(
             thresholds=jnp.zeros(4, jnp.float32),
@@ -120,10 +121,10 @@ class Tunable(eqx.Module):
             superior_offsets=jnp.zeros(2, jnp.float32),
         )
 
-    def with_temperature(self, temperature: float) -> "Tunable":
+    def with_temperature(self, temperature: float) -> Tunable:
         return eqx.tree_at(lambda t: t.log_temperature, self, jnp.asarray(np.log(max(temperature, 1e-12)), jnp.float32))
 
-    def with_still_rate(self, value: float | None = STILL_RATE_START) -> "Tunable":
+    def with_still_rate(self, value: float | None = STILL_RATE_START) -> Tunable:
         """The rate condition switched on at ``value`` rad/s (``None``: off, the paper's path)."""
         if value is None:
             return eqx.tree_at(lambda t: t.still_rate_on, self, jnp.zeros((), jnp.float32))
@@ -144,7 +145,7 @@ class Tunable(eqx.Module):
         """``window_s`` of the rate condition, s."""
         return _from_box(self.window, WINDOW_CENTRE, WINDOW_SPAN)
 
-    def threshold_values(self) -> Float[Array, "4"]:
+    def threshold_values(self) -> Float[Array, 4]:
         """``(acc_tol, tilt_max, rate_min, align_min)`` in SI units (align dimensionless)."""
         v = _from_box(self.thresholds, jnp.asarray(_CENTRE, jnp.float32), SPAN)
         return v.at[3].set(1.0 - v[3])
@@ -172,7 +173,7 @@ class Tunable(eqx.Module):
 
     @classmethod
     def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None,
-                    still_rate_max=float("inf"), window_s=WINDOW_CENTRE, smoother=None, correction: str = "paper") -> "Tunable":
+                    still_rate_max=float("inf"), window_s=WINDOW_CENTRE, smoother=None, correction: str = "paper") -> Tunable:
         """Inverse of :meth:`threshold_values` (SI units), clipped into the range; an infinite
         ``still_rate_max`` leaves the rate condition off."""
         v = np.array([acc_tol, tilt_max, rate_min, 1.0 - align_min], np.float64)
@@ -405,7 +406,7 @@ def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:
     atomic_write(path, lambda f: f.write(text + "\n"))
 
 
-def load_tuned(path) -> tuple[kneejax.Params, "callable"]:
+def load_tuned(path) -> tuple[kneejax.Params, callable]:
     """``(params, adjust)`` from a ``PARAMS.json``: hard-path :class:`kneejax.Params` and a function
     that applies the file's calibration offsets to a session's :class:`~kneejax.Calibration`::
 

@@ -6,9 +6,9 @@ import os
 import sys
 import warnings
 
+from .. import progress
 from ..api import calibrate, with_orientation
 from ..files import session_files
-from .. import progress
 from ..outputs import batch_outputs, check_outputs, estimate_file, estimate_files, figure_format_of, left_out, up_to_date
 from ..readers import load_with_options
 from ..session import SessionError

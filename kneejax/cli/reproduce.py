@@ -6,7 +6,7 @@ import json
 import os
 
 from .. import sim, sim_human
-from ..evaluation import DATA_DIR, MOVEMENTS, format_tables, load_sessions, results_json, evaluate_session
+from ..evaluation import DATA_DIR, MOVEMENTS, evaluate_session, format_tables, load_sessions, results_json
 from ..figures import write_figures  # matplotlib is imported when figures are made
 from ..files import atomic_write
 

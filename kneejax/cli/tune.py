@@ -8,10 +8,11 @@ import time
 
 import numpy as np
 
+from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
+
 from .. import progress
 from ..files import session_files
 from ..session import load_session
-from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
 
 
 def add_command(sub) -> None:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from .._xla import stage
 from .. import soa
+from .._xla import stage
 from .base import AbstractCorrection
 
 

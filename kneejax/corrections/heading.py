@@ -13,8 +13,8 @@ from typing import ClassVar
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._xla import stage
 from .. import soa
+from .._xla import stage
 from ..soa import split
 from .base import AbstractCorrection
 

@@ -21,8 +21,8 @@ from typing import ClassVar
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._xla import stage
 from .. import soa
+from .._xla import stage
 from ..soa import split
 from .base import AbstractCorrection
 from .heading import heading_soa

@@ -96,7 +96,7 @@ class SmootherState(NamedTuple):
     since: Float[Array, ""]
 
     @classmethod
-    def empty(cls, dtype=jnp.float32) -> "SmootherState":
+    def empty(cls, dtype=jnp.float32) -> SmootherState:
         """No information: the state before a recording's first sample (after its last)."""
         z = jnp.zeros((), dtype)
         return cls((z, z), ((z, z), (z, z, z)), z)

@@ -6,8 +6,8 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from .._xla import stage
 from .. import soa
+from .._xla import stage
 from ..recurrences import ew_two_sided_mean
 from .base import AbstractCorrection
 from .heading import heading_soa

@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from ..session import Session, SessionError, check_signals, read_npz, sample_rate, validate_session
 from ..orientation import estimate_pair
+from ..session import Session, SessionError, check_signals, read_npz, sample_rate, validate_session
 from ..windows import fill_windows
 from ._common import ACC_UNITS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS, choice, err
 from .apdm import apdm_sensors, read_apdm

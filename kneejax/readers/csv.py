@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import os
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from ..session import SessionError, sample_rate_from_time
 from ._common import ACC_UNITS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS, XYZ, choice, err, reorder_quat
-
 
 #: the CSV columns :func:`read_csv` looks for when no mapping is given: ``t`` (or ``fs=``),
 #: ``thigh_gyr_x`` ... ``shank_acc_z``, optional ``*_mag_*`` and ``*_quat_w/x/y/z``

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 from typing import Any
 
-
 from ..session import SessionError, numeric_array, sample_rate_from_time
 from ._common import err
 
