@@ -9,8 +9,6 @@ Eq. 9, and ``R = Rx(FE) Rz(IE) Ry(AA)``. Not used by the library or its tests.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 G = 9.81
@@ -122,7 +120,7 @@ def angle(a, a0):
     return np.arctan2(np.linalg.norm(np.cross(a, a0), axis=-1), a @ a0)
 
 
-def estimate_trial(tg, sg, ta, sa, tq, sq, cal, tol=0.02, tilt_max=math.radians(3.0), rate_min=math.radians(30.0), align_min=0.99):
+def estimate_trial(tg, sg, ta, sa, tq, sq, cal, tol=0.02, tilt_max=0.05235987755982988, rate_min=0.5235987755982988, align_min=0.99):  # 3 deg, 30 deg/s
     """FE, IE, AA (degrees, (n, 3)) of one trial; ``cal`` is a dict of float64 arrays."""
     a0t, a0s, nt, ns = cal["a0_thigh"], cal["a0_shank"], cal["n_thigh"], cal["n_shank"]
     # Eqs. 10-13

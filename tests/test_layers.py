@@ -39,6 +39,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.estimator",),
     ("kneejax.criteria",),
     ("kneejax.params",),
+    ("kneejax.movement_calibration",),
     ("kneejax.calibration",),
     ("kneejax.hinge_fit",),
     ("kneejax.frames",),
