@@ -130,7 +130,7 @@ def estimate_padded(rows: list[dict], calibrations: list[Calibration], params: P
     k = len(rows)
     batch = _stack_rows(rows, size)
     batch["valid"] &= (np.arange(size) < k)[:, None]
-    signals = Signals(**batch)
+    signals = Signals(**{k: jnp.asarray(v) for k, v in batch.items()})
     cal = _stack_rows([jax.tree_util.tree_map(np.asarray, c) for c in calibrations], size)
     sharding, n_devices = recording_sharding()
     if n_devices > 1:

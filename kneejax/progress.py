@@ -57,7 +57,7 @@ class _NoBar:
 _active: list = []
 
 
-def bar(total: float | None, desc: str, unit: str = "it", unit_scale: bool = False):
+def bar(total: int | float | None, desc: str, unit: str = "it", unit_scale: bool = False):
     """A progress bar of ``total`` steps (a context manager with ``update(n)``), or a no-op where
     bars are not shown (:func:`shown`)."""
     if not shown():

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -25,7 +26,7 @@ TOL_DEG = 1e-4
 def truth_calibration(d) -> Calibration:
     """The simulator's own hinge axes and still-period gravity: a sound calibration without the fit."""
     a, b = d["still"]
-    f = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    f = lambda x: jnp.asarray(np.asarray(x, np.float32))  # noqa: E731
     return Calibration(a0_thigh=f(np.mean(d["thigh_acc"][a:b], axis=0)), a0_shank=f(np.mean(d["shank_acc"][a:b], axis=0)),
                        n_thigh=f(d["sim_hinge_thigh"]), n_shank=f(d["sim_hinge_shank"]))
 
