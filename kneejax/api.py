@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import weakref
 from collections.abc import Mapping
+from typing import Any
 
 import equinox as eqx
 
@@ -84,7 +85,7 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
 
 
 def estimate(
-    session: Session | Signals,
+    session: Any,  # a Session or Signals; anything else is a TypeError that says what to do
     calibration: Calibration | None = None,
     params: Params | None = None,
     piece: int | None = PIECE,

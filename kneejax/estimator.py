@@ -89,7 +89,7 @@ class Signals(eqx.Module):
     fs: Float[Array, "*B"]
 
     @classmethod
-    def from_session(cls, session: Session, start: int = 0, stop: int | None = None) -> Signals:
+    def from_session(cls, session: Session, start: int | np.integer = 0, stop: int | np.integer | None = None) -> Signals:
         """The samples ``[start, stop)`` of a session with orientations (:func:`kneejax.api.with_orientation`
         gives them to one without), as float32 JAX arrays.
 

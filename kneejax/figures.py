@@ -56,7 +56,7 @@ def _error_figure(plt, res, k, fs, title, path):
     plt.close(fig)
 
 
-def write_figures(sessions: dict, results: dict, out_dir: str) -> list[str]:
+def write_figures(sessions: dict, results: dict, out_dir: str | os.PathLike) -> list[str]:
     """Write the figures listed in the module docstring; returns their paths."""
     plt = _plt()
     os.makedirs(out_dir, exist_ok=True)

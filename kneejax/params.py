@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -152,7 +153,7 @@ class Params(eqx.Module):
         }
 
     @classmethod
-    def from_json_dict(cls, d: dict, source: str = "<dict>") -> Params:
+    def from_json_dict(cls, d: Any, source: str = "<dict>") -> Params:  # checked below: a clear error for a non-object
         """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
                  "still_rate_max_dps", "window_s", "max_gap_s", "still_tilt_rate_max_dps", *SMOOTHER_FIELDS}

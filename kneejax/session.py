@@ -11,7 +11,7 @@ key                       shape   meaning
 ``thigh_mag``/``shank_mag``  (N,3)  optional, any consistent unit
 ``thigh_quat``/``shank_quat`` (N,4) scalar-first unit quaternions, sensor -> own world (z up)
 ``still``                 (2,)    [start, stop) of the still period (the zero pose)
-``hinge_cal``             (2,)    [start, stop) of the flexion-only calibration movement
+``hinge_cal``             (2,)    optional [start, stop) of the flexion-only calibration movement
 ``trials``                (K,2)   optional [start, stop) trial windows
 ``truth_deg``             (N,3)   optional true [FE, IE, AA] in degrees
 ``t``                     (N,)    optional time stamps, s: checked (increasing, uniform, at ``fs``)
@@ -81,7 +81,7 @@ class Session(eqx.Module):
     thigh_quat: np.ndarray | None
     shank_quat: np.ndarray | None
     still: np.ndarray
-    hinge_cal: np.ndarray
+    hinge_cal: np.ndarray | None  # None: no flexion-only movement (the calibration uses the movement)
     thigh_mag: np.ndarray | None = None
     shank_mag: np.ndarray | None = None
     trials: np.ndarray | None = None
@@ -101,6 +101,8 @@ class Session(eqx.Module):
     def window(self, name: str) -> slice:
         """``still`` or ``hinge_cal`` as a slice."""
         w = getattr(self, name)
+        if w is None:
+            raise _err(self.source, name, "the session has none")
         return slice(int(w[0]), int(w[1]))
 
 
@@ -365,9 +367,11 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     n = len(arrays["thigh_gyr"])
     _warn_jumps(arrays, fs, source)
     still = _window(d, "still", source, n, fs, MIN_STILL_S)
-    hinge = _window(d, "hinge_cal", source, n, fs, MIN_HINGE_S)
+    # no hinge_cal: a recording without a flexion-only movement, calibrated from its movement
+    hinge = None if d.get("hinge_cal") is None else _window(d, "hinge_cal", source, n, fs, MIN_HINGE_S)
     _check_still(arrays, still, source)
-    _check_hinge(arrays, hinge, source)
+    if hinge is not None:
+        _check_hinge(arrays, hinge, source)
     _check_gravity(arrays, still, source)
     return Session(
         fs=fs,

@@ -74,6 +74,8 @@ import numpy as np
 from . import rotations as rot
 from . import sim, units
 
+#: a scalar option: an int is as good as a float (the checks of the test run are strict)
+Number = float | int
 #: movements :func:`simulate_human` knows
 HUMAN_MOVEMENTS = ("walking", "squats", "sit_to_stand", "stairs", "drop_landing", "cutting")
 #: default duration (s) of the movement part of each protocol
@@ -117,7 +119,7 @@ class Subject(NamedTuple):
     mocap_rotvec: np.ndarray  # (2, 3) rad: thigh, shank marker-model offsets, right-knee form
 
 
-def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: float = 1.5) -> Subject:
+def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5) -> Subject:
     """A subject from ``seed`` (the same person whichever ``side`` is simulated)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
     height = rng.uniform(1.55, 1.95)
@@ -590,24 +592,24 @@ def simulate_human(
     movement: str,
     seed: int = 0,
     *,
-    fs: float = 100.0,
-    duration_s: float | None = None,
-    still_s: float = 5.0,
+    fs: Number = 100.0,
+    duration_s: Number | None = None,
+    still_s: Number = 5.0,
     calibration_movement: bool = False,
-    cal_s: float = 20.0,
+    cal_s: Number = 20.0,
     side: str = "right",
     sensors="consumer",
-    loose_strap: float = 0.0,
-    strap_hz: float = 10.0,
+    loose_strap: Number = 0.0,
+    strap_hz: Number = 10.0,
     strap_segment: str = "thigh",
     truth: str = "functional",
     tissue: bool = True,
     knee3d: bool = True,
     mount: str = "lateral",
     mocap_offset_deg=MOCAP_OFFSET_DEG,
-    mocap_scatter_deg: float = 1.5,
+    mocap_scatter_deg: Number = 1.5,
     sway: bool = True,
-    acc_range: float | None = None,
+    acc_range: Number | None = None,
 ) -> dict:
     """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
 

@@ -182,15 +182,17 @@ def test_walking_only_given_hinge_cal_is_kept(stand_walk):
 
 
 def test_no_flexion_movement_is_a_clear_error_where_the_calibration_needs_one(stand_walk):
-    """Through the readers (load_recording_dict): the error says what was not found and what to do."""
+    """Through the readers (load_recording_dict): the session loads without hinge_cal; the paper's
+    calibration then says what was not found and what to do."""
     from kneejax.readers import load_recording_dict
 
+    session, report = load_recording_dict(_bare(stand_walk), "walk.npz")
+    assert session.hinge_cal is None and report.calibration_movement == windows.ORDINARY
     with pytest.raises(kneejax.SessionError) as e:
-        load_recording_dict(_bare(stand_walk), "walk.npz")
+        kneejax.calibrate(session, "paper")
     msg = str(e.value)
     assert msg.startswith("walk.npz: field 'hinge_cal': no flexion-only movement found"), msg
     assert "--hinge START:STOP" in msg and "--calibration" in msg
-    assert "hinge residual of" in msg  # why: how far from a hinge the most hinge-like stretch is
 
 
 def test_landings_are_not_flexion_only():

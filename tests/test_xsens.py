@@ -195,6 +195,8 @@ def test_cli_bad_inputs_write_nothing(tmp_path, capsys, rec, case, words):
         argv = ["--thigh", t, "--out", out]
     elif case == "no recording":
         argv = ["--out", out]
+    elif case == "no flexion":  # the paper's calibration asked for; "auto" calibrates from the walking
+        argv += ["--calibration-method", "paper"]
     before = set(os.listdir(tmp_path))
     rc, cap = _run(capsys, *argv)
     assert rc == 2 and words in cap.err, cap.err

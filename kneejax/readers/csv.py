@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ _REQUIRED = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc")
 
 def read_csv(
     path: str | os.PathLike,
-    columns: Mapping[str, Sequence[str] | str] | None = None,
+    columns: Any = None,  # a mapping of fields to column names; anything else is a clear error below
     *,
     fs: float | None = None,
     gyr_unit: str = "rad/s",
