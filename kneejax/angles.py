@@ -24,13 +24,13 @@ from ._numerics import eps
 from .soa import atan2, split
 
 
-def safe_atan2(y: Float[Array, ...], x: Float[Array, ...]) -> Float[Array, ...]:
+def safe_atan2(y: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:
     """``atan2(y, x)`` with a finite gradient at ``x = y = 0`` (value 0 there)."""
     zero = (x * x + y * y) < eps(jnp.result_type(x, y)) ** 4
     return jnp.where(zero, 0.0, atan2(jnp.where(zero, 0.0, y), jnp.where(zero, 1.0, x)))
 
 
-def safe_sqrt(x: Float[Array, ...]) -> Float[Array, ...]:
+def safe_sqrt(x: Float[Array, "..."]) -> Float[Array, "..."]:
     """``sqrt(max(x, 0))`` with a finite gradient at 0."""
     pos = x > eps(jnp.result_type(x)) ** 4
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
@@ -39,8 +39,8 @@ def safe_sqrt(x: Float[Array, ...]) -> Float[Array, ...]:
 def knee_rotation(
     thigh_quat: Float[Array, "N 4"],
     shank_quat: Float[Array, "N 4"],
-    q_at_t: Float[Array, 4],
-    q_as_s: Float[Array, 4],
+    q_at_t: Float[Array, "4"],
+    q_as_s: Float[Array, "4"],
     correction: Float[Array, "N 4"] | None,
 ) -> Float[Array, "N 4"]:
     """Eq. 9 as a quaternion: ``q_AT/AS = q_AT/T ⊗ q_WT/T* ⊗ C_WT/WS ⊗ q_WS/S ⊗ q_AS/S*``.

@@ -21,7 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
@@ -73,10 +73,10 @@ class Calibration(eqx.Module):
             (:func:`kneejax.movement_calibration.calibrate_movement`), 0 for the flexion-only window.
     """
 
-    a0_thigh: Float[ArrayLike, 3]
-    a0_shank: Float[ArrayLike, 3]
-    n_thigh: Float[ArrayLike, 3]
-    n_shank: Float[ArrayLike, 3]
+    a0_thigh: Float[ArrayLike, "3"]
+    a0_shank: Float[ArrayLike, "3"]
+    n_thigh: Float[ArrayLike, "3"]
+    n_shank: Float[ArrayLike, "3"]
     residual_rms: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     identifiability: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.ones(()))
     sign_agreement: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.ones(()))
@@ -88,12 +88,12 @@ class Calibration(eqx.Module):
     movement: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
 
     @property
-    def q_at_t(self) -> Float[ArrayLike, 4]:
+    def q_at_t(self) -> Float[Array, "4"]:
         """``q_AT/T``: thigh sensor -> thigh anatomical coordinates (Eq. 4)."""
         return matrix_to_quat(anatomical_frame(self.a0_thigh, self.n_thigh))
 
     @property
-    def q_as_s(self) -> Float[ArrayLike, 4]:
+    def q_as_s(self) -> Float[Array, "4"]:
         """``q_AS/S``: shank sensor -> shank anatomical coordinates (Eq. 3)."""
         return matrix_to_quat(anatomical_frame(self.a0_shank, self.n_shank))
 
@@ -117,12 +117,12 @@ class Calibration(eqx.Module):
 
 
 def relative_sign(
-    n_thigh: Float[ArrayLike, 3],
-    n_shank: Float[ArrayLike, 3],
+    n_thigh: Float[ArrayLike, "3"],
+    n_shank: Float[ArrayLike, "3"],
     thigh_quat: Float[ArrayLike, "N 4"],
     shank_quat: Float[ArrayLike, "N 4"],
     mask: Float[ArrayLike, " N"] | None = None,
-) -> Float[ArrayLike, ""]:
+) -> Float[Array, ""]:
     """Correlation of the vertical components of ``R_WT/T n_T`` and ``R_WS/S n_S`` over a movement.
 
     Both world frames share the vertical, so for the right relative sign the two vertical
@@ -140,7 +140,7 @@ def mean_flexion_sign(
     thigh_quat: Float[ArrayLike, "N 4"],
     shank_quat: Float[ArrayLike, "N 4"],
     mask: Float[ArrayLike, " N"] | None = None,
-) -> Float[ArrayLike, ""]:
+) -> Float[Array, ""]:
     """+1 if the mean FE over a flexion-only movement is >= 0 with these axes, else -1.
 
     Uses a per-sample correction (the knee is a hinge throughout that movement;

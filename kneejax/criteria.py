@@ -73,7 +73,7 @@ class HingeCriteria(eqx.Module):
         return self.case1a + self.case1b
 
 
-def gate(value: Float[Array, ...], threshold: Float[ArrayLike, ""], temperature: Float[ArrayLike, ""], *, upper: bool) -> Float[Array, ...]:
+def gate(value: Float[Array, "..."], threshold: Float[ArrayLike, ""], temperature: Float[ArrayLike, ""], *, upper: bool) -> Float[Array, "..."]:
     """Weight of ``value <= threshold`` (``upper=True``) or ``value >= threshold`` (``upper=False``).
 
     Hard (``temperature == 0``): the paper's comparison as 0/1. Soft: ``sigmoid(margin / (T * |threshold|))``
@@ -93,10 +93,10 @@ def hinge_criteria(
     shank_acc: Float[Array, "N 3"],
     thigh_gyr: Float[Array, "N 3"],
     shank_gyr: Float[Array, "N 3"],
-    a0_thigh: Float[Array, 3],
-    a0_shank: Float[Array, 3],
-    n_thigh: Float[Array, 3],
-    n_shank: Float[Array, 3],
+    a0_thigh: Float[Array, "3"],
+    a0_shank: Float[Array, "3"],
+    n_thigh: Float[Array, "3"],
+    n_shank: Float[Array, "3"],
     params: Params,
     fs: Float[Array, ""] | None = None,
     valid: Float[Array, " N"] | None = None,

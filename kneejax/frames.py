@@ -14,12 +14,12 @@ from jaxtyping import Array, Float
 from .rotations import cross, normalize
 
 
-def superior_axis(acc_still: Float[Array, "N 3"]) -> Float[Array, 3]:
+def superior_axis(acc_still: Float[Array, "N 3"]) -> Float[Array, "3"]:
     """Unit superior axis (sensor frame) from the still period: the mean specific force's direction."""
     return normalize(jnp.mean(acc_still, axis=0))
 
 
-def anatomical_frame(superior: Float[Array, 3], hinge: Float[Array, 3]) -> Float[Array, "3 3"]:
+def anatomical_frame(superior: Float[Array, "3"], hinge: Float[Array, "3"]) -> Float[Array, "3 3"]:
     """Eqs. 1-4: DCM ``R_A/S`` (sensor -> anatomical coordinates), rows ``X, Y, Z``.
 
     ``X`` is the hinge axis, ``Y = Z x X`` (Eq. 1, normalised because ``Z`` and ``X`` are only

@@ -84,8 +84,8 @@ class FIT_RESULTS(eqx.Enumeration):
 class HingeFit(eqx.Module):
     """Result of the hinge-axis fit (:func:`fit_hinge_axes`; axes up to sign)."""
 
-    n_thigh: Float[ArrayLike, 3]
-    n_shank: Float[ArrayLike, 3]
+    n_thigh: Float[ArrayLike, "3"]
+    n_shank: Float[ArrayLike, "3"]
     residual_rms: Float[ArrayLike, ""]  # rad/s, Seel residual on the rates the chosen fit used
     identifiability: Float[ArrayLike, ""]  # smallest / largest singular value of the Jacobian, in [0, 1]
     vertical_rms: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))  # RMS of v_T.j_T - v_S.j_S (unitless)
@@ -99,7 +99,7 @@ def _smooth_norm(v):
     return jnp.sqrt(jnp.sum(v * v, axis=-1) + _SMOOTH * _SMOOTH)
 
 
-def _cauchy(r: Float[ArrayLike, " M"], c: Float[ArrayLike, ""]) -> Float[ArrayLike, " M"]:
+def _cauchy(r: Float[ArrayLike, " M"], c: Float[ArrayLike, ""]) -> Float[Array, " M"]:
     """Residuals whose squares sum to the Cauchy loss ``sum c^2 log(1 + (r/c)^2)``; ``r`` where ``c <= 0``.
 
     ``r sqrt(log1p(u) / u)`` with ``u = (r/c)^2``, so a least-squares solver minimises the robust
@@ -111,7 +111,7 @@ def _cauchy(r: Float[ArrayLike, " M"], c: Float[ArrayLike, ""]) -> Float[ArrayLi
     return r * jnp.sqrt(jnp.where(big, jnp.log1p(safe) / safe, 1.0 - 0.5 * u))
 
 
-def _hinge_residuals(x: Float[ArrayLike, 6], args) -> Float[ArrayLike, " M2"]:
+def _hinge_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " M2"]:
     """Stacked residuals of the two hinge constraints at ``x = (j_T, j_S)`` (each normalised).
 
     * gyro (Seel et al. 2014, the gyroscope constraint): ``w_g (|w_T x j_T| - |w_S x j_S|)``, rad/s times ``w_g``;
@@ -131,7 +131,7 @@ def _hinge_residuals(x: Float[ArrayLike, 6], args) -> Float[ArrayLike, " M2"]:
     return _cauchy(jnp.concatenate([r_g, r_v]), c)
 
 
-def _seel_residuals(x: Float[ArrayLike, 6], args) -> Float[ArrayLike, " M"]:
+def _seel_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " M"]:
     """The gyro constraint alone (Seel et al. 2014): ``|w_T x j_T| - |w_S x j_S|``, rad/s."""
     gyr_t, gyr_s = args[:2]
     return _smooth_norm(cross(gyr_t, normalize(x[:3]))) - _smooth_norm(cross(gyr_s, normalize(x[3:])))
@@ -163,14 +163,14 @@ def _rms_rate(gyr_t, gyr_s, n_used):
 
 
 # --------------------------------------------------------------------------- starting points
-def _sym_features(w: Float[ArrayLike, "M 3"]) -> Float[ArrayLike, "M 5"]:
+def _sym_features(w: Float[ArrayLike, "M 3"]) -> Float[Array, "M 5"]:
     """Rows ``f(w)`` with ``w^T D w = f(w) . d`` for a traceless symmetric ``D`` given by
     ``d = (D_xx, D_yy, D_xy, D_xz, D_yz)`` (``D_zz = -D_xx - D_yy``)."""
     x, y, z = w[..., 0], w[..., 1], w[..., 2]
     return jnp.stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z], axis=-1)
 
 
-def _sym_from(d: Float[ArrayLike, 5]) -> Float[ArrayLike, "3 3"]:
+def _sym_from(d: Float[ArrayLike, "5"]) -> Float[Array, "3 3"]:
     """The traceless symmetric matrix of :func:`_sym_features`' parameters."""
     a, b, xy, xz, yz = d[0], d[1], d[2], d[3], d[4]
     return jnp.stack([jnp.stack([a, xy, xz]), jnp.stack([xy, b, yz]), jnp.stack([xz, yz, -a - b])])
@@ -178,7 +178,7 @@ def _sym_from(d: Float[ArrayLike, 5]) -> Float[ArrayLike, "3 3"]:
 
 def closed_form_axes(
     gyr_t: Float[ArrayLike, "M 3"], gyr_s: Float[ArrayLike, "M 3"], mask: Float[ArrayLike, " M"]
-) -> tuple[Float[ArrayLike, 3], Float[ArrayLike, 3]]:
+) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
     """Hinge axes (each up to sign) from the squared gyro constraint, in closed form.
 
     For a hinge ``|w_T x j_T| = |w_S x j_S|``; squared, with ``|w x j|^2 = |w|^2 - w^T J w`` and
@@ -203,7 +203,7 @@ def closed_form_axes(
     return j_t, j_s
 
 
-def _principal_pairs(gyr_t: Float[ArrayLike, "M 3"], gyr_s: Float[ArrayLike, "M 3"]) -> Float[ArrayLike, "9 6"]:
+def _principal_pairs(gyr_t: Float[ArrayLike, "M 3"], gyr_s: Float[ArrayLike, "M 3"]) -> Float[Array, "9 6"]:
     """All 9 pairs of principal rate axes (eigenvectors of ``sum w w^T``) of the two segments."""
     ev_t, ev_s = jnp.linalg.eigh(gyr_t.T @ gyr_t)[1].T, jnp.linalg.eigh(gyr_s.T @ gyr_s)[1].T  # rows: axes
     return jnp.concatenate([jnp.repeat(ev_t, 3, axis=0), jnp.tile(ev_s, (3, 1))], axis=1)
@@ -215,7 +215,7 @@ def hinge_starts(
     gyr_t_lp: Float[ArrayLike, "M 3"],
     gyr_s_lp: Float[ArrayLike, "M 3"],
     mask: Float[ArrayLike, " M"],
-) -> tuple[Float[ArrayLike, "11 6"], Float[ArrayLike, "20 6"]]:
+) -> tuple[Float[Array, "11 6"], Float[Array, "20 6"]]:
     """Starting points ``(j_T, j_S)`` of the gyro-only fit and of the aided fit.
 
     Gyro-only fit: the closed form on the raw and on the low-passed rates
@@ -233,17 +233,17 @@ def hinge_starts(
 
 
 # --------------------------------------------------------------------------- solve and choose
-def _gyro_lm_residuals(x: Float[ArrayLike, 6], args) -> Float[ArrayLike, " Mp2"]:
+def _gyro_lm_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " Mp2"]:
     """The gyro-only fit's residuals (:func:`_seel_residuals`) plus :func:`_radial`."""
     return jnp.concatenate([_seel_residuals(x, args), _radial(x)])
 
 
-def _aided_lm_residuals(x: Float[ArrayLike, 6], args) -> Float[ArrayLike, " M2p2"]:
+def _aided_lm_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " M2p2"]:
     """The aided fit's residuals (:func:`_hinge_residuals`) plus :func:`_radial`."""
     return jnp.concatenate([_hinge_residuals(x, args), _radial(x)])
 
 
-def _radial(x: Float[ArrayLike, 6]) -> Float[ArrayLike, 2]:
+def _radial(x: Float[ArrayLike, "6"]) -> Float[Array, "2"]:
     """``|j_T|^2 - 1`` and ``|j_S|^2 - 1``.
 
     The hinge residuals normalise each axis, so they do not change along the axes' own directions
@@ -272,7 +272,7 @@ def select_start(costs: Float[ArrayLike, " K"], converged: Bool[ArrayLike, " K"]
 
 def _best_of(
     residuals, starts: Float[ArrayLike, "K 6"], args, max_steps: int = FIT_MAX_STEPS, tol: float = FIT_RTOL
-) -> tuple[Float[ArrayLike, 6], FIT_RESULTS]:
+) -> tuple[Float[Array, "6"], FIT_RESULTS]:
     """Levenberg-Marquardt from each start (vmapped); the best solution (:func:`select_start`).
 
     The damped step is solved by its normal equations (6 unknowns, a Cholesky factorisation)
@@ -291,7 +291,7 @@ def _best_of(
     return xs[index], result
 
 
-def _screen_and_polish(residuals, starts, args) -> tuple[Float[ArrayLike, 6], FIT_RESULTS]:
+def _screen_and_polish(residuals, starts, args) -> tuple[Float[Array, "6"], FIT_RESULTS]:
     """All starts on every :data:`SCREEN_STRIDE`-th sample (loose tolerance), then the best of
     them on all samples (:data:`FIT_RTOL`); the result code is the final solve's."""
     coarse = tuple(a[::SCREEN_STRIDE] if jnp.ndim(a) == 2 else a for a in args)

@@ -44,7 +44,7 @@ def angle_error(estimate, truth):
     return (estimate - truth + 180.0) % 360.0 - 180.0
 
 
-def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, ...]) -> Float[Array, " 3"]:
+def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> Float[Array, " 3"]:
     """RMS of the wrapped ``estimate - truth`` per axis over the masked samples (differentiable)."""
     m = jnp.asarray(mask).astype(estimate.dtype)[..., None]
     n = jnp.maximum(jnp.sum(m), 1.0)
@@ -52,7 +52,7 @@ def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 
     return jnp.sqrt(se / n + 1e-12)
 
 
-def agreement(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, ...]) -> AxisMetrics:
+def agreement(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> AxisMetrics:
     """ROM, RMS error, r, slope and intercept per axis (degrees) over the masked samples."""
     estimate = jnp.asarray(estimate)
     truth = jnp.asarray(truth, estimate.dtype)

@@ -120,23 +120,23 @@ class MovementFit(eqx.Module):
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
     """
 
-    n_thigh: Float[Array, 3]
-    n_shank: Float[Array, 3]
+    n_thigh: Float[Array, "3"]
+    n_shank: Float[Array, "3"]
     cov: Float[Array, "4 4"]
     residual_rms: Float[Array, ""]
-    sign_agreement: Float[Array, 2]
+    sign_agreement: Float[Array, "2"]
     hinge_share: Float[Array, ""]
     n_effective: Float[Array, ""]
 
     @property
-    def sigma_deg(self) -> Float[Array, 2]:
+    def sigma_deg(self) -> Float[Array, "2"]:
         """RMS angular error of each axis (thigh, shank), deg: ``sqrt(var_Y + var_Z)``."""
         d = jnp.diagonal(self.cov)
         return jnp.degrees(jnp.sqrt(jnp.stack([d[0] + d[1], d[2] + d[3]])))
 
 
 # --------------------------------------------------------------------------- geometry
-def _tangent(x: Float[Array, 3], up: Float[Array, 3]) -> tuple[Float[Array, 3], Float[Array, 3]]:
+def _tangent(x: Float[Array, "3"], up: Float[Array, "3"]) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
     """The anatomical ``Y``, ``Z`` of Eqs. 1-4 for hinge ``x`` and superior ``up``: a basis of the
     tangent plane of the unit sphere at ``x`` (``Y = Z x X`` normalised, ``Z = X x Y``)."""
     y = normalize(cross(normalize(up), x))
@@ -490,7 +490,7 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
 
 
 # --------------------------------------------------------------------------- IE / AA uncertainty
-def _displaced(calibration: Calibration, d: Float[Array, 4]) -> Calibration:
+def _displaced(calibration: Calibration, d: Float[Array, "4"]) -> Calibration:
     """``calibration`` with its hinge axes moved by ``d`` towards the anatomical ``(Y_T, Z_T, Y_S, Z_S)``."""
     y_t, z_t = _tangent(calibration.n_thigh, calibration.a0_thigh)
     y_s, z_s = _tangent(calibration.n_shank, calibration.a0_shank)

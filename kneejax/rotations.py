@@ -18,7 +18,7 @@ from ._numerics import eps
 from .soa import atan2, split  # noqa: F401  (re-exported: the array forms use them too)
 
 
-def safe_norm(v: Float[ArrayLike, "... n"], axis: int = -1, keepdims: bool = False) -> Float[Array, ...]:
+def safe_norm(v: Float[ArrayLike, "... n"], axis: int = -1, keepdims: bool = False) -> Float[Array, "..."]:
     """Euclidean norm whose gradient is finite (zero) at ``v = 0``."""
     v = jnp.asarray(v)
     sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
@@ -38,12 +38,12 @@ def cross(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[A
     return jnp.stack(soa.cross(split(a), split(b)), axis=-1)
 
 
-def dot(a: Float[ArrayLike, "... n"], b: Float[ArrayLike, "... n"]) -> Float[Array, ...]:
+def dot(a: Float[ArrayLike, "... n"], b: Float[ArrayLike, "... n"]) -> Float[Array, "..."]:
     """Inner product over the last axis."""
     return soa.dot(split(a), split(b))
 
 
-def angle_between(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[Array, ...]:
+def angle_between(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
     """Angle in rad between two (not necessarily unit) vectors, in [0, pi].
 
     ``atan2(|a x b|, a . b)`` instead of ``arccos`` of the normalised dot product: accurate near 0
@@ -123,7 +123,7 @@ def matrix_to_quat(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"]:
     return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
 
 
-def quat_from_axis_angle(axis: Float[ArrayLike, "... 3"], angle: Float[ArrayLike, ...]) -> Float[Array, "... 4"]:
+def quat_from_axis_angle(axis: Float[ArrayLike, "... 3"], angle: Float[ArrayLike, "..."]) -> Float[Array, "... 4"]:
     """Rotation by ``angle`` (rad, right-handed) about the unit ``axis``."""
     axis = jnp.asarray(axis)
     half = 0.5 * jnp.asarray(angle)[..., None]
@@ -147,7 +147,7 @@ def quat_to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     return jnp.stack(soa.quat_to_rotvec(split(q)), axis=-1)
 
 
-def quat_angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, ...]:
+def quat_angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
     """Rotation angle of unit ``q`` in rad, in [0, pi] (sign-invariant)."""
     q = jnp.asarray(q)
     return 2.0 * atan2(safe_norm(q[..., 1:]), jnp.abs(q[..., 0]))
@@ -167,7 +167,7 @@ def quat_from_two_vectors(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "...
     return jnp.stack(soa.quat_from_two_vectors(split(a), split(b)), axis=-1)
 
 
-def quat_slerp(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, ...]) -> Float[Array, "... 4"]:
+def quat_slerp(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, "..."]) -> Float[Array, "... 4"]:
     """Spherical linear interpolation of unit quaternions from ``p`` (t = 0) to ``q`` (t = 1).
 
     Along the shorter arc, the same rotation as ``p ⊗ exp(t log(p* ⊗ q))``: interpolation on the
@@ -193,7 +193,7 @@ def skew(k: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     )
 
 
-def rodrigues(k: Float[ArrayLike, "... 3"], theta: Float[ArrayLike, ...]) -> Float[Array, "... 3 3"]:
+def rodrigues(k: Float[ArrayLike, "... 3"], theta: Float[ArrayLike, "..."]) -> Float[Array, "... 3 3"]:
     """Eq. 8: ``C = I + sin(theta) K + (1 - cos(theta)) K^2`` for a unit axis ``k``."""
     K = skew(k)
     th = jnp.asarray(theta)[..., None, None]
@@ -201,7 +201,7 @@ def rodrigues(k: Float[ArrayLike, "... 3"], theta: Float[ArrayLike, ...]) -> Flo
     return eye + jnp.sin(th) * K + (1.0 - jnp.cos(th)) * (K @ K)
 
 
-def _elementary(angle: Float[ArrayLike, ...], i: int, j: int) -> Float[Array, "... 3 3"]:
+def _elementary(angle: Float[ArrayLike, "..."], i: int, j: int) -> Float[Array, "... 3 3"]:
     angle = jnp.asarray(angle)
     c, s = jnp.cos(angle), jnp.sin(angle)
     k = 3 - i - j
@@ -219,16 +219,16 @@ def _elementary(angle: Float[ArrayLike, ...], i: int, j: int) -> Float[Array, ".
     return jnp.stack([jnp.stack(r, -1) for r in rows], axis=-2)
 
 
-def rot_x(angle: Float[ArrayLike, ...]) -> Float[Array, "... 3 3"]:
+def rot_x(angle: Float[ArrayLike, "..."]) -> Float[Array, "... 3 3"]:
     """Right-handed rotation matrix about x by ``angle`` rad."""
     return _elementary(angle, 1, 2)
 
 
-def rot_y(angle: Float[ArrayLike, ...]) -> Float[Array, "... 3 3"]:
+def rot_y(angle: Float[ArrayLike, "..."]) -> Float[Array, "... 3 3"]:
     """Right-handed rotation matrix about y by ``angle`` rad."""
     return _elementary(angle, 2, 0)
 
 
-def rot_z(angle: Float[ArrayLike, ...]) -> Float[Array, "... 3 3"]:
+def rot_z(angle: Float[ArrayLike, "..."]) -> Float[Array, "... 3 3"]:
     """Right-handed rotation matrix about z by ``angle`` rad."""
     return _elementary(angle, 0, 1)

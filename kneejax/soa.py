@@ -21,7 +21,7 @@ _PIO2 = 1.57079632679489661923
 _PIO4 = 0.78539816339744830962
 
 
-def split(x: Float[ArrayLike, "... n"]) -> tuple[Float[Array, ...], ...]:
+def split(x: Float[ArrayLike, "... n"]) -> tuple[Float[Array, "..."], ...]:
     """The components of the last axis as a tuple of arrays."""
     x = jnp.asarray(x)
     return tuple(x[..., i] for i in range(x.shape[-1]))
@@ -47,7 +47,7 @@ def _atan_unit(t):
 
 
 @jax.custom_jvp
-def atan2(y: Float[ArrayLike, ...], x: Float[ArrayLike, ...]) -> Float[Array, ...]:
+def atan2(y: Float[ArrayLike, "..."], x: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """``jnp.arctan2`` to a few ulp, from multiplications, one or two divisions and selects.
 
     XLA's CPU ``atan2`` is a scalar library call per element; this vectorises (docs/performance.md). Same

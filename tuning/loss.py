@@ -101,14 +101,14 @@ class Tunable(eqx.Module):
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
-    thresholds: Float[Array, 4]
+    thresholds: Float[Array, "4"]
     log_temperature: Float[Array, ""]
     hinge_offsets: Float[Array, "2 2"]
-    superior_offsets: Float[Array, 2]
+    superior_offsets: Float[Array, "2"]
     still_rate: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     window: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     still_rate_on: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
-    smoother: Float[Array, 6] = eqx.field(default_factory=lambda: jnp.zeros(len(SMOOTHER_FIELDS), jnp.float32))
+    smoother: Float[Array, "6"] = eqx.field(default_factory=lambda: jnp.zeros(len(SMOOTHER_FIELDS), jnp.float32))
     correction: str = eqx.field(default="paper", static=True)
 
     @classmethod
@@ -145,7 +145,7 @@ class Tunable(eqx.Module):
         """``window_s`` of the rate condition, s."""
         return _from_box(self.window, WINDOW_CENTRE, WINDOW_SPAN)
 
-    def threshold_values(self) -> Float[Array, 4]:
+    def threshold_values(self) -> Float[Array, "4"]:
         """``(acc_tol, tilt_max, rate_min, align_min)`` in SI units (align dimensionless)."""
         v = _from_box(self.thresholds, jnp.asarray(_CENTRE, jnp.float32), SPAN)
         return v.at[3].set(1.0 - v[3])

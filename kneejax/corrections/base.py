@@ -87,8 +87,8 @@ class AbstractCorrection(eqx.Module):
 def hinge_axes_in_world(
     thigh_quat: Float[Array, "N 4"],
     shank_quat: Float[Array, "N 4"],
-    n_thigh: Float[Array, 3],
-    n_shank: Float[Array, 3],
+    n_thigh: Float[Array, "3"],
+    n_shank: Float[Array, "3"],
 ) -> tuple[Float[Array, "N 3"], Float[Array, "N 3"]]:
     """``(R_WS/S n_S, R_WT/T n_T)``: the shank hinge axis in ``F_WS`` and the thigh's in ``F_WT``."""
     a, b = hinge_axes_in_world_soa(split(thigh_quat), split(shank_quat), split(n_thigh), split(n_shank))
