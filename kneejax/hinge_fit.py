@@ -286,9 +286,14 @@ def _best_of(
         r = residuals(sol.value, args)
         return sol.value, jnp.sum(r * r), sol.result == optx.RESULTS.successful
 
-    xs, costs, converged = jax.vmap(solve)(starts)
+    # in JAX's default float dtype: optimistix makes its own scalars (the damping) in it, and a
+    # float32 fit under jax_enable_x64 would mix the two in the step's linear solve
+    dtype = jnp.result_type(float)
+    out = starts.dtype
+    args = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, args)
+    xs, costs, converged = jax.vmap(solve)(starts.astype(dtype))
     index, result = select_start(costs, converged)
-    return xs[index], result
+    return xs[index].astype(out), result
 
 
 def _screen_and_polish(residuals, starts, args) -> tuple[Float[Array, "6"], FIT_RESULTS]:

@@ -134,3 +134,23 @@ def test_calibrate_many_equals_one_by_one(fe_session, combined_session):
         import dataclasses
 
         C.calibrate_many([dataclasses.replace(s, thigh_quat=None)])
+
+
+def test_calibration_runs_with_jax_enable_x64():
+    """Under ``jax_enable_x64`` optimistix makes its own scalars in float64; the fit must not mix
+    them with float32 arrays (it failed with "Vector and operator structures do not match")."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = (
+        "import jax; jax.config.update('jax_enable_x64', True)\n"
+        "import warnings; warnings.simplefilter('ignore')\n"
+        "import numpy as np, kneejax\n"
+        f"c = kneejax.calibrate(kneejax.load_session({os.path.join(root, 'data', 'pure_fe.npz')!r}))\n"
+        "assert np.all(np.isfinite(np.asarray(c.n_thigh))) and bool(c.fit_result == kneejax.hinge_fit.FIT_RESULTS.successful)\n"
+    )
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
