@@ -23,8 +23,8 @@ def estimate_groups(batch: Signals, calibration: Calibration, params: Params, gr
 
     The groups are balanced (500 trials at most 52 each: 10 groups of 50) and cut by slicing; only
     a last, shorter group is padded, with invalid copies of the last trial, so every call has one
-    shape. As fast as one call of the whole batch (within the benchmark's noise) with memory
-    bounded by the group, and twice as fast as a ``lax.map`` over the groups (docs/performance.md).
+    shape: memory bounded by the group, at the speed of one call of the whole batch and faster
+    than a ``lax.map`` over the groups (figures in docs/performance.md).
     """
     trials = batch.valid.shape[0]
     n_groups = -(-trials // group)

@@ -66,8 +66,8 @@ def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np
     """The angles CSV (header ``t,fe,ie,aa,case1a,case1b,update``; t in s, angles in degrees).
 
     The bytes of ``np.savetxt`` with the same formats (Python's ``%`` formatting of each value),
-    built from plain Python lists: about twice as fast, which counts in batch mode (a 10-minute
-    recording is 77,000 rows).
+    built from plain Python lists, which is faster than ``savetxt`` on the long recordings of batch
+    mode (docs/performance.md).
     """
     c1a = (np.asarray(case1a) > 0.5).astype(np.int64)
     c1b = (np.asarray(case1b) > 0.5).astype(np.int64)
