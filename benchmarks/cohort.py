@@ -45,8 +45,8 @@ sys.path.insert(0, ROOT)
 import kneejax  # noqa: E402
 from kneejax import sim  # noqa: E402
 
-#: protocol of kneejax.sim: still + hinge_cal, then trials of 10.5-13.5 s between rests of 3-5 s each side
-_FIXED_S, _TRIAL_S = 35.0, 20.0
+#: length of kneejax.sim's "combined" protocol: about 37.5 s of still and calibration movement, then about 16 s per trial (measured: 5 trials 117.5 s, 30 trials 517.8 s)
+_FIXED_S, _TRIAL_S = 37.5, 16.0
 
 
 def _trials_for(minutes: float) -> int:

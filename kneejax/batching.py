@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import cache
+from . import aot, cache
 from .calibration import Calibration
 from .estimator import PIECE, Result, Signals, estimate_batch, estimate_signals, session_fields, take
 from .long import estimate_long
@@ -107,7 +107,7 @@ def recording_sharding():
 
 
 #: the estimator over a batch of recordings, each with its own calibration (Params shared)
-estimate_recordings = jax.jit(jax.vmap(estimate_signals, in_axes=(0, 0, None)))
+estimate_recordings = aot.persistent(jax.jit(jax.vmap(estimate_signals, in_axes=(0, 0, None))), "estimate_recordings")
 
 
 def _stack_rows(rows: list, size: int):

@@ -47,6 +47,8 @@ except ImportError:  # pragma: no cover - another JAX layout
 NO_CACHE_ENV = "KNEEJAX_NO_CACHE"
 #: environment variable that moves the cache folder
 CACHE_DIR_ENV = "KNEEJAX_CACHE_DIR"
+#: sub-folder of the cache folder with the traced programs of :mod:`kneejax.aot`
+EXPORTED = "exported"
 
 _state: dict = {"enabled": None}  # None: not decided yet; else the folder in use, or "" (off)
 
@@ -129,14 +131,16 @@ def active() -> str | None:
 
 
 def clear(path: str | None = None) -> int:
-    """Delete kneejax's cached executables (and leftover temporary files); returns how many files."""
+    """Delete kneejax's cached executables and traced programs (:mod:`kneejax.aot`, the sub-folder
+    ``exported``), and leftover temporary files; returns how many files."""
     path = path or cache_dir()
     count = 0
-    if os.path.isdir(path):
-        for name in os.listdir(path):
-            if name.endswith(("-cache", "-atime")) or name.startswith(".tmp-"):
-                os.unlink(os.path.join(path, name))
-                count += 1
+    for folder, suffixes in ((path, ("-cache", "-atime")), (os.path.join(path, EXPORTED), (".jaxexport",))):
+        if os.path.isdir(folder):
+            for name in os.listdir(folder):
+                if name.endswith(suffixes) or name.startswith(".tmp-"):
+                    os.unlink(os.path.join(folder, name))
+                    count += 1
     return count
 
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import aot
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
 from .frames import anatomical_frame
@@ -100,7 +101,7 @@ class Calibration(eqx.Module):
     def warnings(self) -> list[str]:
         """Plain-language problems with this calibration (empty when it looks sound); unbatched only."""
         out = []
-        if not bool(self.fit_result == FIT_RESULTS.successful):
+        if FIT_RESULTS[self.fit_result]:  # the message; empty for successful (no JAX op on the host)
             out.append(FIT_RESULTS[self.fit_result])
         if float(self.identifiability) < MIN_IDENTIFIABILITY:
             out.append(
@@ -175,8 +176,8 @@ def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, ma
     return eqx.tree_at(lambda c: (c.n_thigh, c.n_shank), cal, (s * cal.n_thigh, s * cal.n_shank))
 
 
-_calibrate_fixed = jax.jit(_calibrate_window)
-_calibrate_batch = jax.jit(jax.vmap(_calibrate_window))
+_calibrate_fixed = aot.persistent(jax.jit(_calibrate_window), "calibrate_window")
+_calibrate_batch = aot.persistent(jax.jit(jax.vmap(_calibrate_window)), "calibrate_windows_batch")
 
 
 def _still_mean(acc_still) -> np.ndarray:

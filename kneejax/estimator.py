@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from . import corrections, units
+from . import aot, corrections, units
 from ._xla import stage, stage_token
 from .angles import decompose_xzy_soa, knee_rotation_soa
 from .calibration import MIN_IDENTIFIABILITY, MIN_SIGN_AGREEMENT, Calibration
@@ -283,8 +283,8 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (Params' variant is a
 # static field), and its dispatch is cheaper than eqx.filter_jit's
-estimate_one = jax.jit(estimate_signals)
-estimate_batch = jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None)))
+estimate_one = aot.persistent(jax.jit(estimate_signals), "estimate_one")
+estimate_batch = aot.persistent(jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None))), "estimate_batch")
 
 
 #: id(session) -> (weak reference to the session, its Signals): :meth:`Signals.from_session`

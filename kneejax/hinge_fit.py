@@ -2,7 +2,7 @@
 
 The unit vectors ``j_T``, ``j_S`` that minimise ``sum_t (|w_T x j_T| - |w_S x j_S|)^2`` (a hinge
 joint's rates perpendicular to its axis have equal magnitude in both segments), solved with
-optimistix' Levenberg-Marquardt in one vmapped, jitted call. Where that gyro-only fit does not
+Levenberg-Marquardt (:mod:`kneejax.least_squares`) in one vmapped, jitted call. Where that gyro-only fit does not
 explain the rates, or its axes break the vertical constraint (the hinge's vertical component is the
 same seen from both segments), a gravity-aided robust fit is used instead: low-passed rates, the
 vertical constraint from the orientations, a Cauchy loss (:func:`fit_hinge_axes`; real thigh IMUs
@@ -32,11 +32,11 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from . import aot
+from .least_squares import LMSolution, levenberg_marquardt
 from .rotations import cross, normalize, quat_conj, quat_normalize, quat_rotate
 from .session import quat_step_angles
 
@@ -233,13 +233,9 @@ def hinge_starts(
 
 
 # --------------------------------------------------------------------------- solve and choose
-def _gyro_lm_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " Mp2"]:
-    """The gyro-only fit's residuals (:func:`_seel_residuals`) plus :func:`_radial`."""
-    return jnp.concatenate([_seel_residuals(x, args), _radial(x)])
-
-
-def _aided_lm_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " M2p2"]:
-    """The aided fit's residuals (:func:`_hinge_residuals`) plus :func:`_radial`."""
+def _lm_residuals(x: Float[ArrayLike, "6"], args) -> Float[Array, " M2p2"]:
+    """Either fit's residuals (:func:`_hinge_residuals`: the gyro-only fit is its ``w_v = 0, c = 0``
+    case, whose vertical rows are zero) plus :func:`_radial`."""
     return jnp.concatenate([_hinge_residuals(x, args), _radial(x)])
 
 
@@ -270,48 +266,45 @@ def select_start(costs: Float[ArrayLike, " K"], converged: Bool[ArrayLike, " K"]
     return index, code
 
 
-def _best_of(
-    residuals, starts: Float[ArrayLike, "K 6"], args, max_steps: int = FIT_MAX_STEPS, tol: float = FIT_RTOL
-) -> tuple[Float[Array, "6"], FIT_RESULTS]:
-    """Levenberg-Marquardt from each start (vmapped); the best solution (:func:`select_start`).
+def _solve(starts: Float[ArrayLike, "K 6"], fit: Int[ArrayLike, " K"], args_pair, max_steps: int, tol: float) -> LMSolution:
+    """Levenberg-Marquardt (:func:`kneejax.least_squares.levenberg_marquardt`) from each start,
+    vmapped; start ``k`` solves fit ``fit[k]`` (0 gyro-only, 1 aided), whose arguments are row
+    ``fit[k]`` of ``args_pair`` (each leaf stacked over the two fits). Both fits in one call: one
+    compiled solver serves them. The radial rows keep the damped normal equations positive
+    definite along the axes' own directions."""
 
-    The damped step is solved by its normal equations (6 unknowns, a Cholesky factorisation)
-    rather than by a QR of the (M + 6) x 6 system every step; the radial rows keep them positive
-    definite. Termination: optimistix' Cauchy test on the RMS of the relative changes.
-    """
-    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, norm=optx.rms_norm, linear_solver=lx.Normal(lx.Cholesky()))
+    def one(x0, k):
+        args = jax.tree.map(lambda a: a[k], args_pair)
+        return levenberg_marquardt(_lm_residuals, x0, args, max_steps=max_steps, rtol=tol, atol=tol)
 
-    def solve(x0):
-        sol = optx.least_squares(residuals, solver, x0, args, max_steps=max_steps, throw=False)
-        r = residuals(sol.value, args)
-        return sol.value, jnp.sum(r * r), sol.result == optx.RESULTS.successful
-
-    # in JAX's default float dtype: optimistix makes its own scalars (the damping) in it, and a
-    # float32 fit under jax_enable_x64 would mix the two in the step's linear solve
-    dtype = jnp.result_type(float)
-    out = starts.dtype
-    args = jax.tree_util.tree_map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, args)
-    xs, costs, converged = jax.vmap(solve)(starts.astype(dtype))
-    index, result = select_start(costs, converged)
-    return xs[index].astype(out), result
+    return jax.vmap(one)(starts, fit)
 
 
-def _screen_and_polish(residuals, starts, args) -> tuple[Float[Array, "6"], FIT_RESULTS]:
-    """All starts on every :data:`SCREEN_STRIDE`-th sample (loose tolerance), then the best of
-    them on all samples (:data:`FIT_RTOL`); the result code is the final solve's."""
-    coarse = tuple(a[::SCREEN_STRIDE] if jnp.ndim(a) == 2 else a for a in args)
-    x0, _ = _best_of(residuals, starts, coarse, SCREEN_MAX_STEPS, SCREEN_TOL)
-    return _best_of(residuals, x0[None], args)
+def _screen_and_polish(
+    starts_gyro: Float[ArrayLike, "Kg 6"], starts_aided: Float[ArrayLike, "Ka 6"], args_pair
+) -> tuple[Float[Array, "2 6"], FIT_RESULTS, FIT_RESULTS]:
+    """Both fits' best solutions and result codes: all starts on every :data:`SCREEN_STRIDE`-th
+    sample (loose tolerance, :data:`SCREEN_MAX_STEPS`), then each fit's best screened start on all
+    samples (:data:`FIT_RTOL`, :data:`FIT_MAX_STEPS`). The result codes are the final solves'."""
+    kg = starts_gyro.shape[0]
+    starts = jnp.concatenate([starts_gyro, starts_aided])
+    fit = jnp.concatenate([jnp.zeros(kg, jnp.int32), jnp.ones(starts_aided.shape[0], jnp.int32)])
+    coarse = jax.tree.map(lambda a: a[:, ::SCREEN_STRIDE] if jnp.ndim(a) == 3 else a, args_pair)
+    screen = _solve(starts, fit, coarse, SCREEN_MAX_STEPS, SCREEN_TOL)
+    i_g, _ = select_start(screen.cost[:kg], screen.converged[:kg])
+    i_a, _ = select_start(screen.cost[kg:], screen.converged[kg:])
+    x0 = jnp.stack([screen.value[i_g], screen.value[kg + i_a]])
+    final = _solve(x0, jnp.arange(2, dtype=jnp.int32), args_pair, FIT_MAX_STEPS, FIT_RTOL)
+    _, result_g = select_start(final.cost[:1], final.converged[:1])
+    _, result_a = select_start(final.cost[1:], final.converged[1:])
+    return final.value, result_g, result_a
 
 
 def _fit_from_starts(
     gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided
 ) -> HingeFit:
-    """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts (:func:`_screen_and_polish`).
-
-    The gyro-only fit runs first; the aided fit only where it is chosen (``lax.cond``: skipped
-    when the gyro-only fit is kept; under ``vmap`` both run and the choice is made per element).
-    """
+    """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts (:func:`_screen_and_polish`),
+    and the choice between them."""
     n_used = jnp.maximum(jnp.sum(mask), 1.0)
     m = mask[:, None]
     e_z = jnp.array([0.0, 0.0, 1.0], dtype=gyr_t.dtype)
@@ -322,7 +315,8 @@ def _fit_from_starts(
     # fit 1: gyro only on the raw rates (Seel 2014); fit 2: gravity-aided, robust, low-passed rates
     rate_lp = jnp.maximum(_rms_rate(gyr_t_lp, gyr_s_lp, n_used), 1e-6)
     args_g = (gyr_t, gyr_s, v_t, v_s, one, zero, zero)
-    args_a = (gyr_t_lp, gyr_s_lp, v_t, v_s, 1.0 / rate_lp, one * AIDED_VERTICAL_WEIGHT, one * AIDED_CAUCHY_SCALE)
+    args_a = (gyr_t_lp, gyr_s_lp, v_t, v_s, one / rate_lp, one * AIDED_VERTICAL_WEIGHT, one * AIDED_CAUCHY_SCALE)
+    args_pair = jax.tree.map(lambda g, a: jnp.stack([g, a]), args_g, args_a)
 
     def rms(r):
         return jnp.sqrt(jnp.sum(r * r) / n_used)
@@ -331,16 +325,14 @@ def _fit_from_starts(
         a, b = v_t @ normalize(x[:3]), v_s @ normalize(x[3:])
         return jnp.minimum(rms(a - b), rms(a + b))
 
-    best_g, result_g = _screen_and_polish(_gyro_lm_residuals, starts_gyro, args_g)
+    best2, result_g, result_a = _screen_and_polish(starts_gyro, starts_aided, args_pair)
+    best_g = best2[0]
     res_g = rms(_seel_residuals(best_g, args_g))
     rel_g = res_g / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
     gyro_ok = (rel_g <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(best_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
     aided = (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
-    best, result = jax.lax.cond(
-        aided,
-        lambda: _screen_and_polish(_aided_lm_residuals, starts_aided, args_a),
-        lambda: (best_g, result_g),
-    )
+    best = jnp.where(aided, best2[1], best_g)
+    result = FIT_RESULTS.where(aided, result_a, result_g)
     j_t, j_s = normalize(best[:3]), normalize(best[3:])
     args = jax.tree.map(lambda a, g: jnp.where(aided, a, g), args_a, args_g)
     return HingeFit(
@@ -375,7 +367,7 @@ def _fit_window(
     return _fit_from_starts(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided)
 
 
-_fit_fixed = jax.jit(_fit_window)
+_fit_fixed = aot.persistent(jax.jit(_fit_window), "fit_hinge_window")
 
 
 def _to_fixed_length(x: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:

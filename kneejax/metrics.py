@@ -11,6 +11,7 @@ table printers show as "n/a".
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Shaped
@@ -52,6 +53,7 @@ def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 
     return jnp.sqrt(se / n + 1e-12)
 
 
+@jax.jit  # one program instead of some thirty small ones when called on the host
 def agreement(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> AxisMetrics:
     """ROM, RMS error, r, slope and intercept per axis (degrees) over the masked samples."""
     estimate = jnp.asarray(estimate)

@@ -69,6 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import aot
 from .angles import decompose_xzy, knee_rotation
 from .calibration import Calibration
 from .corrections import aligned_correction, hinge_axes_in_world
@@ -263,9 +264,8 @@ def _sandwich(x, data, vertical_weight):
     return 0.5 * (cov + cov.T), res, share, n_eff
 
 
-@jax.jit
-def _fit_fixed(data, vertical_weight) -> MovementFit:
-    """The whole fit on fixed-shape inputs (:func:`movement_inputs`); compiles once per process."""
+def _fit(data, vertical_weight) -> MovementFit:
+    """The whole fit on fixed-shape inputs (:func:`movement_inputs`); jitted as :data:`_fit_fixed`, compiled once per process."""
     mask, move = data["mask"], data["move"]
     wm = mask * move
     ev_t, ev_s = _principal_axes(data["gyr_t"], wm), _principal_axes(data["gyr_s"], wm)
@@ -310,6 +310,9 @@ def _fit_fixed(data, vertical_weight) -> MovementFit:
     cov, res, share, n_eff = _sandwich((j_t, j_s), data, vertical_weight)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
                        hinge_share=share, n_effective=n_eff)
+
+
+_fit_fixed = aot.persistent(jax.jit(_fit), "movement_fit")
 
 
 def _stretch_flexion(j_t, j_s, data):

@@ -56,7 +56,8 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.units",),
     ("kneejax.rotations",),
     ("kneejax.soa",),
-    ("kneejax.cache", "kneejax.progress"),
+    ("kneejax.least_squares",),
+    ("kneejax.aot", "kneejax.cache", "kneejax.progress"),
     ("kneejax._xla", "kneejax._version", "kneejax._numerics"),
 ]
 

@@ -13,29 +13,36 @@ Commands:
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from .. import cache, progress
 from ..session import SessionError
-from . import estimate, plot, reproduce, tune
 from .common import CliError
 
+#: command -> the module of this package that defines it; a run imports only its command's module
+#: (``tune`` imports the tuning package and its optimiser, which ``estimate`` does not need)
+COMMANDS = {"estimate": "estimate", "plot": "plot", "reproduce": "reproduce", "simulate": "reproduce", "tune": "tune"}
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or of ``command`` alone (what :func:`main` needs to run it)."""
     p = argparse.ArgumentParser(prog="kneejax", description="3D knee rotations from two IMUs (Vitali et al. 2017).")
     sub = p.add_subparsers(dest="command", required=True)
-    for command in (estimate, plot, reproduce, tune):
-        command.add_command(sub)
-    for command in sub.choices.values():  # options of every command
-        command.add_argument("--no-cache", action="store_true",
-                             help="no persistent compilation cache (also KNEEJAX_NO_CACHE=1; docs/performance.md)")
-        command.add_argument("--quiet", action="store_true", help="no progress bars (none either where stderr is not a terminal)")
+    names = dict.fromkeys(COMMANDS.values()) if command not in COMMANDS else [COMMANDS[command]]
+    for name in names:
+        importlib.import_module(f"{__name__}.{name}").add_command(sub)
+    for parser in sub.choices.values():  # options of every command
+        parser.add_argument("--no-cache", action="store_true",
+                            help="no persistent compilation cache (also KNEEJAX_NO_CACHE=1; docs/performance.md)")
+        parser.add_argument("--quiet", action="store_true", help="no progress bars (none either where stderr is not a terminal)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = argv[0] if argv and argv[0] in COMMANDS else None  # else help, or an error that lists the commands
+    args = build_parser(command).parse_args(argv)
     if args.no_cache:
         cache.disable()
     else:

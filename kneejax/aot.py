@@ -1,0 +1,239 @@
+"""Traced programs kept across processes: a jitted function's ``jax.export`` form, cached on disk.
+
+JAX's persistent compilation cache (:mod:`kneejax.cache`) saves the *compile* step of a new
+process, but every process still *traces* and *lowers* each jitted function before it can look the
+executable up, and for kneejax's calibration and estimator that costs more than the compile
+lookup and the computation together (docs/performance.md). :func:`persistent` wraps a jitted
+function so that, while the compilation cache is on, the first call with new argument shapes
+exports the traced program (``jax.export``, StableHLO) into the cache folder, and every later call
+in any process deserialises it instead of tracing; its compilation is then a compilation-cache hit.
+
+The entry's name is a hash of everything the program depends on: the function's name, the source
+of the kneejax package (any edit makes new entries), the JAX and jaxlib versions, the backend, the
+``jax_enable_x64`` flag, and the structure, shapes, dtypes and weak types of the arguments (static
+fields of the pytrees included). Entries are written to a temporary file and renamed, so
+concurrent processes see an entry whole or not at all.
+
+The wrapper is transparent: the result is the jitted function's, bit for bit, and it calls the
+function directly (tracing as usual) where the cache is off, when called inside another
+transformation (its arguments are tracers), or where an entry cannot be exported or read (a
+warning names the entry; the run goes on).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import os
+import pickle
+import re
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import jaxlib
+from jax.experimental import serialize_executable
+
+from . import cache
+
+_SUFFIX = ".jaxexport"  # kneejax.cache.clear deletes these
+
+try:  # what jax.export runs before calling a deserialised program with LAPACK calls
+    from jax._src.lax.linalg import initialize_lapack as _initialize_lapack
+except ImportError:  # pragma: no cover - another JAX layout: no LAPACK program is loaded
+    _initialize_lapack = None
+
+try:  # equinox's sentinel for a module's missing fields: pickled by identity, not by value
+    from equinox._module._flatten import MISSING as _EQX_MISSING
+except ImportError:  # pragma: no cover - another equinox layout
+    _EQX_MISSING = object()
+
+
+class _Pickler(pickle.Pickler):
+    def persistent_id(self, obj):
+        return "eqx-missing" if obj is _EQX_MISSING else None
+
+
+class _Unpickler(pickle.Unpickler):
+    def persistent_load(self, pid):
+        if pid != "eqx-missing":
+            raise pickle.UnpicklingError(f"unknown persistent id {pid!r}")
+        return _EQX_MISSING
+
+
+def _dumps(obj) -> bytes:
+    buf = io.BytesIO()
+    _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    return buf.getvalue()
+
+
+def _loads(data: bytes):
+    return _Unpickler(io.BytesIO(data)).load()
+
+
+@functools.cache
+def source_fingerprint() -> str:
+    """Hash of the kneejax package's Python source (every ``.py`` file's path and content)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _plain(x) -> bool:
+    """A leaf the exported program can take: not a tracer, not spread over several devices (the
+    program is exported for one; a sharded call traces as usual)."""
+    if isinstance(x, jax.core.Tracer):
+        return False
+    sharding = getattr(x, "sharding", None)
+    return sharding is None or len(sharding.device_set) == 1
+
+
+def _aval(x) -> jax.ShapeDtypeStruct:
+    a = jax.typeof(x)
+    return jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
+
+
+class Persistent:
+    """A jitted function whose traced programs persist across processes (:func:`persistent`).
+
+    Attributes of the jitted function (``lower``, ``trace``, ...) are reached through the wrapper.
+    """
+
+    def __init__(self, fn: Callable, name: str):
+        self.fn = fn
+        self.name = name
+        self._calls: dict[tuple, tuple[Callable, Any] | None] = {}  # per argument signature
+        functools.update_wrapper(self, fn)
+
+    def __getattr__(self, attr):
+        return getattr(self.fn, attr)
+
+    def _cache_size(self) -> int:
+        """Programs held for distinct argument signatures: compiled by the jitted function, or read
+        or exported here (as ``jax.jit``'s ``_cache_size``: a repeated signature adds none)."""
+        return self.fn._cache_size() + sum(p is not None for p in self._calls.values())
+
+    def __call__(self, *args):
+        folder = cache.active()
+        leaves, in_tree = jax.tree.flatten(args)
+        if folder is None or not all(map(_plain, leaves)):
+            return self.fn(*args)
+        avals = tuple(_aval(x) for x in leaves)
+        key = (in_tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals))
+        if key not in self._calls:
+            self._calls[key] = self._program(folder, args, in_tree, avals)
+        program = self._calls[key]
+        if program is None:
+            return self.fn(*args)
+        call, out_tree = program
+        return jax.tree.unflatten(out_tree, call(*leaves))
+
+    def _entry(self, folder: str, in_tree, avals) -> Path | None:
+        try:
+            tree = _dumps(in_tree)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return None
+        h = hashlib.sha256()
+        for part in (self.name, source_fingerprint(), jax.__version__, jaxlib.__version__, jax.default_backend(),
+                     str(jax.config.jax_enable_x64), repr([(a.shape, str(a.dtype), a.weak_type) for a in avals])):
+            h.update(part.encode())
+            h.update(b"\0")
+        h.update(tree)
+        return Path(folder) / cache.EXPORTED / f"{self.name}-{h.hexdigest()[:40]}{_SUFFIX}"
+
+    def _program(self, folder: str, args, in_tree, avals) -> tuple[Callable, Any] | None:
+        """The compiled program of the flat leaves (a ``jax.stages.Compiled``, whose output is the
+        flat output leaves) and the output structure, read or compiled; ``None``: call directly."""
+        entry = self._entry(folder, in_tree, avals)
+        if entry is None:
+            return None
+        if entry.exists():
+            try:
+                blob = _loads(entry.read_bytes())
+                if not _loadable(blob["custom_calls"]):
+                    return None
+                flat_in, flat_out = _loads(blob["flat_trees"])
+                compiled = serialize_executable.deserialize_and_load(
+                    blob["executable"], flat_in, flat_out, execution_devices=jax.devices()[:1])
+                return compiled, _loads(blob["out_tree"])
+            except Exception as e:  # noqa: BLE001 - a damaged or foreign entry: compile again
+                warnings.warn(f"kneejax: unreadable compiled-program cache entry {entry} ({e}); compiling again", stacklevel=3)
+        try:
+            out_tree = []
+
+            def flat(*leaves):
+                out = self.fn(*jax.tree.unflatten(in_tree, leaves))
+                out_leaves, tree = jax.tree.flatten(out)
+                out_tree.append(tree)
+                return _distinct(leaves, out_leaves)
+
+            compiled = jax.jit(flat).lower(*avals).compile()
+            executable, flat_in, flat_out = serialize_executable.serialize(compiled)
+            calls = sorted(set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text() or "")))
+            blob = {"executable": executable, "flat_trees": _dumps((flat_in, flat_out)), "out_tree": _dumps(out_tree[0]),
+                    "custom_calls": calls}
+            _write_atomic(entry, _dumps(blob))
+        except Exception as e:  # noqa: BLE001 - not serialisable here: plain jit, as without the cache
+            warnings.warn(f"kneejax: could not keep the compiled program of {self.name} ({type(e).__name__}: {e}); "
+                          "it is traced in every process", stacklevel=3)
+            return None
+        return compiled, out_tree[0]
+
+
+def _loadable(custom_calls: list[str]) -> bool:
+    """Whether an executable that calls these custom-call targets can run after loading in a fresh
+    process. JAX registers a target's implementation while it *lowers* a program that uses it,
+    and a loaded executable was never lowered here: LAPACK's (``lapack_*``, the CPU's linear
+    algebra) are initialised now, as ``jax.export`` does for a deserialised call; with any other
+    target the program is traced and compiled as usual instead."""
+    if not all(c.startswith("lapack_") for c in custom_calls):
+        return False
+    if custom_calls:
+        if _initialize_lapack is None:
+            return False
+        _initialize_lapack()
+    return True
+
+
+def _distinct(inputs, outputs) -> list:
+    """``outputs`` with every leaf that is also an input, or an earlier output, copied: jit returns
+    such leaves on the host side (input forwarding), which a serialised executable cannot restore."""
+    seen = {id(x) for x in inputs}
+    out = []
+    for x in outputs:
+        if id(x) in seen:
+            x = jnp.array(x, copy=True)
+        seen.add(id(x))
+        out.append(x)
+    return out
+
+
+def persistent(fn: Callable, name: str) -> Persistent:
+    """``fn`` (a ``jax.jit``-ed function of pytrees of arrays) with its traced programs cached on
+    disk while the compilation cache is on (see the module docstring). ``name``: unique, part of
+    the entries' names."""
+    return Persistent(fn, name)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, 0o600)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise

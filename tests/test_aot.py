@@ -1,0 +1,105 @@
+"""Compiled programs kept across processes (:mod:`kneejax.aot`): same results, read back, fall back safely."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kneejax import aot, cache
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    """The compilation cache 'on' in ``tmp_path`` for :mod:`kneejax.aot` (JAX's own cache untouched)."""
+    monkeypatch.setattr(cache, "active", lambda: str(tmp_path))
+    return tmp_path
+
+
+def _fn(x, pair):
+    a, b = pair
+    return {"sum": x + a, "chol": jnp.linalg.cholesky(b), "same": x}  # "same" is an input: forwarded by jit
+
+
+def test_results_equal_the_jitted_function_and_entries_are_reused(folder):
+    f = aot.persistent(jax.jit(_fn), "test_fn")
+    x, pair = np.arange(3, dtype=np.float32), (np.float32(2.0), np.eye(2, dtype=np.float32) * 4)
+    out = f(x, pair)
+    ref = jax.jit(_fn)(x, pair)
+    assert jax.tree.structure(out) == jax.tree.structure(ref)
+    for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(ref), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    entries = list((folder / cache.EXPORTED).iterdir())
+    assert len(entries) == 1 and entries[0].name.startswith("test_fn-")
+    # a new wrapper of a new function object (as a new process would have) reads the entry: it never
+    # traces nor compiles (the name and the arguments, not the object, name the entry)
+    g = aot.persistent(jax.jit(lambda x, pair: _fn(x, pair)), "test_fn")
+    np.testing.assert_array_equal(np.asarray(g(x, pair)["chol"]), np.asarray(ref["chol"]))
+    assert g.fn._cache_size() == 0 and g._cache_size() == 1
+    # another shape or dtype is another entry; the same one again adds none
+    g(np.arange(4, dtype=np.float32), pair)
+    g(x, pair)
+    assert len(list((folder / cache.EXPORTED).iterdir())) == 2
+
+
+def test_tracers_and_no_cache_call_the_function_itself(folder, monkeypatch):
+    f = aot.persistent(jax.jit(_fn), "test_fn_traced")
+    pair = (np.float32(1.0), np.eye(2, dtype=np.float32))
+    out = jax.jit(lambda x: f(x, pair)["sum"])(np.zeros(3, np.float32))  # inside a trace: no entry
+    np.testing.assert_array_equal(np.asarray(out), np.ones(3))
+    assert not (folder / cache.EXPORTED).exists()
+    monkeypatch.setattr(cache, "active", lambda: None)
+    f(np.zeros(3, np.float32), pair)
+    assert not (folder / cache.EXPORTED).exists()
+
+
+def test_a_damaged_entry_warns_and_is_replaced(folder):
+    x, pair = np.arange(3, dtype=np.float32), (np.float32(2.0), np.eye(2, dtype=np.float32))
+    aot.persistent(jax.jit(_fn), "test_fn_damaged")(x, pair)
+    (entry,) = (folder / cache.EXPORTED).iterdir()
+    entry.write_bytes(entry.read_bytes()[:100])  # a truncated file
+    with pytest.warns(UserWarning, match="unreadable compiled-program cache entry"):
+        out = aot.persistent(jax.jit(_fn), "test_fn_damaged")(x, pair)
+    np.testing.assert_array_equal(np.asarray(out["sum"]), x + 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        aot.persistent(jax.jit(_fn), "test_fn_damaged")(x, pair)  # the entry was written again, whole
+
+
+def test_cache_clear_removes_the_entries(folder):
+    aot.persistent(jax.jit(_fn), "test_fn_clear")(np.zeros(3, np.float32), (np.float32(0.0), np.eye(2, dtype=np.float32)))
+    assert cache.clear(str(folder)) == 1
+    assert not list((folder / cache.EXPORTED).iterdir())
+
+
+def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angles(tmp_path):
+    """Cold run (compiles, writes entries), then a fresh process that loads every program: the same
+    CSV byte for byte, and nothing new written to the cache (no program compiled again). The
+    calibration's program calls LAPACK, which a loaded program needs initialised."""
+    env = dict(os.environ, KNEEJAX_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
+    env.pop("KNEEJAX_NO_CACHE", None)
+
+    def run(out):
+        cmd = [sys.executable, "-m", "kneejax", "estimate", str(ROOT / "data" / "pure_fe.npz"), "--out", str(out), "--quiet"]
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return out.read_bytes()
+
+    def files():
+        return sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "cache").rglob("*") if p.is_file())
+
+    cold = run(tmp_path / "cold.csv")
+    before = files()
+    assert any(cache.EXPORTED in f and "calibrate_window" in f for f in before)
+    assert any(cache.EXPORTED in f and "estimate_one" in f for f in before)
+    assert run(tmp_path / "warm.csv") == cold
+    assert files() == before
