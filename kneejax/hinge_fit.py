@@ -36,7 +36,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from . import aot
-from .least_squares import LMSolution, levenberg_marquardt
+from .least_squares import levenberg_marquardt
 from .rotations import cross, normalize, quat_conj, quat_normalize, quat_rotate
 from .session import quat_step_angles
 
@@ -266,45 +266,35 @@ def select_start(costs: Float[ArrayLike, " K"], converged: Bool[ArrayLike, " K"]
     return index, code
 
 
-def _solve(starts: Float[ArrayLike, "K 6"], fit: Int[ArrayLike, " K"], args_pair, max_steps: int, tol: float) -> LMSolution:
-    """Levenberg-Marquardt (:func:`kneejax.least_squares.levenberg_marquardt`) from each start,
-    vmapped; start ``k`` solves fit ``fit[k]`` (0 gyro-only, 1 aided), whose arguments are row
-    ``fit[k]`` of ``args_pair`` (each leaf stacked over the two fits). Both fits in one call: one
-    compiled solver serves them. The radial rows keep the damped normal equations positive
-    definite along the axes' own directions."""
-
-    def one(x0, k):
-        args = jax.tree.map(lambda a: a[k], args_pair)
-        return levenberg_marquardt(_lm_residuals, x0, args, max_steps=max_steps, rtol=tol, atol=tol)
-
-    return jax.vmap(one)(starts, fit)
+def _pad_starts(starts: Float[ArrayLike, "K 6"], k: int) -> Float[Array, "k 6"]:
+    """``starts`` repeated cyclically to ``k`` rows (a repeated start finds what it found)."""
+    return starts[jnp.arange(k) % starts.shape[0]]
 
 
-def _screen_and_polish(
-    starts_gyro: Float[ArrayLike, "Kg 6"], starts_aided: Float[ArrayLike, "Ka 6"], args_pair
-) -> tuple[Float[Array, "2 6"], FIT_RESULTS, FIT_RESULTS]:
-    """Both fits' best solutions and result codes: all starts on every :data:`SCREEN_STRIDE`-th
-    sample (loose tolerance, :data:`SCREEN_MAX_STEPS`), then each fit's best screened start on all
-    samples (:data:`FIT_RTOL`, :data:`FIT_MAX_STEPS`). The result codes are the final solves'."""
-    kg = starts_gyro.shape[0]
-    starts = jnp.concatenate([starts_gyro, starts_aided])
-    fit = jnp.concatenate([jnp.zeros(kg, jnp.int32), jnp.ones(starts_aided.shape[0], jnp.int32)])
-    coarse = jax.tree.map(lambda a: a[:, ::SCREEN_STRIDE] if jnp.ndim(a) == 3 else a, args_pair)
-    screen = _solve(starts, fit, coarse, SCREEN_MAX_STEPS, SCREEN_TOL)
-    i_g, _ = select_start(screen.cost[:kg], screen.converged[:kg])
-    i_a, _ = select_start(screen.cost[kg:], screen.converged[kg:])
-    x0 = jnp.stack([screen.value[i_g], screen.value[kg + i_a]])
-    final = _solve(x0, jnp.arange(2, dtype=jnp.int32), args_pair, FIT_MAX_STEPS, FIT_RTOL)
-    _, result_g = select_start(final.cost[:1], final.converged[:1])
-    _, result_a = select_start(final.cost[1:], final.converged[1:])
-    return final.value, result_g, result_a
+def _screen_and_polish(starts: Float[ArrayLike, "K 6"], args) -> tuple[Float[Array, "6"], Bool[Array, ""], Float[Array, ""]]:
+    """One fit from its starts: all on every :data:`SCREEN_STRIDE`-th sample (loose tolerance,
+    :data:`SCREEN_MAX_STEPS`; vmapped), then the best of them (:func:`select_start`) on all
+    samples (:data:`FIT_RTOL`, :data:`FIT_MAX_STEPS`). Returns the final solve's point, whether
+    it converged, and its cost (non-finite where it failed)."""
+    coarse = tuple(a[::SCREEN_STRIDE] if jnp.ndim(a) == 2 else a for a in args)
+    screen = jax.vmap(lambda x0: levenberg_marquardt(_lm_residuals, x0, coarse, max_steps=SCREEN_MAX_STEPS,
+                                                     rtol=SCREEN_TOL, atol=SCREEN_TOL))(starts)
+    index, _ = select_start(screen.cost, screen.converged)
+    final = levenberg_marquardt(_lm_residuals, screen.value[index], args, max_steps=FIT_MAX_STEPS, rtol=FIT_RTOL, atol=FIT_ATOL)
+    return final.value, final.converged, final.cost
 
 
 def _fit_from_starts(
     gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided
 ) -> HingeFit:
     """Both hinge fits (see :func:`fit_hinge_axes`) from the given starts (:func:`_screen_and_polish`),
-    and the choice between them."""
+    and the choice between them.
+
+    The fits are the iterations of one ``lax.while_loop`` (one compiled solver serves both; the
+    gyro-only fit is the aided residual's ``w_v = 0, c = 0`` case): the gyro-only fit first, the
+    aided fit only where the gyro-only one is not kept (under ``vmap`` both run where any
+    recording needs the second).
+    """
     n_used = jnp.maximum(jnp.sum(mask), 1.0)
     m = mask[:, None]
     e_z = jnp.array([0.0, 0.0, 1.0], dtype=gyr_t.dtype)
@@ -317,6 +307,8 @@ def _fit_from_starts(
     args_g = (gyr_t, gyr_s, v_t, v_s, one, zero, zero)
     args_a = (gyr_t_lp, gyr_s_lp, v_t, v_s, one / rate_lp, one * AIDED_VERTICAL_WEIGHT, one * AIDED_CAUCHY_SCALE)
     args_pair = jax.tree.map(lambda g, a: jnp.stack([g, a]), args_g, args_a)
+    k = max(starts_gyro.shape[0], starts_aided.shape[0])
+    starts = jnp.stack([_pad_starts(starts_gyro, k), _pad_starts(starts_aided, k)])
 
     def rms(r):
         return jnp.sqrt(jnp.sum(r * r) / n_used)
@@ -325,14 +317,28 @@ def _fit_from_starts(
         a, b = v_t @ normalize(x[:3]), v_s @ normalize(x[3:])
         return jnp.minimum(rms(a - b), rms(a + b))
 
-    best2, result_g, result_a = _screen_and_polish(starts_gyro, starts_aided, args_pair)
-    best_g = best2[0]
-    res_g = rms(_seel_residuals(best_g, args_g))
-    rel_g = res_g / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
-    gyro_ok = (rel_g <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(best_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
-    aided = (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
-    best = jnp.where(aided, best2[1], best_g)
-    result = FIT_RESULTS.where(aided, result_a, result_g)
+    def relative_residual(x_g):
+        return rms(_seel_residuals(x_g, args_g)) / jnp.maximum(_rms_rate(gyr_t, gyr_s, n_used), 1e-6)
+
+    def wants_aided(x_g):
+        gyro_ok = (relative_residual(x_g) <= GYRO_ONLY_MAX_RELATIVE_RESIDUAL) & (vertical_rms(x_g) <= GYRO_ONLY_MAX_VERTICAL_RMS)
+        return (has_vertical > 0) & jnp.where(mode == 0, ~gyro_ok, mode == 2)
+
+    def body(state):
+        i, xs, conv, costs = state
+        x, c, cost = _screen_and_polish(starts[i], jax.tree.map(lambda a: a[i], args_pair))
+        return i + 1, xs.at[i].set(x), conv.at[i].set(c), costs.at[i].set(cost)
+
+    def more(state):
+        i, xs, _, _ = state
+        return (i == 0) | ((i == 1) & wants_aided(xs[0]))
+
+    init = (jnp.asarray(0), jnp.zeros((2, 6), starts.dtype), jnp.zeros(2, bool), jnp.full(2, jnp.inf, starts.dtype))
+    _, xs, conv, costs = jax.lax.while_loop(more, body, init)
+    aided = wants_aided(xs[0])
+    fit = aided.astype(jnp.int32)
+    best = xs[fit]
+    _, result = select_start(costs[fit][None], conv[fit][None])
     j_t, j_s = normalize(best[:3]), normalize(best[3:])
     args = jax.tree.map(lambda a, g: jnp.where(aided, a, g), args_a, args_g)
     return HingeFit(
@@ -342,7 +348,7 @@ def _fit_from_starts(
         identifiability=_identifiability(j_t, j_s, args),
         vertical_rms=vertical_rms(best) * has_vertical,
         aided=aided.astype(gyr_t.dtype),
-        gyro_only_relative_residual=rel_g,
+        gyro_only_relative_residual=relative_residual(xs[0]),
         result=result,
     )
 
