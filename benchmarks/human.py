@@ -65,14 +65,18 @@ class Estimate(NamedTuple):
 
 # --------------------------------------------------------------------------- kneejax's options
 def with_windows(d: dict) -> tuple[dict, str]:
-    """``d`` with ``still`` and ``hinge_cal``: the given ones, else detected (``kneejax.fill_windows``),
-    else, where detection fails, the first movement bout as ``hinge_cal`` (what a user does)."""
+    """``d`` with its windows as ``kneejax estimate`` fills them (``kneejax.fill_windows``): the given
+    ones, else detected; a recording without a flexion-only movement comes back without
+    ``hinge_cal`` (calibrated from its ordinary movement by ``kneejax.calibrate``). Where
+    detection fails, the first movement bout as ``hinge_cal`` (what a user would do)."""
     if "still" in d and "hinge_cal" in d:
         return d, "given"
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             out, rep = kneejax.fill_windows(d, source="human")
+        if rep.hinge_cal is None:
+            return out, "no flexion-only movement: calibrated from the ordinary movement"
         return out, f"detected hinge_cal {rep.hinge_cal[0] / float(d['fs']):.1f}-{rep.hinge_cal[1] / float(d['fs']):.1f} s"
     except Exception as e:  # noqa: BLE001 - the fallback is the point
         out = dict(d)
@@ -132,8 +136,9 @@ def kneejax_option(correction: str = "paper", calibrate: Callable | None = None)
 
 #: name -> (what it is, session dict -> Estimate). One line per option; the first is the baseline.
 OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
-    "paper": ("the default path: still + hinge_cal (given, detected, or the first bout), correction paper", kneejax_option("paper")),
+    "paper": ("the default path: still + hinge_cal where there is one, else the ordinary movement; correction paper", kneejax_option("paper")),
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
+    "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),
 }
 

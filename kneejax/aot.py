@@ -22,6 +22,7 @@ warning names the entry; the run goes on).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import io
@@ -42,6 +43,17 @@ from jax.experimental import serialize_executable
 from . import cache
 
 _SUFFIX = ".jaxexport"  # kneejax.cache.clear deletes these
+
+try:  # a thread-local switch of JAX's persistent compilation cache
+    from jax._src.config import enable_compilation_cache as _compilation_cache_state
+except ImportError:  # pragma: no cover - another JAX layout
+    _compilation_cache_state = None
+
+
+def _no_compilation_cache():
+    """Context in which this thread compiles without JAX's persistent cache (a no-op where JAX has no such switch)."""
+    return _compilation_cache_state(False) if _compilation_cache_state is not None else contextlib.nullcontext()
+
 
 try:  # what jax.export runs before calling a deserialised program with LAPACK calls
     from jax._src.lax.linalg import initialize_lapack as _initialize_lapack
@@ -133,8 +145,19 @@ class Persistent:
         program = self._calls[key]
         if program is None:
             return self.fn(*args)
-        call, out_tree = program
-        return jax.tree.unflatten(out_tree, call(*leaves))
+        call, out_tree, entry = program
+        if entry is None:
+            return jax.tree.unflatten(out_tree, call(*leaves))
+        try:  # the first call of a program read from disk: one that cannot run is dropped
+            out = jax.block_until_ready(call(*leaves))
+        except Exception as e:  # noqa: BLE001 - a program this process cannot run: trace and compile instead
+            warnings.warn(f"kneejax: the compiled program in {entry} does not run here ({type(e).__name__}: {e}); "
+                          "compiling again", stacklevel=2)
+            entry.unlink(missing_ok=True)
+            self._calls[key] = self._program(str(entry.parent.parent), args, in_tree, avals)
+            return self(*args)
+        self._calls[key] = (call, out_tree, None)
+        return jax.tree.unflatten(out_tree, out)
 
     def _entry(self, folder: str, in_tree, avals) -> Path | None:
         try:
@@ -149,9 +172,10 @@ class Persistent:
         h.update(tree)
         return Path(folder) / cache.EXPORTED / f"{self.name}-{h.hexdigest()[:40]}{_SUFFIX}"
 
-    def _program(self, folder: str, args, in_tree, avals) -> tuple[Callable, Any] | None:
-        """The compiled program of the flat leaves (a ``jax.stages.Compiled``, whose output is the
-        flat output leaves) and the output structure, read or compiled; ``None``: call directly."""
+    def _program(self, folder: str, args, in_tree, avals) -> tuple[Callable, Any, Path | None] | None:
+        """``(program, output structure, entry)``: the compiled program of the flat leaves (a
+        ``jax.stages.Compiled``, whose output is the flat output leaves), read (``entry``: the file,
+        until its first call has run) or compiled (``None``); ``None``: call the function directly."""
         entry = self._entry(folder, in_tree, avals)
         if entry is None:
             return None
@@ -163,7 +187,7 @@ class Persistent:
                 flat_in, flat_out = _loads(blob["flat_trees"])
                 compiled = serialize_executable.deserialize_and_load(
                     blob["executable"], flat_in, flat_out, execution_devices=jax.devices()[:1])
-                return compiled, _loads(blob["out_tree"])
+                return compiled, _loads(blob["out_tree"]), entry
             except Exception as e:  # noqa: BLE001 - a damaged or foreign entry: compile again
                 warnings.warn(f"kneejax: unreadable compiled-program cache entry {entry} ({e}); compiling again", stacklevel=3)
         try:
@@ -175,7 +199,8 @@ class Persistent:
                 out_tree.append(tree)
                 return _distinct(leaves, out_leaves)
 
-            compiled = jax.jit(flat).lower(*avals).compile()
+            with _no_compilation_cache():  # an executable JAX read from its cache does not serialise whole
+                compiled = jax.jit(flat).lower(*avals).compile()
             executable, flat_in, flat_out = serialize_executable.serialize(compiled)
             calls = sorted(set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text() or "")))
             blob = {"executable": executable, "flat_trees": _dumps((flat_in, flat_out)), "out_tree": _dumps(out_tree[0]),
@@ -185,7 +210,7 @@ class Persistent:
             warnings.warn(f"kneejax: could not keep the compiled program of {self.name} ({type(e).__name__}: {e}); "
                           "it is traced in every process", stacklevel=3)
             return None
-        return compiled, out_tree[0]
+        return compiled, out_tree[0], None
 
 
 def _loadable(custom_calls: list[str]) -> bool:

@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, Shaped
+from jaxtyping import ArrayLike, Float, Shaped
 
 AXES = ("FE", "IE", "AA")
 
@@ -22,11 +22,11 @@ AXES = ("FE", "IE", "AA")
 class AxisMetrics(eqx.Module):
     """Tables 1-2 columns for each axis (leading axis of length 3: FE, IE, AA)."""
 
-    rom: Float[Array, " 3"]
-    rms: Float[Array, " 3"]
-    r: Float[Array, " 3"]
-    slope: Float[Array, " 3"]
-    b: Float[Array, " 3"]
+    rom: Float[ArrayLike, " 3"]
+    rms: Float[ArrayLike, " 3"]
+    r: Float[ArrayLike, " 3"]
+    slope: Float[ArrayLike, " 3"]
+    b: Float[ArrayLike, " 3"]
 
     def as_dict(self) -> dict:
         """``{"FE": {"rom":.., "rms":.., "r":.., "slope":.., "b":..}, "IE": ..., "AA": ...}``;
@@ -45,33 +45,47 @@ def angle_error(estimate, truth):
     return (estimate - truth + 180.0) % 360.0 - 180.0
 
 
-def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> Float[Array, " 3"]:
-    """RMS of the wrapped ``estimate - truth`` per axis over the masked samples (differentiable)."""
-    m = jnp.asarray(mask).astype(estimate.dtype)[..., None]
-    n = jnp.maximum(jnp.sum(m), 1.0)
-    se = jnp.sum(m * angle_error(estimate, truth) ** 2, axis=tuple(range(estimate.ndim - 1)))
-    return jnp.sqrt(se / n + 1e-12)
+def _namespace(*arrays):
+    """``numpy`` where no argument is a JAX array (host code: nothing to compile), else ``jax.numpy``."""
+    return jnp if any(isinstance(x, jax.Array) for x in arrays) else np
 
 
-@jax.jit  # one program instead of some thirty small ones when called on the host
+def rms_error(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> Float[ArrayLike, " 3"]:
+    """RMS of the wrapped ``estimate - truth`` per axis over the masked samples (differentiable;
+    NumPy in, NumPy out, as :func:`agreement`)."""
+    xp = _namespace(estimate, truth, mask)
+    m = xp.asarray(mask).astype(estimate.dtype)[..., None]
+    n = xp.maximum(xp.sum(m), 1.0)
+    se = xp.sum(m * angle_error(estimate, truth) ** 2, axis=tuple(range(estimate.ndim - 1)))
+    return xp.sqrt(se / n + 1e-12)
+
+
 def agreement(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 3"], mask: Shaped[ArrayLike, "..."]) -> AxisMetrics:
-    """ROM, RMS error, r, slope and intercept per axis (degrees) over the masked samples."""
-    estimate = jnp.asarray(estimate)
-    truth = jnp.asarray(truth, estimate.dtype)
-    m = jnp.asarray(mask).astype(estimate.dtype)[..., None]
+    """ROM, RMS error, r, slope and intercept per axis (degrees) over the masked samples.
+
+    In NumPy where no argument is a JAX array (a summary on the host: no program to compile for
+    each recording's length), else in JAX (traceable, differentiable as :func:`rms_error`).
+    """
+    xp = _namespace(estimate, truth, mask)
+    estimate = xp.asarray(estimate)
+    if not xp.issubdtype(estimate.dtype, xp.floating):
+        estimate = estimate.astype(xp.float32)
+    truth = xp.asarray(truth, estimate.dtype)
+    m = xp.asarray(mask).astype(estimate.dtype)[..., None]
     red = tuple(range(estimate.ndim - 1))
-    n = jnp.maximum(jnp.sum(m), 1.0)
-    big = jnp.asarray(jnp.finfo(estimate.dtype).max, estimate.dtype)
-    rom = jnp.max(jnp.where(m > 0, truth, -big), axis=red) - jnp.min(jnp.where(m > 0, truth, big), axis=red)
-    mt = jnp.sum(m * truth, axis=red) / n
-    me = jnp.sum(m * estimate, axis=red) / n
+    n = xp.maximum(xp.sum(m), 1.0)
+    big = xp.asarray(xp.finfo(estimate.dtype).max, estimate.dtype)
+    rom = xp.max(xp.where(m > 0, truth, -big), axis=red) - xp.min(xp.where(m > 0, truth, big), axis=red)
+    mt = xp.sum(m * truth, axis=red) / n
+    me = xp.sum(m * estimate, axis=red) / n
     dt = (truth - mt) * m
     de = (estimate - me) * m
-    stt = jnp.sum(dt * dt, axis=red)
-    see = jnp.sum(de * de, axis=red)
-    ste = jnp.sum(dt * de, axis=red)
+    stt = xp.sum(dt * dt, axis=red)
+    see = xp.sum(de * de, axis=red)
+    ste = xp.sum(dt * de, axis=red)
     eps = 1e-12
-    r = jnp.where((stt > eps) & (see > eps), ste / jnp.sqrt(jnp.maximum(stt * see, eps)), jnp.nan)
-    slope = jnp.where(stt > eps, ste / jnp.maximum(stt, eps), jnp.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):  # the NaN branches of the wheres below
+        r = xp.where((stt > eps) & (see > eps), ste / xp.sqrt(xp.maximum(stt * see, eps)), xp.nan)
+        slope = xp.where(stt > eps, ste / xp.maximum(stt, eps), xp.nan)
     b = me - slope * mt
     return AxisMetrics(rom=rom, rms=rms_error(estimate, truth, m[..., 0]), r=r, slope=slope, b=b)

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
+import jax
 import numpy as np
 
 from ._version import __version__
@@ -60,6 +61,15 @@ CSV_HEADER = "t,fe,ie,aa,case1a,case1b,update\n"
 #: 1-sigma error that the calibration's axis uncertainty implies, deg;
 #: :func:`kneejax.movement_calibration.angle_uncertainty`) exceeds this (docs/calibration.md)
 MAX_IE_AA_SIGMA_DEG = 2.5
+#: recordings per vmapped calibration call in batch mode, on an accelerator. On a CPU a vmapped
+#: call runs every row's solver loops as long as the slowest row's and compiles one program per
+#: call size, so batch mode calibrates one recording at a time there (docs/performance.md)
+ACCELERATOR_CALIBRATION_GROUP = 8
+
+
+def calibration_group() -> int:
+    """Recordings per calibration call in batch mode: 1 on a CPU, else :data:`ACCELERATOR_CALIBRATION_GROUP`."""
+    return 1 if jax.default_backend() == "cpu" else ACCELERATOR_CALIBRATION_GROUP
 
 
 def format_csv(t: np.ndarray, angles: np.ndarray, case1a: np.ndarray, case1b: np.ndarray) -> str:
@@ -463,28 +473,33 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
             return failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
 
-    def calibrated(members, size: int = 0):
+    def calibrated(members):
         """``(k, session, windows, calibration, warnings)`` per member that calibrates, and the
         outcomes of those that fail.
 
-        A group (``size`` > 0) in one vmapped call (:func:`kneejax.calibration.calibrate_many`)
-        of always ``size`` rows, padded with copies: a vmapped call's rows do not depend on one
+        Where :func:`calibration_group` > 1 (an accelerator), the members with a flexion-only
+        ``hinge_cal`` calibrate in vmapped calls (:func:`kneejax.calibration.calibrate_many`) of
+        always that many rows, padded with copies: a vmapped call's rows do not depend on one
         another but its rounding depends on its batch size, so a recording's calibration, hence
-        its CSV, is the same whichever recordings share its group (a rerun of part of a batch, a
+        its CSV, is the same whichever recordings share its call (a rerun of part of a batch, a
         Dask chunk). Each file gets the warnings :func:`kneejax.api.calibrate` would give it;
-        one by one where the group's call fails, so that only the bad recording fails. Recordings
-        without a flexion-only ``hinge_cal`` window calibrate from their movement, one by one.
+        one by one where a call fails, so that only the bad recording fails. The others, and all
+        of them on a CPU, calibrate one by one, as a single file does (the same program, the same
+        bytes).
         """
-        cals = {}  # member -> its calibration from the batched call (the paper's, for those with hinge_cal)
+        cals = {}  # member -> its calibration from a batched call (the paper's, for those with hinge_cal)
         paper = [i for i, m in enumerate(members) if m[1].hinge_cal is not None]
-        if calibration is None and size and paper and (options.get("calibration_method") or "auto") != "movement":
-            try:
-                sessions = [members[i][1] for i in paper]
-                with _collect():  # its warnings carry the file names; each file gets its own below
-                    rows = unstack(calibrate_many(sessions + [sessions[-1]] * (size - len(sessions))))[:len(sessions)]
-                    cals = dict(zip(paper, rows))
-            except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
-                cals = {}
+        size = calibration_group()
+        if calibration is None and size > 1 and paper and (options.get("calibration_method") or "auto") != "movement":
+            for start in range(0, len(paper), size):
+                chunk = paper[start:start + size]
+                try:
+                    sessions = [members[i][1] for i in chunk]
+                    with _collect():  # its warnings carry the file names; each file gets its own below
+                        rows = unstack(calibrate_many(sessions + [sessions[-1]] * (size - len(sessions))))[:len(sessions)]
+                    cals.update(zip(chunk, rows))
+                except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
+                    pass
         good, bad = [], []
         for i, (k, session, windows, problems) in enumerate(members):
             try:
@@ -506,7 +521,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         return good, bad
 
     def run(length):
-        members, bad = calibrated(pending.pop(length), group_size(length, n_devices))
+        members, bad = calibrated(pending.pop(length))
         yield from bad
         if not members:
             return

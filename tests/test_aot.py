@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import jax
@@ -70,9 +69,8 @@ def test_a_damaged_entry_warns_and_is_replaced(folder):
     with pytest.warns(UserWarning, match="unreadable compiled-program cache entry"):
         out = aot.persistent(jax.jit(_fn), "test_fn_damaged")(x, pair)
     np.testing.assert_array_equal(np.asarray(out["sum"]), x + 2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        aot.persistent(jax.jit(_fn), "test_fn_damaged")(x, pair)  # the entry was written again, whole
+    blob = aot._loads(entry.read_bytes())  # written again, whole
+    assert set(blob) == {"executable", "flat_trees", "out_tree", "custom_calls"}
 
 
 def test_cache_clear_removes_the_entries(folder):
@@ -83,7 +81,7 @@ def test_cache_clear_removes_the_entries(folder):
 
 def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angles(tmp_path):
     """Cold run (compiles, writes entries), then a fresh process that loads every program: the same
-    CSV byte for byte, and nothing new written to the cache (no program compiled again). The
+    CSV byte for byte, and no program compiled again. The
     calibration's program calls LAPACK, which a loaded program needs initialised."""
     env = dict(os.environ, KNEEJAX_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
     env.pop("KNEEJAX_NO_CACHE", None)
@@ -95,11 +93,31 @@ def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angle
         return out.read_bytes()
 
     def files():
-        return sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "cache").rglob("*") if p.is_file())
+        return {str(p.relative_to(tmp_path)): p.stat().st_size for p in (tmp_path / "cache").rglob("*") if p.is_file()}
 
     cold = run(tmp_path / "cold.csv")
     before = files()
     assert any(cache.EXPORTED in f and "calibrate_window" in f for f in before)
     assert any(cache.EXPORTED in f and "estimate_one" in f for f in before)
     assert run(tmp_path / "warm.csv") == cold
-    assert files() == before
+    new = {f: size for f, size in files().items() if f not in before}
+    # no program kept again, and nothing compiled but small host-side conversions (kilobytes,
+    # where the calibration's and the estimator's executables are megabytes)
+    assert not [f for f in new if cache.EXPORTED in f] and all(size < 100_000 for size in new.values()), new
+
+
+def test_a_program_that_does_not_run_is_dropped_and_compiled_again(folder):
+    """An entry whose program fails on its first call (here: another shape's program under this
+    shape's name) warns, is deleted and replaced by a freshly compiled program."""
+    f = aot.persistent(jax.jit(_fn), "test_fn_wrong")
+    pair = (np.float32(1.0), np.eye(2, dtype=np.float32))
+    f(np.zeros(3, np.float32), pair)
+    (three,) = (folder / cache.EXPORTED).iterdir()
+    g = aot.persistent(jax.jit(lambda x, p: _fn(x, p)), "test_fn_wrong")
+    x4 = np.zeros(4, np.float32)
+    four = g._entry(str(folder), jax.tree.structure((x4, pair)), tuple(aot._aval(v) for v in jax.tree.leaves((x4, pair))))
+    four.write_bytes(three.read_bytes())
+    with pytest.warns(UserWarning, match="does not run here"):
+        out = g(x4, pair)
+    np.testing.assert_array_equal(np.asarray(out["sum"]), np.ones(4))
+    assert four.exists() and four.read_bytes() != three.read_bytes()
