@@ -1,23 +1,26 @@
-"""Traced programs kept across processes: a jitted function's ``jax.export`` form, cached on disk.
+"""Compiled programs kept across processes: a jitted function's executable, cached on disk.
 
 JAX's persistent compilation cache (:mod:`kneejax.cache`) saves the *compile* step of a new
 process, but every process still *traces* and *lowers* each jitted function before it can look the
-executable up, and for kneejax's calibration and estimator that costs more than the compile
-lookup and the computation together (docs/performance.md). :func:`persistent` wraps a jitted
-function so that, while the compilation cache is on, the first call with new argument shapes
-exports the traced program (``jax.export``, StableHLO) into the cache folder, and every later call
-in any process deserialises it instead of tracing; its compilation is then a compilation-cache hit.
+executable up, and for kneejax's calibration and estimator that costs more than the lookup and the
+computation together (docs/performance.md). :func:`persistent` wraps a jitted function so that,
+while the compilation cache is on, the first call with new argument shapes compiles it as usual
+and writes the executable (``jax.experimental.serialize_executable``) with the pytree structures
+of its inputs and outputs into the cache folder (sub-folder ``exported``); every later call, in
+any process, loads and runs it without tracing, lowering or compiling.
 
 The entry's name is a hash of everything the program depends on: the function's name, the source
 of the kneejax package (any edit makes new entries), the JAX and jaxlib versions, the backend, the
 ``jax_enable_x64`` flag, and the structure, shapes, dtypes and weak types of the arguments (static
-fields of the pytrees included). Entries are written to a temporary file and renamed, so
-concurrent processes see an entry whole or not at all.
+fields of the pytrees included). Entries are written to a temporary file and renamed
+(:func:`kneejax.cache.write_entry`), so concurrent processes see an entry whole or not at all.
 
-The wrapper is transparent: the result is the jitted function's, bit for bit, and it calls the
-function directly (tracing as usual) where the cache is off, when called inside another
-transformation (its arguments are tracers), or where an entry cannot be exported or read (a
-warning names the entry; the run goes on).
+The wrapper is transparent: the result is the jitted function's, bit for bit. It calls the
+function directly (tracing as usual) where the cache is off, inside another transformation (its
+arguments are tracers), for arguments spread over several devices, and where an entry cannot be
+written, read or run here (a warning names the entry; the run goes on). A loaded executable
+needs the implementations of its custom calls registered, which JAX does while lowering: see
+:func:`_loadable`.
 """
 
 from __future__ import annotations
@@ -26,17 +29,14 @@ import contextlib
 import functools
 import hashlib
 import io
-import os
 import pickle
 import re
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import jaxlib
 from jax.experimental import serialize_executable
 
@@ -197,7 +197,7 @@ class Persistent:
                 out = self.fn(*jax.tree.unflatten(in_tree, leaves))
                 out_leaves, tree = jax.tree.flatten(out)
                 out_tree.append(tree)
-                return _distinct(leaves, out_leaves)
+                return out_leaves
 
             with _no_compilation_cache():  # an executable JAX read from its cache does not serialise whole
                 compiled = jax.jit(flat).lower(*avals).compile()
@@ -205,7 +205,7 @@ class Persistent:
             calls = sorted(set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text() or "")))
             blob = {"executable": executable, "flat_trees": _dumps((flat_in, flat_out)), "out_tree": _dumps(out_tree[0]),
                     "custom_calls": calls}
-            _write_atomic(entry, _dumps(blob))
+            cache.write_entry(entry, _dumps(blob))
         except Exception as e:  # noqa: BLE001 - not serialisable here: plain jit, as without the cache
             warnings.warn(f"kneejax: could not keep the compiled program of {self.name} ({type(e).__name__}: {e}); "
                           "it is traced in every process", stacklevel=3)
@@ -228,37 +228,8 @@ def _loadable(custom_calls: list[str]) -> bool:
     return True
 
 
-def _distinct(inputs, outputs) -> list:
-    """``outputs`` with every leaf that is also an input, or an earlier output, copied: jit returns
-    such leaves on the host side (input forwarding), which a serialised executable cannot restore."""
-    seen = {id(x) for x in inputs}
-    out = []
-    for x in outputs:
-        if id(x) in seen:
-            x = jnp.array(x, copy=True)
-        seen.add(id(x))
-        out.append(x)
-    return out
-
-
 def persistent(fn: Callable, name: str) -> Persistent:
     """``fn`` (a ``jax.jit``-ed function of pytrees of arrays) with its traced programs cached on
     disk while the compilation cache is on (see the module docstring). ``name``: unique, part of
     the entries' names."""
     return Persistent(fn, name)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o600)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise

@@ -144,6 +144,24 @@ def clear(path: str | None = None) -> int:
     return count
 
 
+def write_entry(path: str | os.PathLike, data: bytes) -> None:
+    """Write a cache entry atomically (a temporary file in the same folder, then ``os.replace``),
+    readable by its owner only (``0600``: the cache is trusted input); the folder is created."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)  # mkstemp: 0600
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
 def _atomic_cache_class():
     lru_cache = _lru
 
@@ -154,19 +172,8 @@ def _atomic_cache_class():
             if not key:
                 raise ValueError("key cannot be empty")
             target = os.path.join(str(self.path), key + lru_cache._CACHE_SUFFIX)
-            if os.path.exists(target):
-                return
-            fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=str(self.path))
-            try:
-                with os.fdopen(fd, "wb") as f:
-                    f.write(value)
-                os.replace(tmp, target)
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except FileNotFoundError:
-                    pass
-                raise
+            if not os.path.exists(target):
+                write_entry(target, value)
 
     return AtomicFileCache
 
