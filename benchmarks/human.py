@@ -41,6 +41,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import kneejax
 from kneejax import sim_human
+from kneejax.crosstalk import minimise_crosstalk
 
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
 BEGIN, END = "<!-- table:begin (benchmarks/human.py --write-docs) -->", "<!-- table:end -->"
@@ -139,6 +140,8 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "paper": ("the default path: still + hinge_cal where there is one, else the ordinary movement; correction paper", kneejax_option("paper")),
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
     "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),
+    "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
+                  kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),
 }
 

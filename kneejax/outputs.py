@@ -36,6 +36,7 @@ from .batching import (
     recording_sharding,
 )
 from .calibration import calibrate_many, unstack
+from .crosstalk import minimise_crosstalk
 from .diagnostics import loose_straps, wobble_lines
 from .estimator import RESULTS, Signals
 from .evaluation import trial_mask
@@ -214,8 +215,10 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
             calibration = calibrate(session, get("calibration_method") or "auto")  # warns about a poor fit
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params, correction, calibration = file_method(options, calibration)
+    calibration, refined = refine(session, calibration, params, options)
     result = estimate(session, calibration, params)
     lines, problems, files = finish_file(path, out, options, session, windows, calibration, result, params, problems, record)
+    lines += refined
     if plot:
         figure = render_figure(session, for_knee(result, get("knee") or "right"), calibration, fmt)
         files.append((plot, figure))
@@ -238,6 +241,17 @@ def file_method(options: Mapping[str, Any], calibration):
     if options.get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
         calibration = adjust_from_json(options["params"], calibration, options.get("knee") or "right")
     return params, correction, calibration
+
+
+def refine(session, calibration, params: Params, options: Mapping[str, Any]):
+    """``(calibration, summary lines)``: with ``options["crosstalk"]`` the flexion axis turned to
+    minimise AA's variance (:func:`kneejax.crosstalk.minimise_crosstalk`), else unchanged."""
+    if not options.get("crosstalk"):
+        return calibration, []
+    ct = minimise_crosstalk(session, calibration, params)
+    limit = " (at the search limit)" if ct.at_limit else ""
+    return ct.calibration, [f"  crosstalk    flexion axis turned {ct.delta_deg:+.1f} deg about the superior axis{limit}: "
+                            f"AA SD {ct.aa_sd_before:.2f} -> {ct.aa_sd_after:.2f} deg"]
 
 
 def method(options: Mapping[str, Any]) -> tuple[Params, str]:
@@ -513,6 +527,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
                 problems = problems + new
                 if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
                     cal = adjust_from_json(options["params"], cal, options.get("knee") or "right")
+                cal, _ = refine(session, cal, params, options)
                 good.append((k, session, windows, cal, problems))
             except (SessionError, ValueError) as e:
                 bad.append(failed(k, str(e)))

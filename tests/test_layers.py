@@ -33,6 +33,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.evaluation",),
     ("kneejax.plots", "kneejax.figures"),
     ("kneejax.sim", "kneejax.sim_human", "kneejax.scenarios"),
+    ("kneejax.crosstalk",),
     ("kneejax.api",),
     ("kneejax.batching",),
     ("kneejax.long",),

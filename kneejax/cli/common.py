@@ -23,6 +23,9 @@ def add_result_arguments(p) -> None:
     p.add_argument("--max-gap", type=float,
                    help="warn (--strict: fail) when the longest time without an update exceeds this (s; default: the "
                    f"--params file's max_gap_s, else {MAX_GAP_S:g}; the result code long_gap)")
+    p.add_argument("--crosstalk", action="store_true",
+                   help="turn the flexion axis about the superior axis to minimise AA's variance (Rivest 2005; "
+                   "kneejax.crosstalk: for gait, where the true AA is small; it hides a real AA-FE coupling)")
     p.add_argument("--knee", choices=KNEES, default="right",
                    help="which knee: left negates IE and AA, so that positive is internal rotation and abduction on "
                    "either side (default right: the angles as computed; docs/CONVENTIONS.md)")
