@@ -25,6 +25,7 @@ import warnings
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from doc_tables import replace_block  # noqa: E402
 
 import kneejax  # noqa: E402
 from kneejax import evaluation as reproduce  # noqa: E402
@@ -164,11 +165,7 @@ def main(argv=None):
     block = f"{text}\n\nSeeds {a.seeds}, pooled (root mean square over the seeds). Made by `{cmd.strip()}`.\n\nCriteria (docs/corrections.md; best variant: `robust`):\n\n{crit}"
     print(block)
     if a.write_docs:
-        doc = open(DOC).read()
-        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
-        with open(DOC, "w") as f:
-            f.write(doc[:i] + "\n" + block + "\n" + doc[j:])
-        print(f"wrote the table into {DOC}")
+        replace_block(DOC, BEGIN, END, block)
     return 0
 
 

@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from doc_tables import replace_block  # noqa: E402
 
 import kneejax
 from kneejax import sim_human
@@ -315,12 +316,7 @@ def main(argv=None) -> int:
         with open(a.json, "w") as f:
             json.dump({" ".join(map(str, k)): {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()} for k, v in res.items()}, f, indent=1)
     if a.write_docs:
-        with open(DOC) as f:
-            doc = f.read()
-        i, j = doc.index(BEGIN) + len(BEGIN), doc.index(END)
-        with open(DOC, "w") as f:
-            f.write(doc[:i] + "\n" + block + "\n" + doc[j:])
-        print(f"wrote the table into {DOC}")
+        replace_block(DOC, BEGIN, END, block)
     return 0
 
 

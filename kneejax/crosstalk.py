@@ -62,7 +62,8 @@ def minimise_crosstalk(session, calibration: Calibration, params: Params | None 
         calibration: its calibration (:func:`kneejax.calibrate`).
         params: the estimator's parameters (the paper's by default).
 
-    Each candidate is one call of the compiled estimator (milliseconds), about 50 in all.
+    Each candidate is one call of the compiled estimator (milliseconds), about 50 in all: a loop,
+    because one call vmapped over the candidates would compile again for every recording length.
     """
     params = Params() if params is None else params
     before = aa_sd(session, calibration, params)
