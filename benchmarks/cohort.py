@@ -71,6 +71,9 @@ def _cli(argv: list[str], cache_dir: str) -> float:
     """Wall time (s) of ``python -m kneejax ARGV`` in a fresh process."""
     env = dict(os.environ, KNEEJAX_CACHE_DIR=cache_dir, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("KNEEJAX_NO_CACHE", None)
+    # Python's default, as a user's installation has it: modules' bytecode kept in __pycache__
+    # (some sandboxes and CI images switch it off, which costs every run 0.2 s of compiling source)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0 = time.perf_counter()
     run = subprocess.run([sys.executable, "-m", "kneejax", *argv, "--quiet"], env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -105,7 +108,7 @@ def qmt_rate(files: list[dict]) -> tuple[float, int] | None:
     return time.perf_counter() - t0, samples
 
 
-def estimate_rate(n: int = 86_400, repeats: int = 20) -> dict:
+def estimate_rate(n: int = 86_400, repeats: int = 50) -> dict:
     """kneejax.estimate(session, calibration) on one ``n``-sample session: median and best ms."""
     d = sim.simulate_session("combined", n_trials=int(n / 128.0 / 17) + 2, seed=7)  # a little longer than n, then cut
     d = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(d["thigh_gyr"]) else v) for k, v in d.items()}
@@ -162,7 +165,7 @@ def main(argv=None) -> int:
         out_csv = os.path.join(work, "one.csv")
         single = [one["path"], "--out", out_csv]
         rows.append(("one file, CLI, cold cache", one["n"], _cli(["estimate", *single], cold)))
-        rows.append(("one file, CLI, warm cache", one["n"], _cli(["estimate", *single], cold)))
+        rows.append(("one file, CLI, warm cache (median of 3)", one["n"], float(np.median([_cli(["estimate", *single], cold) for _ in range(3)]))))
         rows.append(("one file, CLI, --no-cache", one["n"], _cli(["estimate", *single, "--no-cache"], cold)))
         print(*(f"  {r[0]}: {r[2]:.1f} s" for r in rows), sep="\n", flush=True)
 
@@ -180,8 +183,9 @@ def main(argv=None) -> int:
         q = qmt_rate(sample)
         if q is not None:
             rows.append((f"qmt pipeline, {len(sample)} of the recordings", q[1], q[0]))
+        os.environ["KNEEJAX_CACHE_DIR"] = os.path.join(work, "cache-library")  # its first call: cold
         est = estimate_rate()
-        rows.append((f"kneejax.estimate(session), {est['samples']:,} samples (median of 20)", est["samples"], est["median_ms"] / 1e3))
+        rows.append((f"kneejax.estimate(session), {est['samples']:,} samples (median of 50)", est["samples"], est["median_ms"] / 1e3))
 
         qmt_rate_s = q[1] / q[0] if q is not None else None
         print()

@@ -4,7 +4,7 @@ JAX's persistent compilation cache (:mod:`kneejax.cache`) saves the *compile* st
 process, but every process still *traces* and *lowers* each jitted function before it can look the
 executable up, and for kneejax's calibration and estimator that costs more than the lookup and the
 computation together (docs/performance.md). :func:`persistent` wraps a jitted function so that,
-while the compilation cache is on, the first call with new argument shapes compiles it as usual
+unless the cache is off (:func:`kneejax.cache.programs_dir`), the first call with new argument shapes compiles it as usual
 and writes the executable (``jax.experimental.serialize_executable``) with the pytree structures
 of its inputs and outputs into the cache folder (sub-folder ``exported``); every later call, in
 any process, loads and runs it without tracing, lowering or compiling.
@@ -113,6 +113,15 @@ def _aval(x) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type)
 
 
+def _signature(x) -> tuple:
+    """``(shape, dtype, weak_type)`` of a leaf, as :func:`_aval` has them; read off a JAX array
+    directly (per call, for every leaf: ``jax.typeof`` costs ten times as much)."""
+    if isinstance(x, jax.Array):
+        return x.shape, x.dtype, x.weak_type
+    a = jax.typeof(x)
+    return a.shape, a.dtype, a.weak_type
+
+
 class Persistent:
     """A jitted function whose traced programs persist across processes (:func:`persistent`).
 
@@ -134,14 +143,13 @@ class Persistent:
         return self.fn._cache_size() + sum(p is not None for p in self._calls.values())
 
     def __call__(self, *args):
-        folder = cache.active()
+        folder = cache.programs_dir()
         leaves, in_tree = jax.tree.flatten(args)
         if folder is None or not all(map(_plain, leaves)):
             return self.fn(*args)
-        avals = tuple(_aval(x) for x in leaves)
-        key = (in_tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals))
+        key = (in_tree, tuple(map(_signature, leaves)))
         if key not in self._calls:
-            self._calls[key] = self._program(folder, args, in_tree, avals)
+            self._calls[key] = self._program(folder, args, in_tree, tuple(map(_aval, leaves)))
         program = self._calls[key]
         if program is None:
             return self.fn(*args)
@@ -154,7 +162,7 @@ class Persistent:
             warnings.warn(f"kneejax: the compiled program in {entry} does not run here ({type(e).__name__}: {e}); "
                           "compiling again", stacklevel=2)
             entry.unlink(missing_ok=True)
-            self._calls[key] = self._program(str(entry.parent.parent), args, in_tree, avals)
+            self._calls[key] = self._program(str(entry.parent.parent), args, in_tree, tuple(map(_aval, leaves)))
             return self(*args)
         self._calls[key] = (call, out_tree, None)
         return jax.tree.unflatten(out_tree, out)

@@ -109,7 +109,7 @@ def estimate(
     Compiled once per input shape (and correction variant); later calls with the same shapes
     reuse the compiled function.
     """
-    params = Params() if params is None else params
+    params = Params.default() if params is None else params
     if isinstance(session, Session):
         session = with_orientation(session)
         if calibration is None:

@@ -158,7 +158,7 @@ def estimate_cohort(sessions: list[Session], calibrations, params: Params | None
         params: shared by all recordings; the paper's defaults if ``None``.
     """
     cache.ensure()
-    params = Params() if params is None else params
+    params = Params.default() if params is None else params
     if isinstance(calibrations, Calibration):
         calibrations = [calibrations] * len(sessions)
     if len(calibrations) != len(sessions):

@@ -11,7 +11,10 @@ later process instead of compiling again; this module switches that on for kneej
 * what: every compiled function, however small or quick to compile (JAX's default thresholds
   skip programs that compile in under a second, which is most of the calibration's);
 * off: ``KNEEJAX_NO_CACHE=1`` in the environment, ``--no-cache`` on the command line, or
-  :func:`enable` never called (the library calls it on its first compilation, :func:`ensure`).
+  :func:`disable`. The command line and batch mode switch JAX's cache on (:func:`ensure`); the
+  library's compiled entry points keep their own programs in the same folder whatever JAX's
+  configuration (:func:`programs_dir`, :mod:`kneejax.aot`), so importing kneejax changes nothing
+  for the user's own jitted functions.
   A cache folder the user gave JAX themselves (``JAX_COMPILATION_CACHE_DIR`` or
   ``jax.config.update("jax_compilation_cache_dir", ...)``) is used as it is.
 
@@ -128,6 +131,20 @@ def ensure() -> str | None:
 def active() -> str | None:
     """The folder in use, or ``None``."""
     return _state["enabled"] or None
+
+
+def programs_dir() -> str | None:
+    """The folder of :mod:`kneejax.aot`'s compiled programs, or ``None`` (off).
+
+    The cache in use; before the cache was switched on or off in this process, the default folder
+    (:func:`cache_dir`) unless ``KNEEJAX_NO_CACHE`` says no. So the library's compiled entry
+    points (``kneejax.calibrate``, ``kneejax.estimate``, ...) keep their programs across
+    processes by default without changing JAX's configuration for the user's own functions;
+    :func:`disable` switches them off too.
+    """
+    if _state["enabled"] is not None:
+        return _state["enabled"] or None
+    return None if disabled_by_env() else cache_dir()
 
 
 def clear(path: str | None = None) -> int:

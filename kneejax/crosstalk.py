@@ -65,7 +65,7 @@ def minimise_crosstalk(session, calibration: Calibration, params: Params | None 
     Each candidate is one call of the compiled estimator (milliseconds), about 50 in all: a loop,
     because one call vmapped over the candidates would compile again for every recording length.
     """
-    params = Params() if params is None else params
+    params = Params.default() if params is None else params
     before = aa_sd(session, calibration, params)
 
     def search(grid_deg):

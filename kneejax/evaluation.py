@@ -77,7 +77,7 @@ def evaluate_session(session, params=None, calibration=None) -> dict:
     (corrected and Eq. 5), truth and scoring mask, (K, M, 3) / (K, M), for the figures.
     """
     t0 = time.perf_counter()
-    params = Params() if params is None else params
+    params = Params.default() if params is None else params
     if calibration is None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -99,7 +99,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     (:class:`~kneejax.corrections.smoother.SmootherState`), and the second pass smooths each piece
     with the exact states at its borders.
     """
-    params = Params() if params is None else params
+    params = Params.default() if params is None else params
     if signals.thigh_gyr.ndim != 2:
         raise ValueError("estimate_long takes one recording (Signals without a trial axis)")
     host = {}  # host copies of the signals, made only if a piece reaches past an end

@@ -257,7 +257,7 @@ def refine(session, calibration, params: Params, options: Mapping[str, Any]):
 def method(options: Mapping[str, Any]) -> tuple[Params, str]:
     """``(params, correction name)``: the PARAMS.json's thresholds (or the paper's) with the chosen correction."""
     get = options.get
-    params = load_params(get("params")) if get("params") else Params()
+    params = load_params(get("params")) if get("params") else Params.default()
     correction = "none" if get("no_correction") else (get("correction") or params.correction)
     params = dataclasses.replace(params, correction=correction,
                                  max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))

@@ -8,6 +8,7 @@ variant. Every numeric field is a JAX leaf, so ``jit``, ``vmap`` and ``grad`` se
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -125,6 +126,12 @@ class Params(eqx.Module):
             return jnp.where(jnp.isinf(self.still_tilt_rate_max), ROBUST_TILT_RATE, self.still_tilt_rate_max)
         return self.still_tilt_rate_max
 
+    @staticmethod
+    def default() -> Params:
+        """The paper's defaults, ``Params()``, built once per process and shared (a module is
+        immutable): each construction makes 15 device scalars, milliseconds per call."""
+        return _default()
+
     def __check_init__(self):
         if self.correction not in CORRECTIONS:
             raise ValueError(f"Params.correction must be one of {CORRECTIONS}, got {self.correction!r}")
@@ -136,7 +143,7 @@ class Params(eqx.Module):
         extra = {}
         if np.isfinite(float(self.still_tilt_rate_max)):
             extra["still_tilt_rate_max_dps"] = float(units.rad2deg(self.still_tilt_rate_max))
-        default = Params()
+        default = Params.default()
         if self.correction == "smoother" or any(float(getattr(self, k)) != float(getattr(default, k)) for k in SMOOTHER_FIELDS):
             extra.update({k: float(getattr(self, k)) for k in SMOOTHER_FIELDS})
         return {
@@ -290,3 +297,8 @@ def adjust_from_json(path: str | os.PathLike, calibration: Calibration, knee: st
         return calibration
     sign = knee_sign(knee, offsets_mirrored(block, str(path)))
     return adjust_calibration(calibration, units.deg2rad(hinge), units.deg2rad(sup), sign)
+
+
+@functools.cache
+def _default() -> Params:
+    return Params()

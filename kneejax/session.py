@@ -348,7 +348,7 @@ def _trials(d: Mapping[str, Any], n: int, source: str) -> np.ndarray | None:
     return trials
 
 
-def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False) -> Session:
+def validate_session(d: Mapping[str, Any], source: str = "<session>", require_quat: bool = False, *, checked=None) -> Session:
     """Check a session dictionary against the contract and return a :class:`Session`.
 
     Raises :class:`SessionError` naming ``source``, the field and the problem for: everything
@@ -362,8 +362,10 @@ def validate_session(d: Mapping[str, Any], source: str = "<session>", require_qu
     the world's +z (:data:`GRAVITY_TILT_MAX_DEG`: wrong component order, a z-down world). Quaternions
     near unit norm are renormalised; their sign is irrelevant; jumps of the orientation that the
     gyroscope does not show (:func:`orientation_jumps`) are used as given, with a warning.
+    ``checked``: what :func:`check_signals` (with this ``require_quat``) returned for ``d``'s
+    arrays, where the caller has just run it (the checks then run once).
     """
-    fs, arrays = check_signals(d, source, require_quat)
+    fs, arrays = check_signals(d, source, require_quat) if checked is None else checked
     n = len(arrays["thigh_gyr"])
     _warn_jumps(arrays, fs, source)
     still = _window(d, "still", source, n, fs, MIN_STILL_S)

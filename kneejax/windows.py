@@ -174,10 +174,11 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), float(a @ b))))
 
 
-def _arrays(d: Mapping[str, Any], source: str) -> tuple[float, dict[str, np.ndarray]]:
+def _arrays(d: Mapping[str, Any], source: str, checked=None) -> tuple[float, dict[str, np.ndarray]]:
     """``fs`` and the gyro and accelerometer arrays, after the session's own checks
-    (:func:`kneejax.session.check_signals`: fs, shapes, lengths, NaN, units)."""
-    fs, arrays = check_signals(d, source)
+    (:func:`kneejax.session.check_signals`: fs, shapes, lengths, NaN, units; ``checked``: its
+    result for ``d``'s arrays, where the caller has it)."""
+    fs, arrays = check_signals(d, source) if checked is None else checked
     return fs, {k: arrays[k] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc")}
 
 
@@ -496,15 +497,17 @@ def detect_still(
     trim_s: float = 0.1,
     pose_tol: float = 15.0,
     source: str = "<session>",
+    checked=None,
 ) -> tuple[tuple[int, int], tuple[float, float] | None, list[str]]:
     """The still period in the standing pose: ``((start, stop), pose angles in deg or None, notes)``.
 
     The upright pose is the mean gravity direction (sensor frames) during ``hinge`` (a hinge
     window) or, without one, during all the movement of the recording (both segments turning:
     walking, landings, cutting average to about upright); see the module docstring. Raises
-    :class:`SessionError` naming ``still`` when no still stretch of ``min_s`` exists.
+    :class:`SessionError` naming ``still`` when no still stretch of ``min_s`` exists. ``checked``:
+    what :func:`kneejax.session.check_signals` returned for ``d``, where the caller has it.
     """
-    fs, arr = _arrays(d, source)
+    fs, arr = _arrays(d, source, checked)
     cands = _still_candidates(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
     notes: list[str] = []
     if not cands:
@@ -583,6 +586,7 @@ def fill_windows(
     hinge_options: Mapping[str, Any] | None = None,
     still_options: Mapping[str, Any] | None = None,
     input_notes=(),
+    checked=None,
 ) -> tuple[dict[str, Any], WindowReport]:
     """A copy of session dictionary ``d`` with its calibration windows, and a report.
 
@@ -597,9 +601,10 @@ def fill_windows(
     ``d[CALIBRATION_MOVEMENT] == ORDINARY`` and ``report.hinge_source == "none"``: its hinge axes
     must come from the ordinary movement (or from another session); :func:`no_flexion_error` is
     the error to raise where that is not possible. ``input_notes``: the reader's remarks, passed
-    on in the report.
+    on in the report. ``checked``: what :func:`kneejax.session.check_signals` returned for
+    ``d``'s arrays, where the caller has just run it (the checks then run once).
     """
-    fs, arr = _arrays(d, source)
+    fs, arr = _arrays(d, source, checked)
     out = {k: v for k, v in d.items() if k != "hinge_cal"}
     notes: list[str] = []
     n = len(arr["thigh_gyr"])
@@ -617,7 +622,7 @@ def fill_windows(
         notes += found.notes
     still_source, pose = "given", None
     if s is None:
-        s, pose, still_notes = detect_still(d, h, source=source, **dict(still_options or {}))
+        s, pose, still_notes = detect_still(d, h, source=source, checked=(fs, arr), **dict(still_options or {}))
         if (s[1] - s[0]) < MIN_STILL_S * fs:  # pragma: no cover - min_s >= MIN_STILL_S by default
             raise SessionError(f"{source}: field 'still': the detected still period is too short")
         still_source = "detected"

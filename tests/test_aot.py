@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def folder(tmp_path, monkeypatch):
     """The compilation cache 'on' in ``tmp_path`` for :mod:`kneejax.aot` (JAX's own cache untouched)."""
-    monkeypatch.setattr(cache, "active", lambda: str(tmp_path))
+    monkeypatch.setattr(cache, "programs_dir", lambda: str(tmp_path))
     return tmp_path
 
 
@@ -56,7 +56,7 @@ def test_tracers_and_no_cache_call_the_function_itself(folder, monkeypatch):
     out = jax.jit(lambda x: f(x, pair)["sum"])(np.zeros(3, np.float32))  # inside a trace: no entry
     np.testing.assert_array_equal(np.asarray(out), np.ones(3))
     assert not (folder / cache.EXPORTED).exists()
-    monkeypatch.setattr(cache, "active", lambda: None)
+    monkeypatch.setattr(cache, "programs_dir", lambda: None)
     f(np.zeros(3, np.float32), pair)
     assert not (folder / cache.EXPORTED).exists()
 

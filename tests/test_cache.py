@@ -141,3 +141,23 @@ def test_import_kneejax_imports_no_jax():
     run = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=ROOT), capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "[]"
+
+
+def test_library_programs_follow_the_switches_without_touching_jax(monkeypatch, tmp_path):
+    """Before the cache is switched on or off, kneejax.aot keeps programs in the default folder
+    (not under KNEEJAX_NO_CACHE), and JAX's own configuration stays the user's."""
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    monkeypatch.setitem(cache._state, "enabled", None)
+    monkeypatch.setenv(cache.CACHE_DIR_ENV, str(tmp_path))
+    monkeypatch.delenv(cache.NO_CACHE_ENV, raising=False)
+    assert cache.programs_dir() == cache.cache_dir() and cache.programs_dir().startswith(str(tmp_path))
+    assert jax.config.jax_compilation_cache_dir == before and cache._state["enabled"] is None
+    monkeypatch.setenv(cache.NO_CACHE_ENV, "1")
+    assert cache.programs_dir() is None
+    monkeypatch.delenv(cache.NO_CACHE_ENV)
+    monkeypatch.setitem(cache._state, "enabled", "")  # cache.disable() / --no-cache
+    assert cache.programs_dir() is None
+    monkeypatch.setitem(cache._state, "enabled", str(tmp_path / "on"))  # cache.enable(path)
+    assert cache.programs_dir() == str(tmp_path / "on")

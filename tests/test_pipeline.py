@@ -100,6 +100,16 @@ def test_no_recompilation_for_the_same_shapes(fe_session):
     assert estimate_one._cache_size() == before
 
 
+def test_default_params_are_built_once_and_equal_params():
+    """estimate()'s default parameters: one shared instance (each Params() makes 15 device
+    scalars, milliseconds of a call), equal to a new Params() leaf by leaf."""
+    p = kneejax.Params.default()
+    assert p is kneejax.Params.default()
+    for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(kneejax.Params()), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert p.correction == "paper"
+
+
 def test_no_updates_result_code(fe_session):
     d, s, cal = fe_session
     never = kneejax.Params(acc_tol=0.0, tilt_max=0.0, rate_min=1e3)

@@ -148,19 +148,23 @@ def load_recording_dict(
     """
     source = os.fspath(source)
     choice(source, "orientation", orientation, ("file", "estimate"))
-    check_signals(d, source)  # before the orientation filter or the window detection compute with the arrays
+    # before the orientation filter or the window detection compute with the arrays; once, unless
+    # the filter replaced the quaternions
+    checked = check_signals(d, source, require_quat and "thigh_quat" in d and "shank_quat" in d)
     if orientation == "estimate" or (require_quat and ("thigh_quat" not in d or "shank_quat" not in d)):
         d = with_estimated_orientation(d)
+        checked = check_signals(d, source, require_quat)
     report = None
     if detect:
-        d, report = fill_windows(d, still=still, hinge_cal=hinge_cal, source=source, input_notes=d.get("reader_notes", ()))
+        d, report = fill_windows(d, still=still, hinge_cal=hinge_cal, source=source, input_notes=d.get("reader_notes", ()),
+                                 checked=checked)
     else:
         d = dict(d)
         if still is not None:
             d["still"] = np.asarray(still)
         if hinge_cal is not None:
             d["hinge_cal"] = np.asarray(hinge_cal)
-    session: Session = validate_session(d, source=source, require_quat=require_quat)
+    session: Session = validate_session(d, source=source, require_quat=require_quat, checked=checked)
     return session, report
 
 
