@@ -140,6 +140,7 @@ def kneejax_option(correction: str = "paper", calibrate: Callable | None = None)
 OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "paper": ("the default path: still + hinge_cal where there is one, else the ordinary movement; correction paper", kneejax_option("paper")),
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
+    "standing": ("the same calibration, correction standing (updates only while the person stands still)", kneejax_option("standing")),
     "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),

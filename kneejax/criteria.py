@@ -43,6 +43,12 @@ How the paper's formulas are read:
   the superior axis: anterior-posterior in the still pose, the axis of AA there), averaged by the
   same window, to be at most that limit. A common tilt of both segments and flexion about the
   hinge keep their updates.
+* Quiet-standing condition (an extension, off by default: ``Params.still_gyr_max = inf``; on for
+  ``correction="standing"``, which then uses ``STANDING_GYR``, 15 deg/s, and has no Case 1b):
+  mid-stance of walking passes Eqs. 10-11 for moments while the knee is turned in IE (the stance
+  IE wave), and the swing passes Eqs. 12-13, so both cases' updates take gait IE for frame
+  misalignment. Case 1a then also needs each segment's rate ``|w|``, averaged by the same window,
+  to be at most that limit: the person stands still, where the knee is in its standing pose.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -139,6 +145,9 @@ def hinge_criteria(
     mt, ms = soa.normalize(soa.cross(nt, zt)), soa.normalize(soa.cross(ns, zs))
     case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, mt) - soa.dot(sw, ms)), params, fs, valid,
                                       limit=params.still_tilt_rate_limit)
+    # quiet-standing condition (off by default): each segment turns slower than the limit
+    quiet = params.still_gyr_limit
+    case1a = case1a * still_rate_gate(rate_t, params, fs, valid, limit=quiet) * still_rate_gate(rate_s, params, fs, valid, limit=quiet)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
@@ -149,7 +158,7 @@ def hinge_criteria(
     )
     # the paper's ">" (strict): the hard gate's ">=" differs only on a set of measure zero
     eq13 = gate(align, params.align_min, T, upper=False)
-    case1b = (1.0 - case1a) * eq12 * eq13
+    case1b = (1.0 - case1a) * eq12 * eq13 if params.rotating_case else jnp.zeros_like(case1a)
     return HingeCriteria(case1a=case1a, case1b=case1b)
 
 

@@ -29,7 +29,8 @@ def context_samples(params: Params, fs: float) -> int:
     ``window_s``; the windows nest, so their reaches add. 0 for the paper's path, whose only
     long-range dependence (Case 2) is carried exactly by :class:`~kneejax.case2.Case2State`.
     """
-    windows = int(bool(np.isfinite(float(params.still_rate_limit)) or np.isfinite(float(params.still_tilt_rate_limit))))
+    windows = int(bool(np.isfinite(float(params.still_rate_limit)) or np.isfinite(float(params.still_tilt_rate_limit))
+                       or np.isfinite(float(params.still_gyr_limit))))
     windows += corrections.variant(params.correction).windows
     return int(math.ceil(windows * _CONTEXT_TAUS * float(params.window_s) * fs))
 

@@ -35,6 +35,12 @@ MAX_GAP_S = 30.0
 ROBUST_TILT_RATE = float(units.deg2rad(2.0))
 #: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``
 STATIONARY_RATE_ON = ("smoother",)
+#: the quiet-standing limit of ``correction="standing"`` where ``still_gyr_max`` is ``inf`` (rad/s,
+#: each segment's rate, window-averaged): a person standing still turns at under 3 deg/s (plus a
+#: consumer gyroscope's bias of 1-2 deg/s), mid-stance of walking at 30-100 deg/s (10 and 20 deg/s measured alike)
+STANDING_GYR = float(units.deg2rad(15.0))
+#: presets that update only in the stationary case, at quiet standing (no Case 1b)
+STANDING_ONLY = ("standing",)
 
 
 #: the ``"smoother"`` correction's noise and weight parameters (SI units; PARAMS.json keys as named)
@@ -74,6 +80,11 @@ class Params(eqx.Module):
             still pose), window-averaged as the rate condition's, at most this, rad/s
             (:mod:`kneejax.criteria`). ``correction="smoother"`` uses ``ROBUST_TILT_RATE`` while it
             is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``).
+        still_gyr_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs each
+            segment's angular rate ``|w|``, averaged by the rate condition's window, at most this,
+            rad/s: the person stands still (mid-stance of walking passes Eqs. 10-11 at moments while
+            the knee is turned in IE). ``correction="standing"`` uses :data:`STANDING_GYR` while it is
+            ``inf``, and drops Case 1b.
         smoother_heading_rw: ``"smoother"``: random walk of the heading between the world frames,
             rad/sqrt(s) (its variance grows by the square per second).
         smoother_tilt_rw: ``"smoother"``: random walk of the tilt between the world frames, rad/sqrt(s).
@@ -89,7 +100,8 @@ class Params(eqx.Module):
         correction: static; ``"paper"`` (Eqs. 6-8 after aligning the headings, with Case 2
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
-            (the paper's correction plus the stationary rate condition) or ``"none"`` (Eq. 5). See
+            (the paper's correction plus the stationary rate condition), ``"standing"`` (``"robust"``
+            updating only while the person stands still: gait), ``"smoother"`` or ``"none"`` (Eq. 5). See
             :mod:`kneejax.corrections` and ``docs/corrections.md``.
     """
 
@@ -102,6 +114,7 @@ class Params(eqx.Module):
     window_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.5), converter=_f)
     max_gap_s: Float[Array, ""] = eqx.field(default_factory=lambda: _f(MAX_GAP_S), converter=_f)
     still_tilt_rate_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
+    still_gyr_max: Float[Array, ""] = eqx.field(default_factory=lambda: _f(float("inf")), converter=_f)
     smoother_heading_rw: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.1), converter=_f)
     smoother_tilt_rw: Float[Array, ""] = eqx.field(default_factory=lambda: _f(0.05), converter=_f)
     smoother_update_sd: Float[Array, ""] = eqx.field(default_factory=lambda: _f(units.deg2rad(0.5)), converter=_f)
@@ -132,6 +145,19 @@ class Params(eqx.Module):
         immutable): each construction makes 15 device scalars, milliseconds per call."""
         return _default()
 
+    @property
+    def still_gyr_limit(self) -> Float[Array, ""]:
+        """The quiet-standing condition's limit, rad/s: ``still_gyr_max``, or for ``"standing"``
+        :data:`STANDING_GYR` where that is ``inf``."""
+        if self.correction in STANDING_ONLY:
+            return jnp.where(jnp.isinf(self.still_gyr_max), STANDING_GYR, self.still_gyr_max)
+        return self.still_gyr_max
+
+    @property
+    def rotating_case(self) -> bool:
+        """Static: whether Case 1b (Eqs. 12-13) updates (not for ``"standing"``)."""
+        return self.correction not in STANDING_ONLY
+
     def __check_init__(self):
         if self.correction not in CORRECTIONS:
             raise ValueError(f"Params.correction must be one of {CORRECTIONS}, got {self.correction!r}")
@@ -143,6 +169,8 @@ class Params(eqx.Module):
         extra = {}
         if np.isfinite(float(self.still_tilt_rate_max)):
             extra["still_tilt_rate_max_dps"] = float(units.rad2deg(self.still_tilt_rate_max))
+        if np.isfinite(float(self.still_gyr_max)):
+            extra["still_gyr_max_dps"] = float(units.rad2deg(self.still_gyr_max))
         default = Params.default()
         if self.correction == "smoother" or any(float(getattr(self, k)) != float(getattr(default, k)) for k in SMOOTHER_FIELDS):
             extra.update({k: float(getattr(self, k)) for k in SMOOTHER_FIELDS})
@@ -163,7 +191,8 @@ class Params(eqx.Module):
     def from_json_dict(cls, d: Any, source: str = "<dict>") -> Params:  # checked below: a clear error for a non-object
         """Inverse of :meth:`to_json_dict`; every problem is a ``ValueError`` naming ``source`` and the key."""
         known = {"acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min", "temperature", "correction",
-                 "still_rate_max_dps", "window_s", "max_gap_s", "still_tilt_rate_max_dps", *SMOOTHER_FIELDS}
+                 "still_rate_max_dps", "window_s", "max_gap_s", "still_tilt_rate_max_dps", "still_gyr_max_dps",
+                 *SMOOTHER_FIELDS}
         if not isinstance(d, dict):
             raise ValueError(f"{source}: parameters must be a JSON object, got {type(d).__name__}")
         unknown = set(d) - known - {"calibration", "meta"}
@@ -188,6 +217,7 @@ class Params(eqx.Module):
             window_s=num("window_s", float(p.window_s)),
             max_gap_s=num("max_gap_s", float(p.max_gap_s), allow_inf=True),
             still_tilt_rate_max=units.deg2rad(num("still_tilt_rate_max_dps", float("inf"), allow_inf=True)),
+            still_gyr_max=units.deg2rad(num("still_gyr_max_dps", float("inf"), allow_inf=True)),
             **{k: num(k, float(getattr(p, k))) for k in SMOOTHER_FIELDS},
         )
 

@@ -88,3 +88,44 @@ def test_criteria_gradients_finite_at_zero_rate(T):
 
     g = jax.grad(f)(Params(temperature=T))
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(g))
+
+
+def test_standing_updates_only_while_both_segments_are_quiet():
+    """``correction="standing"``: Case 1a needs each segment's window-averaged rate under
+    STANDING_GYR (a common turn of both segments about the vertical at 30 deg/s, which the paper's
+    and robust's criteria take as stationary, is not standing), and Case 1b never holds."""
+    n, fs = 400, 100.0
+    z = np.array([0.0, 0.0, 1.0])
+    g = units.G * z
+    acc = np.tile(g, (n, 1))
+    hinge = np.array([1.0, 0.0, 0.0])
+    turn = np.zeros((n, 3))
+    turn[n // 2:, 2] = np.radians(30.0)  # second half: both segments turn about the vertical
+    flex = np.zeros((n, 3))
+    flex[n // 2:, 0] = np.radians(60.0)  # or flex about the hinge, fast (Eqs. 12-13)
+
+    tilted = acc.copy()
+    tilted[n // 2:] = units.G * np.array([0.0, np.sin(0.5), np.cos(0.5)])  # flexed: Eq. 11 fails
+
+    def cases(tw, sw, a=acc, **kw):
+        args = [jnp.asarray(x, jnp.float32) for x in (a, a, tw, sw, g, g, hinge, hinge)]
+        c = hinge_criteria(*args, Params(**kw), fs=jnp.float32(fs))
+        return np.asarray(c.case1a), np.asarray(c.case1b)
+
+    for kw in ({}, {"correction": "robust"}):
+        assert cases(turn, turn, **kw)[0].mean() == 1.0
+    a, b = cases(turn, turn, correction="standing")
+    assert a[: n // 2 - 30].min() == 1.0 and a[n // 2 + 30:].max() == 0.0 and b.max() == 0.0
+    assert cases(flex, -flex, tilted)[1][n // 2:].min() == 1.0  # the paper's Case 1b ...
+    assert cases(flex, -flex, tilted, correction="standing")[1].max() == 0.0  # ... is off
+    # the limit is a parameter; off (inf, the default) the gate is exactly 1
+    assert cases(turn, turn, correction="standing", still_gyr_max=np.radians(40.0))[0].mean() == 1.0
+    np.testing.assert_array_equal(cases(turn, turn)[0], cases(turn, turn, still_gyr_max=np.inf)[0])
+    assert float(Params(correction="standing").still_gyr_limit) == pytest.approx(np.radians(15.0))
+
+
+def test_still_gyr_max_json_round_trip():
+    p = Params(correction="standing", still_gyr_max=np.radians(12.0))
+    q = Params.from_json_dict(p.to_json_dict())
+    assert q.correction == "standing" and float(q.still_gyr_max) == pytest.approx(np.radians(12.0), rel=1e-6)
+    assert "still_gyr_max_dps" not in Params().to_json_dict()  # the paper's files unchanged

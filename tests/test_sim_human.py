@@ -177,3 +177,26 @@ def test_vertical_aa_scenario_keeps_the_tilt_within_eq_11():
         tilts.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     mean_tilt = 0.5 * (tilts[0] + tilts[1])
     assert np.mean(mean_tilt[moving] < 3.0) > 0.9
+
+
+def test_standing_correction_keeps_gait_ie_that_the_paper_swallows(walk):
+    """Ideal sensors (the world frames agree), the 3D knee: the paper's updates in stance and swing
+    take walking IE for frame misalignment; updating only while standing keeps it."""
+    import warnings
+
+    import kneejax
+
+    s = kneejax.validate_session(walk)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = kneejax.calibrate(s)
+    m = np.zeros(s.n, bool)
+    for a, b in walk["trials"]:
+        m[a:b] = True
+
+    def ie_rms(correction):
+        ang = np.asarray(kneejax.estimate(s, cal, kneejax.Params(correction=correction)).angles)
+        return float(np.sqrt(np.mean((ang[m, 1] - walk["truth_deg"][m, 1]) ** 2)))
+
+    paper, standing = ie_rms("paper"), ie_rms("standing")
+    assert standing < 0.3 and paper > 2.0, (paper, standing)

@@ -3,8 +3,9 @@
 :data:`VARIANTS` maps a name (``Params.correction``, ``--correction``) to its variant;
 :data:`PRESETS` maps a preset name to the variant it uses and the criteria option it switches on:
 ``"robust"`` is the ``"paper"`` correction with the stationary rate condition of
-:mod:`kneejax.criteria` (``Params.still_rate_max``; docs/corrections.md). :func:`variant` resolves
-either.
+:mod:`kneejax.criteria` (``Params.still_rate_max``; docs/corrections.md); ``"standing"`` is
+``"robust"`` with updates only where the person stands still (``Params.still_gyr_max``, no Case
+1b). :func:`variant` resolves either.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from .windowed import Windowed
 #: every variant by name
 VARIANTS: dict[str, AbstractCorrection] = {v.name: v for v in (Paper(), Absolute(), Heading(), Windowed(), Smoother(), NoCorrection())}
 #: preset name -> the variant it uses (the criteria options it sets: kneejax.params.Params.still_rate_limit)
-PRESETS: dict[str, str] = {"robust": "paper"}
+PRESETS: dict[str, str] = {"robust": "paper", "standing": "paper"}
 #: every name ``Params.correction`` accepts
-CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "smoother", "none")
+CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "standing", "smoother", "none")
 
 
 def variant(name: str) -> AbstractCorrection:
