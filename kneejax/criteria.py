@@ -47,8 +47,8 @@ How the paper's formulas are read:
   ``correction="standing"``, which then uses ``STANDING_GYR``, 15 deg/s, and has no Case 1b):
   mid-stance of walking passes Eqs. 10-11 for moments while the knee is turned in IE (the stance
   IE wave), and the swing passes Eqs. 12-13, so both cases' updates take gait IE for frame
-  misalignment. Case 1a then also needs each segment's rate ``|w|``, averaged by the same window,
-  to be at most that limit: the person stands still, where the knee is in its standing pose.
+  misalignment. Case 1a then also needs the faster segment's rate, ``max(|w_T|, |w_S|)`` averaged
+  by the same window, to be at most that limit: the person stands still, where the knee is in its standing pose.
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -145,9 +145,9 @@ def hinge_criteria(
     mt, ms = soa.normalize(soa.cross(nt, zt)), soa.normalize(soa.cross(ns, zs))
     case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, mt) - soa.dot(sw, ms)), params, fs, valid,
                                       limit=params.still_tilt_rate_limit)
-    # quiet-standing condition (off by default): each segment turns slower than the limit
+    # quiet-standing condition (off by default): the faster segment turns slower than the limit
     quiet = params.still_gyr_limit
-    case1a = case1a * still_rate_gate(rate_t, params, fs, valid, limit=quiet) * still_rate_gate(rate_s, params, fs, valid, limit=quiet)
+    case1a = case1a * still_rate_gate(jnp.maximum(rate_t, rate_s), params, fs, valid, limit=quiet)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
