@@ -497,10 +497,17 @@ def _mv(m, v):
     return np.einsum("...ij,...j->...i", m, v)
 
 
+# jitted: run eagerly, each of their dozens of operations compiles again for every new session
+# length (about 3 s of every simulated session); jitted, each compiles once per length
+_matrix_to_quat = jax.jit(rot.matrix_to_quat)
+_gyro_from_quat = jax.jit(sim.gyro_from_quat)
+_dipole_field = jax.jit(sim.dipole_field)
+
+
 def _quat(R):
     """Scalar-first quaternions of rotation matrices, sign-continuous along the first axis."""
     with jax.enable_x64(True):
-        q = np.array(rot.matrix_to_quat(np.asarray(R, np.float64)))
+        q = np.array(_matrix_to_quat(np.asarray(R, np.float64)))
     if q.ndim == 2:
         flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], -1) < 0, -1.0, 1.0))
         q[1:] *= flip[:, None]
@@ -769,9 +776,9 @@ def simulate_human(
         Rk = R_sensor[idx]
         q = _quat(Rk)
         with jax.enable_x64(True):
-            gyr = np.asarray(sim.gyro_from_quat(q, fs))
+            gyr = np.asarray(_gyro_from_quat(q, fs))
         f_w = acc[i][idx[:-1]] + np.array([0.0, 0.0, _G])
-        b_w = b_earth + np.asarray(sim.dipole_field(pos[i][idx[:-1]], dipole_pos, dipole_m))
+        b_w = b_earth + np.asarray(_dipole_field(pos[i][idx[:-1]], dipole_pos, dipole_m))
         Rt = np.swapaxes(Rk[:-1], -1, -2)
         imus.append({"quat": q[:-1], "gyr": gyr, "acc": _mv(Rt, f_w), "mag": _mv(Rt, b_w)})
     p = profile
