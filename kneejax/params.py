@@ -36,7 +36,7 @@ ROBUST_TILT_RATE = float(units.deg2rad(2.0))
 #: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``
 STATIONARY_RATE_ON = ("smoother",)
 #: the quiet-standing limit of ``correction="standing"`` where ``still_gyr_max`` is ``inf`` (rad/s,
-#: each segment's rate, window-averaged): a person standing still turns at under 3 deg/s (plus a
+#: the faster segment's rate, window-averaged): a person standing still turns at under 3 deg/s (plus a
 #: consumer gyroscope's bias of 1-2 deg/s), mid-stance of walking at 30-100 deg/s (10 and 20 deg/s measured alike)
 STANDING_GYR = float(units.deg2rad(15.0))
 #: presets that update only in the stationary case, at quiet standing (no Case 1b)
@@ -80,9 +80,9 @@ class Params(eqx.Module):
             still pose), window-averaged as the rate condition's, at most this, rad/s
             (:mod:`kneejax.criteria`). ``correction="smoother"`` uses ``ROBUST_TILT_RATE`` while it
             is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``).
-        still_gyr_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs each
-            segment's angular rate ``|w|``, averaged by the rate condition's window, at most this,
-            rad/s: the person stands still (mid-stance of walking passes Eqs. 10-11 at moments while
+        still_gyr_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
+            faster segment's angular rate ``max(|w_T|, |w_S|)``, averaged by the rate condition's
+            window, at most this, rad/s: the person stands still (mid-stance of walking passes Eqs. 10-11 at moments while
             the knee is turned in IE). ``correction="standing"`` uses :data:`STANDING_GYR` while it is
             ``inf``, and drops Case 1b.
         smoother_heading_rw: ``"smoother"``: random walk of the heading between the world frames,
@@ -141,8 +141,8 @@ class Params(eqx.Module):
 
     @staticmethod
     def default() -> Params:
-        """The paper's defaults, ``Params()``, built once per process and shared (a module is
-        immutable): each construction makes 15 device scalars, milliseconds per call."""
+        """The paper's defaults, ``Params()``, built once per process and shared (an equinox
+        module is immutable): each construction makes 15 device scalars, milliseconds per call."""
         return _default()
 
     @property
