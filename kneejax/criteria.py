@@ -171,7 +171,8 @@ def still_rate_gate(turn, params: Params, fs=None, valid=None, limit=None):
     ``ROBUST_STILL_RATE`` where that field is ``inf``). An infinite limit gives exactly 1 (and zero
     gradients), so the paper's path is unchanged. ``valid`` (1 for real samples, 0 for padding)
     weights the window, so padding does not enter it. ``limit``: another limit (rad/s) for the same
-    window and gate (the tilt-rate condition's, ``params.still_tilt_rate_limit``).
+    window and gate (the tilt-rate condition's, ``params.still_tilt_rate_limit``; the
+    quiet-standing condition's, ``params.still_gyr_limit``, on the faster segment's rate).
     """
     limit = params.still_rate_limit if limit is None else limit
     on = jnp.isfinite(limit)
