@@ -125,7 +125,7 @@ def ensure() -> str | None:
     points call this before they compile)."""
     if _state["enabled"] is None:
         return enable()
-    return _state["enabled"] or None
+    return active()
 
 
 def active() -> str | None:
@@ -143,7 +143,7 @@ def programs_dir() -> str | None:
     :func:`disable` switches them off too.
     """
     if _state["enabled"] is not None:
-        return _state["enabled"] or None
+        return active()
     return None if disabled_by_env() else cache_dir()
 
 

@@ -140,10 +140,11 @@ class Params(eqx.Module):
         return self.still_tilt_rate_max
 
     @staticmethod
+    @functools.cache
     def default() -> Params:
         """The paper's defaults, ``Params()``, built once per process and shared (an equinox
         module is immutable): each construction makes 15 device scalars, milliseconds per call."""
-        return _default()
+        return Params()
 
     @property
     def still_gyr_limit(self) -> Float[Array, ""]:
@@ -327,8 +328,3 @@ def adjust_from_json(path: str | os.PathLike, calibration: Calibration, knee: st
         return calibration
     sign = knee_sign(knee, offsets_mirrored(block, str(path)))
     return adjust_calibration(calibration, units.deg2rad(hinge), units.deg2rad(sup), sign)
-
-
-@functools.cache
-def _default() -> Params:
-    return Params()
