@@ -1,6 +1,7 @@
 """RMS error per axis, per scenario, for each correction variant and qmt's heading correction (docs/corrections.md).
 
     .venv/bin/python benchmarks/corrections.py [--trials N] [--seeds 1 2] [--no-qmt] [--write-docs]
+                                               [--variants paper standing smoother tracked]
 
 Scenarios: :mod:`kneejax.scenarios` (the paper's own conditions and the four failure modes of
 docs/corrections.md). kneejax: ``kneejax.evaluation.evaluate_session(session, params=kneejax.Params(correction=NAME))``
@@ -30,6 +31,7 @@ from doc_tables import replace_block  # noqa: E402
 import kneejax  # noqa: E402
 from kneejax import evaluation as reproduce  # noqa: E402
 from kneejax import scenarios
+from kneejax.corrections import CORRECTIONS
 
 VARIANTS = ("paper", "absolute", "heading", "windowed", "robust")
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "corrections.md")
@@ -69,7 +71,7 @@ def score_exact(d, cal):
     return np.sqrt(np.mean((angles[mask] - d["truth_deg"][mask]) ** 2, axis=0))
 
 
-def run(names, seeds, trials, use_qmt):
+def run(names, seeds, trials, use_qmt, variants=VARIANTS):
     qmt = None
     if use_qmt:
         try:
@@ -85,7 +87,7 @@ def run(names, seeds, trials, use_qmt):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cal = kneejax.calibrate(s)
-            for v in VARIANTS:
+            for v in variants:
                 r = reproduce.evaluate_session(s, params=kneejax.Params(correction=v), calibration=cal)
                 m = r["corrected"].as_dict()
                 rows.setdefault((name, v), []).append([m[a]["rms"] for a in ("FE", "IE", "AA")])
@@ -156,11 +158,15 @@ def main(argv=None):
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     p.add_argument("--no-qmt", action="store_true")
     p.add_argument("--write-docs", action="store_true")
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=CORRECTIONS,
+                   help="kneejax's columns (default: the table's; the criteria compare robust with paper where both are in)")
     a = p.parse_args(argv)
-    res = run(a.scenarios, a.seeds, a.trials, not a.no_qmt)
-    methods = list(VARIANTS) + (["qmt"] if any(k[1] == "qmt" for k in res) else []) + [EXACT]
+    if a.write_docs and tuple(a.variants) != VARIANTS:
+        p.error("--write-docs writes the table of the default variants")
+    res = run(a.scenarios, a.seeds, a.trials, not a.no_qmt, a.variants)
+    methods = list(a.variants) + (["qmt"] if any(k[1] == "qmt" for k in res) else []) + [EXACT]
     text, _ = table(res, a.scenarios, methods)
-    crit = criteria(res, a.scenarios)
+    crit = criteria(res, a.scenarios) if {"paper", "robust"} <= set(a.variants) else "(paper and robust not both run)"
     cmd = "python benchmarks/corrections.py " + " ".join(argv if argv is not None else sys.argv[1:])
     block = f"{text}\n\nSeeds {a.seeds}, pooled (root mean square over the seeds). Made by `{cmd.strip()}`.\n\nCriteria (docs/corrections.md; best variant: `robust`):\n\n{crit}"
     print(block)

@@ -142,6 +142,8 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
     "standing": ("the same calibration, correction standing (updates only while the person stands still)", kneejax_option("standing")),
     "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),
+    "tracked": ("the same calibration, correction tracked (stand updates, the movement's hinge information tracking the drift between)",
+                kneejax_option("tracked")),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),

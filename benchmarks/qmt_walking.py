@@ -1,6 +1,6 @@
 """qmt's walking recording, both knees: issue 15's walking criteria for each correction, in one table.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/qmt_walking.py [--corrections paper smoother smoother+crosstalk ...] [--json OUT]
+    PYTHONPATH=. .venv/bin/python benchmarks/qmt_walking.py [--corrections paper smoother tracked smoother+crosstalk ...] [--json OUT]
 
 The recording (``../shared/data/qmt/full_body_example_data.mat``) as docs/real_data.md uses it:
 orientations recomputed by kneejax's filter (``--orientation recompute``), windows detected
@@ -81,7 +81,7 @@ def knee_rows(side: str, corrections: list[str], qmt) -> list[dict]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--corrections", nargs="+", default=["paper", "robust", "smoother", "paper+crosstalk", "smoother+crosstalk"],
+    p.add_argument("--corrections", nargs="+", default=["paper", "robust", "standing", "smoother", "tracked", "paper+crosstalk", "smoother+crosstalk", "tracked+crosstalk"],
                    help="corrections; NAME+crosstalk also turns the flexion axis (kneejax.crosstalk)")
     p.add_argument("--json", help="write the rows here")
     a = p.parse_args(argv)

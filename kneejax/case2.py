@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import soa
@@ -102,6 +103,23 @@ def case2_summary(measured, weight, valid=None) -> tuple[Case2State, Case2State]
     first, each run from :meth:`Case2State.empty` (see :class:`Case2State`)."""
     (fwd, prod_f), (bwd, prod_b) = _case2_recurrences(measured, weight, None, None, valid)
     return Case2State(tuple(v[-1] for v in fwd), prod_f[-1]), Case2State(tuple(v[0] for v in bwd), prod_b[0])
+
+
+def border_states(summaries, dtype=jnp.float32) -> tuple[list[Case2State], list[Case2State]]:
+    """The exact Case 2 states at every border of a recording in pieces, from the pieces' summaries
+    (:func:`case2_summary`, in order), chained on the host in NumPy (the same float32 arithmetic,
+    no dispatch per operation): ``before[i]`` is the forward state entering piece ``i``,
+    ``after[i]`` the backward state entering it from its end."""
+    summaries = [jax.tree_util.tree_map(np.asarray, s) for s in summaries]
+    empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(dtype))
+    before = [empty]
+    for fwd, _ in summaries[:-1]:
+        before.append(before[-1].then(fwd))
+    after = [empty]
+    for _, bwd in summaries[:0:-1]:
+        after.append(after[-1].then(bwd))
+    after.reverse()
+    return before, after
 
 
 def interpolate_corrections_soa(measured, weight, before: Case2State | None = None, after: Case2State | None = None,

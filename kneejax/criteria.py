@@ -35,7 +35,8 @@ How the paper's formulas are read:
   world frames alike) and slow hinge motion keep their Case 1a updates. The window keeps the slow
   turning points of a rotation out as well.
 * Tilt-rate condition (an extension, off by default: ``Params.still_tilt_rate_max = inf``; on for
-  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s): Eq. 11 lets each segment tilt
+  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s, and ``"tracked"``,
+  ``TRACKED_TILT_RATE``, 3 deg/s): Eq. 11 lets each segment tilt
   by up to 3 deg, and an AA movement with the leg near the vertical stays within that, so it
   passes as "stationary" too, and the rate condition above does not see it (it is a turn about the
   horizontal). Case 1a then also needs the relative turn about the third axis,

@@ -11,8 +11,6 @@ import numpy as np
 
 from . import corrections, progress
 from .calibration import Calibration
-from .case2 import Case2State, case2_summary
-from .corrections.smoother import Smoother, SmootherState, piece_state
 from .estimator import PIECE, SIGNAL_FIELDS, Result, Signals, Updates, finish, measure_updates, result_code, take
 from .params import Params
 from .soa import split
@@ -39,42 +37,20 @@ def context_samples(params: Params, fs: float) -> int:
 def _piece_updates(signals: Signals, calibration: Calibration, params: Params, context: int, ref: tuple):
     """First pass over a piece (with ``context`` samples either side): the criteria and Eqs. 6-8
     on its own samples, their signs chained from ``ref`` (the previous piece's last measured
-    correction; zeros for the first piece), its Case 2 summary, and its own last correction."""
+    correction; zeros for the first piece), what the variant keeps for its border states
+    (:meth:`~kneejax.corrections.base.AbstractCorrection.piece_summary`), and its own last correction."""
     variant = corrections.variant(params.correction)
     u = measure_updates(signals, calibration, params).trim(context).chained(ref, variant=variant)
     last = tuple(m[-1] for m in u.measured[:4])
-    summary = None if isinstance(variant, Smoother) else case2_summary(u.measured, u.weight, u.valid)
-    return (u.case1a, u.case1b, u.measured), summary, last
-
-
-@eqx.filter_jit
-def _smoother_state(measured, params: Params, fs, state: SmootherState, reverse: bool):
-    """The ``"smoother"``'s filter state across a piece (:func:`~kneejax.corrections.smoother.piece_state`)."""
-    return piece_state(measured, params, fs, state, reverse)
-
-
-def _smoother_borders(first, params: Params, fs, dtype):
-    """The ``"smoother"``'s exact filter states at every border: the forward filter run over the
-    pieces' stored measurements in order, the backward one in reverse (each piece's own samples;
-    its context does not enter, as in one call)."""
-    fs = jnp.asarray(fs, dtype)
-    before = [SmootherState.empty(dtype)]
-    for (_, _, measured), _ in first[:-1]:
-        before.append(_smoother_state(measured, params, fs, before[-1], False))
-    after = [SmootherState.empty(dtype)]
-    for (_, _, measured), _ in first[:0:-1]:
-        after.append(_smoother_state(measured, params, fs, after[-1], True))
-    after.reverse()
-    return before, after
+    return (u.case1a, u.case1b, u.measured, u.valid), variant.piece_summary(u.measured, u.weight, u.valid), last
 
 
 @eqx.filter_jit
 def _piece_result(signals: Signals, updates, calibration: Calibration, params: Params,
-                  before: Case2State | SmootherState, after: Case2State | SmootherState) -> Result:
+                  before, after) -> Result:
     """Second pass over a piece (no context): Case 2 with the border states, Eq. 9, angles."""
-    case1a, case1b, measured = updates
-    u = Updates(case1a, case1b, measured, split(signals.thigh_quat), split(signals.shank_quat),
-                 signals.valid.astype(case1a.dtype))
+    case1a, case1b, measured, valid = updates
+    u = Updates(case1a, case1b, measured, split(signals.thigh_quat), split(signals.shank_quat), valid)
     return finish(u, calibration, params, signals.fs, before, after)
 
 
@@ -93,12 +69,13 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     measured corrections (6 numbers per sample). The result equals the one-call result to float
     rounding (tests/test_long.py).
 
-    The ``"smoother"`` correction reaches across the whole recording too, through its two Kalman
-    filters; their states at a border follow from the state at the other end of the piece and the
-    piece's measurements, so after the first pass the filters are run over the stored
-    measurements (8 numbers per sample) once in order and once in reverse
-    (:class:`~kneejax.corrections.smoother.SmootherState`), and the second pass smooths each piece
-    with the exact states at its borders.
+    Each correction variant gives its own border states
+    (:meth:`~kneejax.corrections.base.AbstractCorrection.borders`): the ``"smoother"`` reaches
+    across the whole recording through its two Kalman filters, whose states at a border follow
+    from the state at the other end of the piece and the piece's measurements, so they are run
+    over the stored measurements once in order and once in reverse
+    (:class:`~kneejax.corrections.smoother.SmootherState`); ``"tracked"`` does that for its track,
+    then summarises its stand residuals for Case 2 piece by piece.
     """
     params = Params.default() if params is None else params
     if signals.thigh_gyr.ndim != 2:
@@ -125,19 +102,7 @@ def estimate_long(signals: Signals, calibration: Calibration, params: Params | N
     for start in progress.iterate(starts, desc="long recording: pass 1/2", unit="piece"):  # in order: each piece's signs are chained from the previous piece's last correction
         updates, summary, ref = _piece_updates(piece_at(start, ctx), calibration, params, ctx, ref)
         first.append((updates, summary))
-    if isinstance(corrections.variant(params.correction), Smoother):
-        before, after = _smoother_borders(first, params, signals.fs, signals.thigh_acc.dtype)
-    else:
-        # the summaries chained on the host in NumPy (the same float32 arithmetic, no dispatch per op)
-        first = [(upd, jax.tree_util.tree_map(np.asarray, summary)) for upd, summary in first]
-        empty = jax.tree_util.tree_map(np.asarray, Case2State.empty(signals.thigh_acc.dtype))
-        before = [empty]
-        for _, (fwd, _) in first[:-1]:
-            before.append(before[-1].then(fwd))
-        after = [empty]
-        for _, (_, bwd) in first[:0:-1]:
-            after.append(after[-1].then(bwd))
-        after.reverse()
+    before, after = corrections.variant(params.correction).borders(first, params, signals.fs, signals.thigh_acc.dtype)
     # second pass, streamed into the outputs (each piece's intermediates are dropped as it is done)
     per_sample: dict[str, np.ndarray] = {}
     for i, (start, b, a) in enumerate(progress.iterate(zip(starts, before, after), total=len(starts), desc="long recording: pass 2/2", unit="piece")):

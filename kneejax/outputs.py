@@ -107,6 +107,10 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
         f"longest gap {float(result.longest_gap_s):.1f} s",
     ]
+    if float(calibration.movement) > 0 and correction in ("paper", "robust"):
+        lines.append("  hint         a recording of ordinary movement: the paper's updates during it take the knee's IE for "
+                     "frame misalignment (simulated walking: IE 6 deg); --correction tracked or standing keep it "
+                     "(docs/corrections.md)")
     if session.truth_deg is not None:
         m = agreement(angles, session.truth_deg, trial_mask(session)).as_dict()
         where = "trial windows" if session.trials is not None else "all samples"

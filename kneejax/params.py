@@ -33,14 +33,21 @@ MAX_GAP_S = 30.0
 #: (rad/s, window-averaged): AA moved with the leg near the vertical turns at 3-7 deg/s there
 #: (the ``vertical_aa`` scenario), a still knee at under 1 deg/s (docs/corrections.md)
 ROBUST_TILT_RATE = float(units.deg2rad(2.0))
-#: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``
-STATIONARY_RATE_ON = ("smoother",)
+#: the tilt-rate limit of ``correction="tracked"``: it updates only at stands, where a consumer
+#: gyroscope's bias difference (1-2 deg/s) under the 2 deg/s limit blocks most updates; 3 deg/s
+#: still rejects ``vertical_aa``'s AA movement (slope 0.99; docs/corrections.md)
+TRACKED_TILT_RATE = float(units.deg2rad(3.0))
+#: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``,
+#: with the tilt-rate limit each uses
+STATIONARY_RATE_ON = {"smoother": ROBUST_TILT_RATE, "tracked": TRACKED_TILT_RATE}
 #: the quiet-standing limit of ``correction="standing"`` where ``still_gyr_max`` is ``inf`` (rad/s,
 #: the faster segment's rate, window-averaged): a person standing still turns at under 3 deg/s (plus a
 #: consumer gyroscope's bias of 1-2 deg/s), mid-stance of walking at 30-100 deg/s (10 and 20 deg/s measured alike)
 STANDING_GYR = float(units.deg2rad(15.0))
-#: presets that update only in the stationary case, at quiet standing (no Case 1b)
-STANDING_ONLY = ("standing",)
+#: corrections that update only in the stationary case, at quiet standing (no Case 1b)
+STANDING_ONLY = ("standing", "tracked")
+#: corrections that run the smoother (its noise and weight parameters in use, fitted by ``tune``)
+SMOOTHED = ("smoother", "tracked")
 
 
 #: the ``"smoother"`` correction's noise and weight parameters (SI units; PARAMS.json keys as named)
@@ -79,13 +86,14 @@ class Params(eqx.Module):
             relative turn about the axis perpendicular to the hinge and the superior axis (AA in the
             still pose), window-averaged as the rate condition's, at most this, rad/s
             (:mod:`kneejax.criteria`). ``correction="smoother"`` uses ``ROBUST_TILT_RATE`` while it
-            is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``).
+            is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``),
+            ``"tracked"`` ``TRACKED_TILT_RATE``.
         still_gyr_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
             faster segment's angular rate ``max(|w_T|, |w_S|)``, averaged by the rate condition's
             window, at most this, rad/s: the person stands still (mid-stance of walking passes Eqs. 10-11 at moments while
-            the knee is turned in IE). ``correction="standing"`` uses :data:`STANDING_GYR` while it is
-            ``inf``, and drops Case 1b.
-        smoother_heading_rw: ``"smoother"``: random walk of the heading between the world frames,
+            the knee is turned in IE). ``correction="standing"`` and ``"tracked"`` use
+            :data:`STANDING_GYR` while it is ``inf``, and drop Case 1b.
+        smoother_heading_rw: ``"smoother"`` and ``"tracked"``: random walk of the heading between the world frames,
             rad/sqrt(s) (its variance grows by the square per second).
         smoother_tilt_rw: ``"smoother"``: random walk of the tilt between the world frames, rad/sqrt(s).
         smoother_update_sd: ``"smoother"``: measurement noise at an update of Eqs. 10-13 (per
@@ -101,7 +109,8 @@ class Params(eqx.Module):
             interpolation), ``"absolute"`` (Eqs. 6-8 literally), ``"heading"`` (heading only),
             ``"windowed"`` (heading and tilt fitted over a window of updates), ``"robust"``
             (the paper's correction plus the stationary rate condition), ``"standing"`` (``"robust"``
-            updating only while the person stands still: gait), ``"smoother"`` or ``"none"`` (Eq. 5). See
+            updating only while the person stands still: gait), ``"smoother"``, ``"tracked"``
+            (stand updates, the smoother's movement-only track between them) or ``"none"`` (Eq. 5). See
             :mod:`kneejax.corrections` and ``docs/corrections.md``.
     """
 
@@ -134,9 +143,10 @@ class Params(eqx.Module):
     @property
     def still_tilt_rate_limit(self) -> Float[Array, ""]:
         """The tilt-rate condition's limit, rad/s: ``still_tilt_rate_max``, or for a variant that
-        switches it on (``"smoother"``) :data:`ROBUST_TILT_RATE` where that is ``inf``."""
+        switches it on its limit (``"smoother"``: :data:`ROBUST_TILT_RATE`, ``"tracked"``:
+        :data:`TRACKED_TILT_RATE`) where that is ``inf``."""
         if self.correction in STATIONARY_RATE_ON:
-            return jnp.where(jnp.isinf(self.still_tilt_rate_max), ROBUST_TILT_RATE, self.still_tilt_rate_max)
+            return jnp.where(jnp.isinf(self.still_tilt_rate_max), STATIONARY_RATE_ON[self.correction], self.still_tilt_rate_max)
         return self.still_tilt_rate_max
 
     @staticmethod
@@ -148,15 +158,15 @@ class Params(eqx.Module):
 
     @property
     def still_gyr_limit(self) -> Float[Array, ""]:
-        """The quiet-standing condition's limit, rad/s: ``still_gyr_max``, or for ``"standing"``
-        :data:`STANDING_GYR` where that is ``inf``."""
+        """The quiet-standing condition's limit, rad/s: ``still_gyr_max``, or for ``"standing"`` and
+        ``"tracked"`` :data:`STANDING_GYR` where that is ``inf``."""
         if self.correction in STANDING_ONLY:
             return jnp.where(jnp.isinf(self.still_gyr_max), STANDING_GYR, self.still_gyr_max)
         return self.still_gyr_max
 
     @property
     def rotating_case(self) -> bool:
-        """Static: whether Case 1b (Eqs. 12-13) updates (not for ``"standing"``)."""
+        """Static: whether Case 1b (Eqs. 12-13) updates (not for ``"standing"`` and ``"tracked"``)."""
         return self.correction not in STANDING_ONLY
 
     def __check_init__(self):
@@ -173,7 +183,7 @@ class Params(eqx.Module):
         if np.isfinite(float(self.still_gyr_max)):
             extra["still_gyr_max_dps"] = float(units.rad2deg(self.still_gyr_max))
         default = Params.default()
-        if self.correction == "smoother" or any(float(getattr(self, k)) != float(getattr(default, k)) for k in SMOOTHER_FIELDS):
+        if self.correction in SMOOTHED or any(float(getattr(self, k)) != float(getattr(default, k)) for k in SMOOTHER_FIELDS):
             extra.update({k: float(getattr(self, k)) for k in SMOOTHER_FIELDS})
         return {
             "acc_tol_g": float(self.acc_tol),

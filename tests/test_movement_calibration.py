@@ -140,6 +140,7 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     assert main(["estimate", str(path), "--out", str(out), "--calibration-method", "movement"]) == 0
     text = capsys.readouterr().out
     assert "from ordinary movement" in text and "uncertainty" in text and "IE " in text
+    assert "--correction tracked or standing" in text  # the paper's updates in movement: a hint
     refused = tmp_path / "b.csv"
     code = main(["estimate", str(path), "--out", str(refused), "--calibration-method", "movement", "--strict",
                  "--max-ie-aa-sigma", "0.001"])
@@ -147,4 +148,5 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     assert "IE/AA not supported by the calibration" in capsys.readouterr().err
     # the paper's calibration stays the default where the session has hinge_cal
     assert main(["estimate", str(path), "--out", str(tmp_path / "c.csv")]) == 0
-    assert "the paper's, from the flexion-only hinge_cal window" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "the paper's, from the flexion-only hinge_cal window" in text and "hint" not in text

@@ -179,9 +179,11 @@ def test_vertical_aa_scenario_keeps_the_tilt_within_eq_11():
     assert np.mean(mean_tilt[moving] < 3.0) > 0.9
 
 
-def test_standing_correction_keeps_gait_ie_that_the_paper_swallows(walk):
+def test_standing_corrections_keep_gait_ie_that_the_paper_swallows(walk):
     """Ideal sensors (the world frames agree), the 3D knee: the paper's updates in stance and swing
-    take walking IE for frame misalignment; updating only while standing keeps it."""
+    take walking IE for frame misalignment, and so does the smoother's hinge information between
+    them; updating only while standing keeps it, and so does ``tracked`` (the hinge information
+    there only follows changes between stands)."""
     import warnings
 
     import kneejax
@@ -198,5 +200,5 @@ def test_standing_correction_keeps_gait_ie_that_the_paper_swallows(walk):
         ang = np.asarray(kneejax.estimate(s, cal, kneejax.Params(correction=correction)).angles)
         return float(np.sqrt(np.mean((ang[m, 1] - walk["truth_deg"][m, 1]) ** 2)))
 
-    paper, standing = ie_rms("paper"), ie_rms("standing")
-    assert standing < 0.3 and paper > 2.0, (paper, standing)
+    ie = {c: ie_rms(c) for c in ("paper", "smoother", "standing", "tracked")}
+    assert ie["standing"] < 0.3 and ie["tracked"] < 1.0 and ie["paper"] > 2.0 and ie["smoother"] > 2.0, ie

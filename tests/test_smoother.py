@@ -161,11 +161,13 @@ def test_estimate_and_pieces(session):
     np.testing.assert_array_equal(np.asarray(long.since_update), np.asarray(one.since_update))
 
 
-def test_gradients_of_the_noise_parameters_are_finite(session):
+def test_gradients_of_the_noise_parameters_are_finite(combined_session):
     """``kneejax tune`` fits the noise and weight parameters: soft path gradients exist and are finite."""
-    d, sig, cal = session
+    d, s, cal = combined_session
+    a = int(s.trials[0][0]) - 256  # rest + motion: 512 samples (the compile time grows with the length)
+    sig = Signals.from_session(s, a, a + 512)
     mask = jnp.asarray(np.asarray(sig.valid))
-    truth = jnp.asarray(d["truth_deg"], jnp.float32)
+    truth = jnp.asarray(d["truth_deg"][a : a + 512], jnp.float32)
 
     def loss(p):
         r = estimate_signals(sig, cal, p)

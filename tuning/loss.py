@@ -96,7 +96,7 @@ class Tunable(eqx.Module):
             a leaf, never fitted, so that on and off share one compilation).
         window: ``w`` of its window, ``window_s = WINDOW_CENTRE * WINDOW_SPAN ** tanh(w)``.
         smoother: (6,) ``u`` of the ``"smoother"`` correction's parameters (:data:`SMOOTHER_FIELDS`,
-            ``default * SMOOTHER_SPAN ** tanh(u)``); fitted where ``correction`` is ``"smoother"``.
+            ``default * SMOOTHER_SPAN ** tanh(u)``); fitted where ``correction`` runs the smoother (``"smoother"``, ``"tracked"``).
         correction: static; the correction variant the loss runs (``"paper"`` by default).
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """

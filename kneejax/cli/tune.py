@@ -12,6 +12,7 @@ from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, 
 
 from .. import progress
 from ..files import session_files
+from ..params import SMOOTHED
 from ..session import load_session
 
 
@@ -42,8 +43,8 @@ def add_arguments(p) -> None:
                    help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
                         "and the rate condition's limit; random: all of them)")
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
-    p.add_argument("--correction", choices=("paper", "smoother"), default="paper",
-                   help="correction the fit runs; smoother: also fit its noise and weight parameters (docs/corrections.md)")
+    p.add_argument("--correction", choices=("paper",) + SMOOTHED, default="paper",
+                   help="correction the fit runs; smoother, tracked: also fit the smoother's noise and weight parameters (docs/corrections.md)")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 

@@ -16,14 +16,15 @@ from .heading import Heading, heading_alignment
 from .none import NoCorrection
 from .paper import Paper, aligned_correction
 from .smoother import Smoother
+from .tracked import Tracked
 from .windowed import Windowed
 
 #: every variant by name
-VARIANTS: dict[str, AbstractCorrection] = {v.name: v for v in (Paper(), Absolute(), Heading(), Windowed(), Smoother(), NoCorrection())}
+VARIANTS: dict[str, AbstractCorrection] = {v.name: v for v in (Paper(), Absolute(), Heading(), Windowed(), Smoother(), Tracked(), NoCorrection())}
 #: preset name -> the variant it uses (the criteria options it sets: kneejax.params.Params.still_rate_limit)
 PRESETS: dict[str, str] = {"robust": "paper", "standing": "paper"}
 #: every name ``Params.correction`` accepts
-CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "standing", "smoother", "none")
+CORRECTIONS = ("paper", "absolute", "heading", "windowed", "robust", "standing", "smoother", "tracked", "none")
 
 
 def variant(name: str) -> AbstractCorrection:
@@ -32,6 +33,6 @@ def variant(name: str) -> AbstractCorrection:
 
 
 __all__ = [
-    "AbstractCorrection", "Absolute", "CORRECTIONS", "Heading", "NoCorrection", "PRESETS", "Paper", "Smoother", "VARIANTS", "Windowed",
+    "AbstractCorrection", "Absolute", "CORRECTIONS", "Heading", "NoCorrection", "PRESETS", "Paper", "Smoother", "Tracked", "VARIANTS", "Windowed",
     "aligned_correction", "heading_alignment", "hinge_axes_in_world", "hinge_axes_in_world_soa", "variant",
 ]

@@ -13,6 +13,8 @@ package, as diffrax has one solver per file on one base class:
 * :class:`~kneejax.corrections.windowed.Windowed`: heading and tilt fitted over a window of updates;
 * :class:`~kneejax.corrections.smoother.Smoother`: a random-walk smoother of heading and tilt over
   the whole recording, measured at every sample with a noise set by how well the hinge holds;
+* :class:`~kneejax.corrections.tracked.Tracked`: stand updates anchor the world frames, the
+  smoother's movement-only track follows their drift in between;
 * :class:`~kneejax.corrections.none.NoCorrection`: Eq. 5 (nothing applied).
 """
 
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .. import soa
-from ..case2 import continuous_signs_soa, interpolate_corrections_soa
+from ..case2 import border_states, case2_summary, continuous_signs_soa, interpolate_corrections_soa
 from ..soa import split
 
 #: a vector or quaternion as a tuple of its components (``kneejax.soa``), each of shape (N,)
@@ -70,6 +72,21 @@ class AbstractCorrection(eqx.Module):
         :class:`~kneejax.case2.Case2State` at the borders of a piece of a longer recording)."""
         corr, tau_p, _ = interpolate_corrections_soa(measured, weight, before, after, valid, token=token)
         return corr, tau_p
+
+    # -- a long recording in pieces (kneejax.long.estimate_long) ----------------------------------
+    def piece_summary(self, measured: Soa, weight: Float[Array, " N"], valid: Float[Array, " N"]):
+        """What the first pass over a piece keeps for :meth:`borders` besides its measurements (inside
+        jit): its Case 2 summary (:func:`kneejax.case2.case2_summary`)."""
+        return case2_summary(measured, weight, valid)
+
+    def borders(self, pieces: list, params, fs, dtype) -> tuple[list, list]:
+        """The exact states at every border of a recording in pieces, as :meth:`interpolate` takes them.
+
+        ``pieces``: per piece in order ``((case1a, case1b, measured, valid), summary)`` from the first
+        pass (:meth:`piece_summary`). Returns ``(before, after)``, one state per piece: the Case 2
+        states chained from the summaries (:func:`kneejax.case2.border_states`).
+        """
+        return border_states([summary for _, summary in pieces], dtype)
 
     @abc.abstractmethod
     def measure(self, a: Soa, b: Soa, weight: Float[Array, " N"], tau_samples: Float[Array, ""], token) -> Soa:

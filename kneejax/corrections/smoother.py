@@ -60,6 +60,7 @@ from __future__ import annotations
 
 from typing import ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -208,6 +209,24 @@ def piece_state(measured, params, fs, state: SmootherState | None = None, revers
     return _state_at(*_filter(measured, params, fs, reverse, state), 0 if reverse else -1)
 
 
+_piece_state = eqx.filter_jit(piece_state)
+
+
+def filter_borders(measured: list, params, fs, dtype) -> tuple[list[SmootherState], list[SmootherState]]:
+    """The two filters' exact states at every border of a recording in pieces: the forward filter
+    run over the pieces' stored measurements (``measured``, one per piece, in order), the backward
+    one in reverse (each piece's own samples; its context does not enter, as in one call)."""
+    fs = jnp.asarray(fs, dtype)
+    before = [SmootherState.empty(dtype)]
+    for m in measured[:-1]:
+        before.append(_piece_state(m, params, fs, before[-1], False))
+    after = [SmootherState.empty(dtype)]
+    for m in measured[:0:-1]:
+        after.append(_piece_state(m, params, fs, after[-1], True))
+    after.reverse()
+    return before, after
+
+
 def smooth_soa(measured, params, fs, before: SmootherState | None = None, after: SmootherState | None = None, token=None):
     """``C_WT/WS`` at every sample (posterior mean of heading and tilt) and the samples since the last
     informed sample; ``before`` / ``after``: the filter states at the borders of a piece."""
@@ -253,3 +272,9 @@ class Smoother(AbstractCorrection):
 
     def interpolate(self, measured, weight, valid, fs, params, before=None, after=None, token=None):
         return smooth_soa(measured, params, fs, before, after, token=token)
+
+    def piece_summary(self, measured, weight, valid):
+        return None  # the filters' border states come from the stored measurements (borders)
+
+    def borders(self, pieces, params, fs, dtype):
+        return filter_borders([m for (_, _, m, _), _ in pieces], params, fs, dtype)
