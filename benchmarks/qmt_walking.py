@@ -1,6 +1,7 @@
 """qmt's walking recording, both knees: issue 15's walking criteria for each correction, in one table.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/qmt_walking.py [--corrections paper smoother tracked smoother+crosstalk ...] [--json OUT]
+    PYTHONPATH=. .venv/bin/python benchmarks/qmt_walking.py [--corrections paper smoother tracked smoother+crosstalk ...]
+                                                            [--movement-axes auto|fit|sagittal] [--json OUT]
 
 The recording (``../shared/data/qmt/full_body_example_data.mat``) as docs/real_data.md uses it:
 orientations recomputed by kneejax's filter (``--orientation recompute``), windows detected
@@ -34,11 +35,12 @@ import kneejax
 from kneejax import readers, windows
 from kneejax.api import for_knee
 from kneejax.crosstalk import minimise_crosstalk
+from kneejax.movement_calibration import AXES
 
 WALK_S = (55.0, 100.0)
 
 
-def knee_rows(side: str, corrections: list[str], qmt) -> list[dict]:
+def knee_rows(side: str, corrections: list[str], qmt, movement_axes: str = "auto") -> list[dict]:
     from qmt_side_by_side import OLSSON_KNEE, QMT_DATA, qmt_knee, with_filter_orientation
 
     raw = readers.read_qmt_mat(QMT_DATA, side=side)
@@ -47,7 +49,7 @@ def knee_rows(side: str, corrections: list[str], qmt) -> list[dict]:
     s = kneejax.validate_session(d, source=f"qmt {side}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        cal = kneejax.calibrate(s)
+        cal = kneejax.calibrate(s, axes=movement_axes)
     walk = slice(int(WALK_S[0] * s.fs), min(int(WALK_S[1] * s.fs), s.n))
     qa = None
     if qmt is not None:
@@ -83,6 +85,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--corrections", nargs="+", default=["paper", "robust", "standing", "smoother", "tracked", "paper+crosstalk", "smoother+crosstalk", "tracked+crosstalk"],
                    help="corrections; NAME+crosstalk also turns the flexion axis (kneejax.crosstalk)")
+    p.add_argument("--movement-axes", default="auto", choices=AXES, help="the movement calibration's axes (docs/calibration.md)")
     p.add_argument("--json", help="write the rows here")
     a = p.parse_args(argv)
     try:
@@ -90,7 +93,7 @@ def main(argv=None) -> int:
     except ImportError:
         qmt = None
         print("qmt is not installed: no FE comparison")
-    rows = [row for side in ("left", "right") for row in knee_rows(side, a.corrections, qmt)]
+    rows = [row for side in ("left", "right") for row in knee_rows(side, a.corrections, qmt, a.movement_axes)]
     print("| knee | correction | informed (walking) | longest without (s) | FE RMS vs qmt | IE p2 / p98 | AA p2 / p98 | all four criteria |")
     print("|---|---|---:|---:|---:|---|---|---|")
     for r in rows:

@@ -8,15 +8,18 @@ from collections.abc import Mapping
 from typing import Any
 
 import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
 
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
 from .calibration import Calibration, calibrate_windows
 from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
 from .long import estimate_long
-from .movement_calibration import calibrate_movement
+from .movement_calibration import MIN_RATE, calibrate_movement
 from .orientation import estimate_pair
 from .params import Params
+from .rotations import normalize, rodrigues
 from .session import Session
 from .windows import no_flexion_error
 
@@ -59,16 +62,18 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
     ``method``: ``"paper"``: the still window and the flexion-only ``hinge_cal`` window (the
     paper's calibration); ``"movement"``: the still window and all of the recording's movement
     (:func:`kneejax.movement_calibration.calibrate_movement`, ``options`` passed on: ``tilt``,
-    ``vertical_weight``); ``"auto"`` (default): ``"paper"`` where the session has a ``hinge_cal``
-    window, else ``"movement"``. The session may be the recording itself or a separate
-    calibration recording; orientations from kneejax's filter where it has none
+    ``vertical_weight``, ``axes``; where the thigh's axis is the sagittal one the shank's then from
+    :func:`stand_referenced_shank`); ``"auto"`` (default): ``"paper"`` where the session has a
+    ``hinge_cal`` window, else ``"movement"``. The session may be the recording itself or a
+    separate calibration recording; orientations from kneejax's filter where it has none
     (:func:`with_orientation`).
     """
     if method not in CALIBRATION_METHODS:
         raise ValueError(f"calibration method must be one of {CALIBRATION_METHODS}, got {method!r}")
     session = with_orientation(session)
     if method == "movement" or (method == "auto" and getattr(session, "hinge_cal", None) is None):
-        return calibrate_movement(session, **options)
+        cal, fit = calibrate_movement(session, with_fit=True, **options)
+        return stand_referenced_shank(session, cal) if float(fit.sagittal) > 0 else cal
     if session.hinge_cal is None:  # "paper" asked for, and the recording has no flexion-only movement
         raise no_flexion_error(session.source)
     still = session.window("still")
@@ -82,6 +87,33 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
         session.shank_quat[cal],
         fs=session.fs,
     )
+
+
+#: the correction :func:`stand_referenced_shank` measures the movement's IE with (updates only where
+#: the person stands, so the knee's IE in movement is not taken for frame misalignment)
+STAND_REFERENCE = "tracked"
+
+
+def stand_referenced_shank(session: Session, calibration: Calibration) -> Calibration:
+    """The shank's hinge axis turned about its superior axis by the movement's mean IE.
+
+    A hinge axis fitted on movement is, in the shank's frame, the knee's flexion axis in the
+    movement's mean pose: ``K^T X = Ry(-AA) Rz(-IE) X`` for ``K = Rx(FE) Rz(IE) Ry(AA)`` (Eq. 9's
+    decomposition), i.e. the standing pose's axis turned by the mean IE about the superior axis ``Z``.
+    The ``"tracked"`` correction anchors the world frames where the person stands (IE = 0 by the
+    truth's convention), so its IE over the moving samples (either segment turning faster than
+    :data:`~kneejax.movement_calibration.MIN_RATE`) measures that turn; the axis is turned back by it.
+    One pass (a second moved the simulated axes by under 0.3 deg; docs/calibration.md).
+    """
+    r = estimate(session, calibration, Params(correction=STAND_REFERENCE))
+    gyr = np.stack([np.asarray(session.thigh_gyr), np.asarray(session.shank_gyr)])
+    moving = np.any(np.linalg.norm(gyr, axis=-1) > MIN_RATE, axis=0)
+    ie = np.asarray(r.ie, np.float64)[moving]
+    ie = ie[np.isfinite(ie)]
+    if ie.size == 0:
+        return calibration
+    turn = rodrigues(normalize(calibration.a0_shank), jnp.asarray(np.radians(np.mean(ie)), jnp.float32))
+    return eqx.tree_at(lambda c: c.n_shank, calibration, turn @ calibration.n_shank)
 
 
 def estimate(

@@ -57,6 +57,18 @@ Options (named, measured in docs/calibration.md)
 * ``tilt`` (:data:`TILTS`): ``"still"`` or ``"fit"``, above.
 * ``vertical_weight`` (default 1): weight of the vertical family relative to the gyroscope's
   (0: gyroscope only, Seel 2014 with robust weights).
+* ``axes`` (:data:`AXES`): ``"auto"`` (default), ``"fit"`` or ``"sagittal"``. A knee that turns in IE as it
+  flexes (screw-home; every human knee in gait) has no fixed hinge, and the fitted pair absorbs the
+  coupling: on simulated gait each axis is 3-15 deg off about its superior axis. ``"sagittal"``
+  takes the thigh's hinge as the normal of the plane the thigh swings in (the principal axis of its
+  rates with the superior component removed: hip flexion dominates walking, landings, stairs and
+  rising), which the knee's coupling does not touch; the shank's fitted axis is the shank's hinge
+  in the movement's mean pose, turned from the standing pose's by the movement's mean IE, which
+  :func:`kneejax.calibrate` then measures with the stand-anchored correction and turns back
+  (:func:`kneejax.api.stand_referenced_shank`). For a rigid hinge it costs the thigh's motion out
+  of its swing plane (about 2 deg, where ``"fit"`` is exact), so ``"auto"`` uses it only where the
+  fit's gyroscope residual is at least :data:`AUTO_RESIDUAL` (2%) of the rates: a knee that is no
+  rigid hinge, or IMUs on soft tissue (people: 4.5-11%; the knee analog: under 0.5%).
 """
 
 from __future__ import annotations
@@ -119,6 +131,7 @@ class MovementFit(eqx.Module):
             directions in the world frames at the still stand (both in [-1, 1], before the choice).
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
+        sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`), else 0.
     """
 
     n_thigh: Float[Array, "3"]
@@ -128,6 +141,7 @@ class MovementFit(eqx.Module):
     sign_agreement: Float[Array, "2"]
     hinge_share: Float[Array, ""]
     n_effective: Float[Array, ""]
+    sagittal: Float[Array, ""]
 
     @property
     def sigma_deg(self) -> Float[Array, "2"]:
@@ -240,6 +254,16 @@ def _principal_axes(gyr, w):
     return jnp.linalg.eigh((gyr * w[:, None]).T @ gyr)[1].T  # rows, ascending eigenvalue
 
 
+def _sagittal(j_t, data, w):
+    """``axes="sagittal"``: the thigh's hinge as the normal of the plane it swings in (module
+    docstring): the principal axis of the thigh's rates with their superior component removed
+    (weights ``w``), signed as ``j_t``."""
+    up_t = data["up_t"]
+    g = data["gyr_t"] - (data["gyr_t"] @ up_t)[:, None] * up_t
+    n = normalize(_principal_axes(g, w)[-1])
+    return jnp.where(n @ j_t < 0, -n, n)
+
+
 def _sandwich(x, data, vertical_weight):
     """Cluster-robust covariance of the tangent coordinates (see the module docstring), rad^2."""
     j_t, j_s = x
@@ -308,8 +332,11 @@ def _fit(data, vertical_weight) -> MovementFit:
     j_t, j_s = s * j_t, s * rel * j_s
     evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
     cov, res, share, n_eff = _sandwich((j_t, j_s), data, vertical_weight)
+    # axes="auto": sagittal where the fit leaves a knee that is no rigid hinge (module docstring)
+    sag = (data["axes"] == 1.0) | ((data["axes"] == 2.0) & (res >= AUTO_RESIDUAL * rate))
+    j_t = jnp.where(sag, _sagittal(j_t, data, wm), j_t)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
-                       hinge_share=share, n_effective=n_eff)
+                       hinge_share=share, n_effective=n_eff, sagittal=sag.astype(res.dtype))
 
 
 _fit_fixed = aot.persistent(jax.jit(_fit), "movement_fit")
@@ -434,11 +461,13 @@ def _rotate_np(q, v):
     return np.broadcast_to(v, u.shape) + w[:, None] * t + np.cross(u, t)
 
 
-def fit_movement_axes(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, vertical_weight=1.0, tilt="still", **kw) -> MovementFit:
+def fit_movement_axes(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, vertical_weight=1.0, tilt="still",
+                      axes="auto", **kw) -> MovementFit:
     """Hinge axes (and their covariance) from a whole recording of ordinary movement (module
-    docstring); arguments as :func:`movement_inputs`, ``tilt`` one of :data:`TILTS`."""
+    docstring); arguments as :func:`movement_inputs`, ``tilt`` one of :data:`TILTS`, ``axes`` one
+    of :data:`AXES`."""
     data = movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, **kw)
-    data["free"] = _free(tilt)
+    data.update(_options(tilt, axes))
     return _fit_fixed(data, jnp.asarray(vertical_weight, jnp.float32))
 
 
@@ -448,13 +477,28 @@ def fit_movement_axes(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, v
 TILTS = ("still", "fit")
 
 
-def _free(tilt: str) -> jnp.ndarray:
+#: ``axes`` of :func:`fit_movement_axes`: ``"auto"`` (default: ``"sagittal"`` where the fit's
+#: residual is at least :data:`AUTO_RESIDUAL` of the rates, else ``"fit"``), ``"fit"`` (both hinges
+#: from the fit) or ``"sagittal"`` (the thigh's from the plane it swings in; module docstring)
+AXES = ("auto", "fit", "sagittal")
+#: ``axes="auto"``: the fit's RMS gyroscope residual, relative to the RMS rate of the moving samples,
+#: from which the knee counts as no rigid hinge: 0.000-0.004 on the knee analog, 0.045-0.11 for
+#: simulated people (0.02-0.04 for simulated people with a hinge knee; docs/calibration.md)
+AUTO_RESIDUAL = 0.02
+_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0}  # the fit's traced switch
+
+
+def _options(tilt: str, axes: str) -> dict:
+    """The fit's option inputs: the free tangent directions (``tilt``) and the ``axes`` switch."""
     if tilt not in TILTS:
         raise ValueError(f"tilt must be one of {TILTS}, got {tilt!r}")
-    return jnp.asarray([1.0, 0.0, 1.0, 0.0] if tilt == "still" else [1.0, 1.0, 1.0, 1.0], jnp.float32)
+    if axes not in AXES:
+        raise ValueError(f"axes must be one of {AXES}, got {axes!r}")
+    free = [1.0, 0.0, 1.0, 0.0] if tilt == "still" else [1.0, 1.0, 1.0, 1.0]
+    return {"free": jnp.asarray(free, jnp.float32), "axes": jnp.asarray(_AXES_CODE[axes], jnp.float32)}
 
 
-def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float = 1.0, exclude=None,
+def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float = 1.0, axes: str = "auto", exclude=None,
                        with_fit: bool = False):
     """Calibration from ordinary movement: superior axes from ``still``, hinge axes from everything.
 
@@ -464,6 +508,8 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
         tilt: see :data:`TILTS` (default ``"still"``: real knees' IE turns with flexion, which
             tilts a functional axis fitted on walking by up to 10 deg; docs/calibration.md).
         vertical_weight: weight of the vertical residuals (0: gyroscope only).
+        axes: see :data:`AXES` (default ``"auto"``: ``"sagittal"`` for a knee that is no rigid
+            hinge, a person's; docs/calibration.md).
         exclude: optional (N,) bool of samples to leave out.
         with_fit: also return the :class:`MovementFit`.
 
@@ -478,7 +524,7 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
     up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
     data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
                            session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude)
-    data["free"] = _free(tilt)
+    data.update(_options(tilt, axes))
     if float(jnp.sum(data["mask"] * data["move"])) < 2 * N_BLOCKS:
         raise ValueError(f"{session.source}: too little movement for the movement calibration "
                          f"(both segments slower than {MIN_RATE:g} rad/s nearly everywhere)")

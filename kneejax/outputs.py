@@ -131,6 +131,13 @@ def _uncertainty_lines(calibration, sigma) -> list[str]:
     return out
 
 
+def movement_options(options: Mapping[str, Any]) -> dict:
+    """The movement calibration's options among the command line's (``--movement-axes``), for
+    :func:`kneejax.calibrate`."""
+    axes = options.get("movement_axes")
+    return {} if axes is None else {"axes": axes}
+
+
 def check_writable(path: str) -> None:
     """:class:`OutputError` when ``path`` cannot be written: a folder, below a file, or in a folder without write permission."""
     if os.path.isdir(path):
@@ -216,7 +223,7 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
         given = calibration is not None
         if not given:
             # the paper's flexion-only window where the recording has one, else its ordinary movement
-            calibration = calibrate(session, get("calibration_method") or "auto")  # warns about a poor fit
+            calibration = calibrate(session, get("calibration_method") or "auto", **movement_options(options))  # warns about a poor fit
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
     params, correction, calibration = file_method(options, calibration)
     calibration, refined = refine(session, calibration, params, options)
@@ -527,7 +534,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
                     cal, new = cals[i], cals[i].warnings()
                 else:
                     with _collect() as new:
-                        cal = calibrate(session, options.get("calibration_method") or "auto")  # warns about a poor fit
+                        cal = calibrate(session, options.get("calibration_method") or "auto", **movement_options(options))  # warns about a poor fit
                 problems = problems + new
                 if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
                     cal = adjust_from_json(options["params"], cal, options.get("knee") or "right")

@@ -34,8 +34,34 @@ def test_movement_axes_exact_for_a_hinge(gait):
     assert _angle_deg(cal.n_thigh, d["sim_hinge_thigh"]) < 1.0
     assert _angle_deg(cal.n_shank, d["sim_hinge_shank"]) < 1.0
     assert float(cal.movement) == 1.0
+    assert float(fit.sagittal) == 0.0  # "auto": a rigid hinge keeps the fitted axes
     sig = np.asarray(fit.sigma_deg)
     assert np.all(np.isfinite(sig)) and np.all(sig > 0)
+
+
+@pytest.mark.parametrize("knee3d", [True, False])
+def test_sagittal_axes_undo_the_coupling_of_a_3d_knee(knee3d):
+    """Ideal sensors, a person walking (no calibration movement used): with IE and AA coupled to
+    FE the fitted axes are several degrees off, the sagittal thigh axis and the stand-referenced
+    shank axis (``kneejax.calibrate``) within a few; for a hinge knee the fit is exact and the
+    sagittal axes cost the thigh's motion out of its swing plane. ``"auto"`` takes the sagittal
+    axes for the 3D knee (its fit residual is large)."""
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("walking", 3, sensors="ideal", tissue=False, knee3d=knee3d, duration_s=12.0)
+    s = kneejax.validate_session(d)
+    err = {}
+    for axes in ("fit", "sagittal"):
+        cal = kneejax.calibrate(s, axes=axes)
+        err[axes] = (_angle_deg(cal.n_thigh, d["true_n_thigh"]), _angle_deg(cal.n_shank, d["true_n_shank"]))
+    if knee3d:
+        # measured: fit 10.1 / 11.7 deg, sagittal 1.8 / 6.3
+        assert min(err["fit"]) > 8.0 and err["sagittal"][0] < 3.0 and err["sagittal"][1] < 0.7 * err["fit"][1], err
+        assert float(calibrate_movement(s, with_fit=True)[1].sagittal) == 1.0
+    else:
+        assert max(err["fit"]) < 1.0 and max(err["sagittal"]) < 3.0, err  # measured 0.4 / 0.4, 1.8 / 0.4
+    with pytest.raises(ValueError, match="axes must be one of"):
+        calibrate_movement(s, axes="pca")
 
 
 def test_movement_signs_give_positive_flexion(gait):
@@ -141,6 +167,10 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     text = capsys.readouterr().out
     assert "from ordinary movement" in text and "uncertainty" in text and "IE " in text
     assert "--correction tracked or standing" in text  # the paper's updates in movement: a hint
+    sag = tmp_path / "s.csv"
+    assert main(["estimate", str(path), "--out", str(sag), "--calibration-method", "movement", "--movement-axes", "sagittal",
+                 "--correction", "tracked"]) == 0
+    assert sag.exists() and "correction: tracked" in capsys.readouterr().out
     refused = tmp_path / "b.csv"
     code = main(["estimate", str(path), "--out", str(refused), "--calibration-method", "movement", "--strict",
                  "--max-ie-aa-sigma", "0.001"])

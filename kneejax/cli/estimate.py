@@ -9,7 +9,17 @@ import warnings
 from .. import progress
 from ..api import calibrate, with_orientation
 from ..files import session_files
-from ..outputs import batch_outputs, check_outputs, estimate_file, estimate_files, figure_format_of, left_out, up_to_date
+from ..movement_calibration import AXES
+from ..outputs import (
+    batch_outputs,
+    check_outputs,
+    estimate_file,
+    estimate_files,
+    figure_format_of,
+    left_out,
+    movement_options,
+    up_to_date,
+)
 from ..readers import load_with_options
 from ..session import SessionError
 from .common import CliError, add_reader_arguments, add_result_arguments
@@ -28,6 +38,10 @@ def add_command(sub) -> None:
     e.add_argument("--calibration-method", choices=("auto", "paper", "movement"), default="auto",
                    help="paper: the flexion-only hinge_cal window; movement: all of the recording's movement "
                    "(docs/calibration.md); auto (default): paper where hinge_cal is given, else movement")
+    e.add_argument("--movement-axes", choices=AXES, default=None,
+                   help="hinge axes of the movement calibration: auto (default: sagittal where the knee is no rigid hinge), "
+                   "fit (both from the hinge fit) or sagittal (the thigh's from the plane it swings in, the shank's turned "
+                   "back by the movement's mean IE: people, whose knees couple IE to FE); docs/calibration.md")
     e.add_argument("--max-ie-aa-sigma", type=float, default=None,
                    help="IE/AA uncertainty (deg RMS, 1 sigma) above which the summary warns and --strict refuses (default 2.5)")
     add_result_arguments(e)
@@ -86,7 +100,8 @@ def run_estimate(args) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cal_session = load_with_options(args.calibration, vars(args))[0]
-            calibration = calibrate(with_orientation(cal_session, recompute=args.orientation == "recompute"))
+            calibration = calibrate(with_orientation(cal_session, recompute=args.orientation == "recompute"),
+                                    args.calibration_method, **movement_options(vars(args)))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
         lines, problems = estimate_file(files[0], args.out, vars(args), calibration, [*files, *shank_file])
