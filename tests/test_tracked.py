@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import trial_mask
 
 import kneejax
 from kneejax import sim_human
@@ -24,10 +25,7 @@ def _session(d):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cal = kneejax.calibrate(s)
-    m = np.zeros(s.n, bool)
-    for a, b in d["trials"]:
-        m[a:b] = True
-    return s, cal, m
+    return s, cal, trial_mask(d)
 
 
 @pytest.fixture(scope="module")
