@@ -498,7 +498,7 @@ def _mv(m, v):
 
 
 # jitted: run eagerly, each of their dozens of operations compiles again for every new session
-# length (about 3 s of every simulated session); jitted, each compiles once per length
+# length; jitted, each function compiles once per length (timings: docs/human.md)
 _matrix_to_quat = jax.jit(rot.matrix_to_quat)
 _gyro_from_quat = jax.jit(sim.gyro_from_quat)
 _dipole_field = jax.jit(sim.dipole_field)

@@ -52,11 +52,10 @@ from .paper import aligned_correction_soa
 from .smoother import N_CHANNELS, Smoother, filter_borders, measurements_soa, smooth_soa
 
 #: the measurement's channels: the smoother's (its hinge information only), then ``a`` and ``b``
-#: (the hinge axes in the two world frames), then the sample's validity
+#: (the hinge axes in the two world frames)
 SOFT = slice(0, N_CHANNELS)
 AXES_A = slice(N_CHANNELS, N_CHANNELS + 3)
 AXES_B = slice(N_CHANNELS + 3, N_CHANNELS + 6)
-VALID = N_CHANNELS + 6
 
 
 def residual_measurements_soa(h, a, b, ref=None):
@@ -77,7 +76,7 @@ class Tracked(AbstractCorrection):
     def measure_signals(self, a, b, weight, signals, calibration, params, token):
         soft = measurements_soa(a, b, jnp.zeros_like(weight), signals, calibration, params)
         soft = soft[:6] + (jnp.zeros_like(soft[6]),) + soft[7:]  # heading only: the tilt comes from the stands
-        return tuple(soft) + tuple(a) + tuple(b) + (signals.valid.astype(a[0].dtype),)
+        return tuple(soft) + tuple(a) + tuple(b)
 
     def chain(self, measured, ref=None):
         return measured  # the residuals are chained once H is known (interpolate)
@@ -95,8 +94,8 @@ class Tracked(AbstractCorrection):
     def borders(self, pieces, params, fs, dtype):
         h_before, h_after = filter_borders([m[SOFT] for (_, _, m, _), _ in pieces], params, fs, dtype)
         summaries, refs = [], [tuple(jnp.zeros((), dtype) for _ in range(4))]  # zeros: no sign reference
-        for ((c1a, c1b, m, _), _), hb, ha in zip(pieces, h_before, h_after):
-            summary, last = _residual_summary(m, c1a + c1b, params, jnp.asarray(fs, dtype), hb, ha, refs[-1])
+        for ((c1a, c1b, m, valid), _), hb, ha in zip(pieces, h_before, h_after):
+            summary, last = _residual_summary(m, c1a + c1b, valid, params, jnp.asarray(fs, dtype), hb, ha, refs[-1])
             summaries.append(summary)
             refs.append(last)
         c_before, c_after = border_states(summaries, dtype)
@@ -104,9 +103,9 @@ class Tracked(AbstractCorrection):
 
 
 @eqx.filter_jit
-def _residual_summary(measured, weight, params, fs, h_before, h_after, ref):
+def _residual_summary(measured, weight, valid, params, fs, h_before, h_after, ref):
     """One piece's residual corrections (``H`` smoothed with its border states): their Case 2
     summary and the last one (the next piece's sign reference)."""
     h, _ = smooth_soa(measured[SOFT], params, fs, h_before, h_after)
     r_meas = residual_measurements_soa(h, measured[AXES_A], measured[AXES_B], ref)
-    return case2_summary(r_meas, weight, measured[VALID]), tuple(c[-1] for c in r_meas)
+    return case2_summary(r_meas, weight, valid), tuple(c[-1] for c in r_meas)
