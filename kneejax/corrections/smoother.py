@@ -180,17 +180,24 @@ def hinge_quality_soa(thigh_gyr, shank_gyr, n_thigh, n_shank, params, fs, valid)
     return motion / (1.0 + (relative / params.smoother_residual) ** 2)
 
 
-def _filter(measured, params, fs, reverse, state: SmootherState | None):
-    """One direction's filter: per group (heading, tilt) the information and the information vectors."""
+def _filter(measured, params, fs, reverse, state: SmootherState | None, tilt: bool = True):
+    """One direction's filter: per group (heading, tilt) the information and the information vectors.
+
+    ``tilt=False``: the tilt group is not filtered (no information: zeros), for corrections whose
+    track is a heading only (:mod:`kneejax.corrections.tracked`)."""
     groups = ((measured[0:2], measured[5], params.smoother_heading_rw), (measured[2:5], measured[6], params.smoother_tilt_rw))
     infos, ys = [], []
-    for k, (z, w, rw) in enumerate(groups):
+    for k, (z, w, rw) in enumerate(groups[: 2 if tilt else 1]):
         q = rw * rw / fs
         info, prev = information(w, q, None if state is None else state.info[k], reverse)
         coef = 1.0 / (1.0 + q * prev)
         y, _ = linear_recurrences(coef, tuple(w * c for c in z), reverse=reverse, init=None if state is None else state.y[k])
         infos.append(info)
         ys.append(y)
+    if not tilt:
+        zero = jnp.zeros_like(measured[6])
+        infos.append(zero)
+        ys.append((zero, zero, zero))
     informed = measured[7]
     since, _ = linear_recurrences(1.0 - informed, (1.0 - informed,), reverse=reverse,
                                   init=None if state is None else (state.since,))
@@ -201,44 +208,51 @@ def _state_at(infos, ys, since, i) -> SmootherState:
     return SmootherState(tuple(x[i] for x in infos), tuple(tuple(c[i] for c in y) for y in ys), since[i])
 
 
-def piece_state(measured, params, fs, state: SmootherState | None = None, reverse: bool = False) -> SmootherState:
+def piece_state(measured, params, fs, state: SmootherState | None = None, reverse: bool = False,
+                tilt: bool = True) -> SmootherState:
     """The forward filter's state after these samples, entered in ``state`` (or, ``reverse``, the
     backward filter's before them, entered from their end): chained over the pieces of a long
     recording, in order and in reverse, they give the exact states at every border
-    (:func:`kneejax.long.estimate_long`)."""
-    return _state_at(*_filter(measured, params, fs, reverse, state), 0 if reverse else -1)
+    (:func:`kneejax.long.estimate_long`); ``tilt``: as :func:`smooth_soa`."""
+    return _state_at(*_filter(measured, params, fs, reverse, state, tilt), 0 if reverse else -1)
 
 
 _piece_state = eqx.filter_jit(piece_state)
 
 
-def filter_borders(measured: list, params, fs, dtype) -> tuple[list[SmootherState], list[SmootherState]]:
+def filter_borders(measured: list, params, fs, dtype, tilt: bool = True) -> tuple[list[SmootherState], list[SmootherState]]:
     """The two filters' exact states at every border of a recording in pieces: the forward filter
     run over the pieces' stored measurements (``measured``, one per piece, in order), the backward
-    one in reverse (each piece's own samples; its context does not enter, as in one call)."""
+    one in reverse (each piece's own samples; its context does not enter, as in one call);
+    ``tilt``: as :func:`smooth_soa`."""
     fs = jnp.asarray(fs, dtype)
     before = [SmootherState.empty(dtype)]
     for m in measured[:-1]:
-        before.append(_piece_state(m, params, fs, before[-1], False))
+        before.append(_piece_state(m, params, fs, before[-1], False, tilt))
     after = [SmootherState.empty(dtype)]
     for m in measured[:0:-1]:
-        after.append(_piece_state(m, params, fs, after[-1], True))
+        after.append(_piece_state(m, params, fs, after[-1], True, tilt))
     after.reverse()
     return before, after
 
 
-def smooth_soa(measured, params, fs, before: SmootherState | None = None, after: SmootherState | None = None, token=None):
+def smooth_soa(measured, params, fs, before: SmootherState | None = None, after: SmootherState | None = None,
+               token=None, tilt: bool = True):
     """``C_WT/WS`` at every sample (posterior mean of heading and tilt) and the samples since the last
-    informed sample; ``before`` / ``after``: the filter states at the borders of a piece."""
-    fi, fy, since = _filter(measured, params, fs, False, before)
-    bi, by, _ = _filter(measured, params, fs, True, after)
+    informed sample; ``before`` / ``after``: the filter states at the borders of a piece.
+    ``tilt=False`` (static): the heading alone, ``C = Rz(psi)`` (the tilt channels are ignored)."""
+    fi, fy, since = _filter(measured, params, fs, False, before, tilt)
+    bi, by, _ = _filter(measured, params, fs, True, after, tilt)
     means = []
-    for k, (z, w) in enumerate(((measured[0:2], measured[5]), (measured[2:5], measured[6]))):
+    for k, (z, w) in enumerate(((measured[0:2], measured[5]), (measured[2:5], measured[6]))[: 2 if tilt else 1]):
         # fused without counting the sample's own measurement twice (it is in both filters)
         info = fi[k] + bi[k] - w
         ok = info > 0
         inv = 1.0 / jnp.where(ok, info, 1.0)
         means.append(tuple(jnp.where(ok, (f + b_ - w * c) * inv, 0.0) for c, f, b_ in zip(z, fy[k], by[k])))
+    if not tilt:
+        one, zero = jnp.ones_like(measured[6]), jnp.zeros_like(measured[6])
+        means.append((one, zero, zero))
     corr = stage(compose_soa, means[0], means[1], token=token)
     return corr, since
 

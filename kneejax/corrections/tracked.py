@@ -75,15 +75,14 @@ class Tracked(AbstractCorrection):
 
     def measure_signals(self, a, b, weight, signals, calibration, params, token):
         soft = measurements_soa(a, b, jnp.zeros_like(weight), signals, calibration, params)
-        soft = soft[:6] + (jnp.zeros_like(soft[6]),) + soft[7:]  # heading only: the tilt comes from the stands
-        return tuple(soft) + tuple(a) + tuple(b)
+        return tuple(soft) + tuple(a) + tuple(b)  # its tilt channels are not used: H is a heading
 
     def chain(self, measured, ref=None):
         return measured  # the residuals are chained once H is known (interpolate)
 
     def interpolate(self, measured, weight, valid, fs, params, before=None, after=None, token=None):
         (h_before, c_before, ref), (h_after, c_after) = before or (None, None, None), after or (None, None)
-        h, since = smooth_soa(measured[SOFT], params, fs, h_before, h_after, token=token)
+        h, since = smooth_soa(measured[SOFT], params, fs, h_before, h_after, token=token, tilt=False)
         r_meas = residual_measurements_soa(h, measured[AXES_A], measured[AXES_B], ref)
         r, tau_p, _ = interpolate_corrections_soa(r_meas, weight, c_before, c_after, valid, token=token)
         return soa.quat_mul(r, h), jnp.minimum(tau_p, since)
@@ -92,7 +91,7 @@ class Tracked(AbstractCorrection):
         return None  # both parts' border states come from the stored measurements (borders)
 
     def borders(self, pieces, params, fs, dtype):
-        h_before, h_after = filter_borders([m[SOFT] for (_, _, m, _), _ in pieces], params, fs, dtype)
+        h_before, h_after = filter_borders([m[SOFT] for (_, _, m, _), _ in pieces], params, fs, dtype, tilt=False)
         summaries, refs = [], [tuple(jnp.zeros((), dtype) for _ in range(4))]  # zeros: no sign reference
         for ((c1a, c1b, m, valid), _), hb, ha in zip(pieces, h_before, h_after):
             summary, last = _residual_summary(m, c1a + c1b, valid, params, jnp.asarray(fs, dtype), hb, ha, refs[-1])
@@ -106,6 +105,6 @@ class Tracked(AbstractCorrection):
 def _residual_summary(measured, weight, valid, params, fs, h_before, h_after, ref):
     """One piece's residual corrections (``H`` smoothed with its border states): their Case 2
     summary and the last one (the next piece's sign reference)."""
-    h, _ = smooth_soa(measured[SOFT], params, fs, h_before, h_after)
+    h, _ = smooth_soa(measured[SOFT], params, fs, h_before, h_after, tilt=False)
     r_meas = residual_measurements_soa(h, measured[AXES_A], measured[AXES_B], ref)
     return case2_summary(r_meas, weight, valid), tuple(c[-1] for c in r_meas)
