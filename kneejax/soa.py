@@ -123,13 +123,13 @@ def quat_normalize(q):
 
 def quat_from_two_vectors(a, b):
     """:func:`kneejax.rotations.quat_from_two_vectors` (default fallback axis) of component tuples."""
-    na = safe_norm(a)
-    nb = safe_norm(b)
-    nab = na * nb
-    q = (nab + dot(a, b),) + cross(a, b)
-    e = eps(nab.dtype)
-    degenerate = safe_norm(q) < 8.0 * e * jnp.maximum(nab, e * e)  # a and b (anti)parallel to rounding
-    ahat = normalize(a)
+    ahat, bhat = normalize(a), normalize(b)
+    # (1 + a.b, a x b) of the unit vectors, with 1 + a.b as |a + b|^2 / 2: near opposite vectors the
+    # sum's small components are exact where 1 + a.b cancels (float32: a 0.01 deg error at 179.99 deg)
+    h = tuple(x + y for x, y in zip(ahat, bhat))
+    q = (0.5 * dot(h, h),) + cross(ahat, bhat)
+    e = eps(h[0].dtype)
+    degenerate = (safe_norm(q) < 8.0 * e) | (safe_norm(a) * safe_norm(b) <= 0.0)  # (anti)parallel to rounding, or a zero vector
     ax, ay, az = ahat
     zero = jnp.zeros_like(ax)
     perp_z = (-az * ax, -az * ay, 1.0 - az * az)  # z - (z . ahat) ahat

@@ -79,6 +79,11 @@ def test_two_vectors_degenerate_cases():
     up = jnp.array([0.0, 0.0, 1.0])
     q = R.quat_from_two_vectors(up, -up)  # vertical: any horizontal axis
     np.testing.assert_allclose(R.quat_rotate(q, up), -up, atol=1e-6)
+    # 0.0115 deg short of a half-turn, float32: 1 + a.b cancels to 0 or 6e-8 (a half-turn, 2e-4
+    # off), the true w is 1e-4
+    near = jnp.array([1e-4, -0.5, 0.0])
+    q = R.quat_from_two_vectors(jnp.array([0.0, 1.0, 0.0]), near)
+    np.testing.assert_allclose(R.quat_rotate(q, jnp.array([0.0, 1.0, 0.0])), _unit(near), atol=2e-6)
     for b in (a, -a, jnp.array([0.0, 1.0, 0.0])):
         g = jax.grad(lambda x: jnp.sum(R.quat_from_two_vectors(x, b) * jnp.arange(4.0)))(a)
         assert np.all(np.isfinite(g))
