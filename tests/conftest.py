@@ -1,7 +1,10 @@
 """Shared fixtures: small simulated sessions and their calibrations, built once per test run.
 
 jit compilation dominates the suite's time, so tests share sessions (hence shapes) wherever they
-can: one short simulated session per scenario, module- or session-scoped.
+can: one short simulated session per scenario, module- or session-scoped. For the same reason the
+suite compiles with most of XLA's optimisation passes off (``JAX_DISABLE_MOST_OPTIMIZATIONS``,
+set here unless the environment sets it; the same operations, so the same numbers to rounding):
+tests/test_aot.py runs the command line at the default level, as users get it, and compares.
 """
 
 from __future__ import annotations
@@ -9,11 +12,16 @@ from __future__ import annotations
 import os
 import warnings
 
-import numpy as np
-import pytest
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # inherited by the tests' subprocesses
 
-import kneejax
-from kneejax import sim
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() not in ("", "0", "false", "no"))
+
+import kneejax  # noqa: E402
+from kneejax import sim  # noqa: E402
 
 SHARED_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 

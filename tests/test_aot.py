@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from kneejax import aot, cache
+from kneejax.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -82,9 +83,12 @@ def test_cache_clear_removes_the_entries(folder):
 def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angles(tmp_path):
     """Cold run (compiles, writes entries), then a fresh process that loads every program: the same
     CSV byte for byte, and no program compiled again. The
-    calibration's program calls LAPACK, which a loaded program needs initialised."""
+    calibration's program calls LAPACK, which a loaded program needs initialised. Both processes
+    compile at XLA's default optimisation level, as users run it; the in-process command line
+    (compiled as the rest of the suite, tests/conftest.py) gives the same angles to rounding."""
     env = dict(os.environ, KNEEJAX_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(ROOT))
     env.pop("KNEEJAX_NO_CACHE", None)
+    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
 
     def run(out):
         cmd = [sys.executable, "-m", "kneejax", "estimate", str(ROOT / "data" / "pure_fe.npz"), "--out", str(out), "--quiet"]
@@ -104,6 +108,10 @@ def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angle
     # no program kept again, and nothing compiled but small host-side conversions (kilobytes,
     # where the calibration's and the estimator's executables are megabytes)
     assert not [f for f in new if cache.EXPORTED in f] and all(size < 100_000 for size in new.values()), new
+    here = tmp_path / "here.csv"
+    assert main(["estimate", str(ROOT / "data" / "pure_fe.npz"), "--out", str(here), "--quiet", "--no-cache"]) == 0
+    a, b = (np.loadtxt(p, delimiter=",", skiprows=1) for p in (tmp_path / "cold.csv", here))
+    np.testing.assert_allclose(a, b, atol=2e-3)
 
 
 def test_a_program_that_does_not_run_is_dropped_and_compiled_again(folder):

@@ -101,11 +101,13 @@ def test_calibration_compiles_once_whatever_the_window_length(fe_session):
     st, sl = s.window("still"), s.window("hinge_cal")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        sizes = []
         for stop in (sl.stop, sl.stop - 300, sl.start + 900):
             part = slice(sl.start, stop)
             C.calibrate_windows(s.thigh_acc[st], s.shank_acc[st], s.thigh_gyr[part], s.shank_gyr[part],
                                 s.thigh_quat[part], s.shank_quat[part], fs=s.fs)
-    assert C._calibrate_fixed._cache_size() == 1
+            sizes.append(C._calibrate_fixed._cache_size())  # other tests in this process compile other shapes
+    assert sizes[1:] == sizes[:1] * 2
 
 
 def test_calibrate_many_equals_one_by_one(fe_session, combined_session):
