@@ -159,8 +159,8 @@ def quat_from_two_vectors(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "...
     Eq. 6 gives the axis ``k = a x b``, Eq. 7 the angle ``theta = arccos(a . b)`` and Eq. 8
     Rodrigues' DCM; the same rotation as a quaternion needs no trigonometry:
     ``normalise(1 + a . b, a x b)`` of the unit vectors, with ``1 + a . b`` computed as
-    ``|a + b|^2 / 2`` (exact where the vectors are nearly opposite and ``1 + a . b`` cancels). Where ``a`` and ``b`` are (nearly) opposite the minimal
-    rotation is not unique: the half-turn is taken about the world vertical ``z`` made
+    ``|a + b|^2 / 2`` (exact where the vectors are nearly opposite and ``1 + a . b`` cancels).
+    Where ``a`` and ``b`` are (anti)parallel to rounding the minimal rotation is not unique: the half-turn is taken about the world vertical ``z`` made
     perpendicular to ``a`` (what two world frames that share the vertical need; ``x`` if ``a``
     itself is vertical). Finite in value and gradient everywhere.
     """
