@@ -25,6 +25,7 @@ from ._version import __version__ as __version__
 #: public name -> the module that defines it
 _NAMES = {
     "calibrate": "api",
+    "default_correction": "api",
     "estimate": "api",
     "for_knee": "api",
     "with_orientation": "api",

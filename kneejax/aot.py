@@ -11,7 +11,8 @@ any process, loads and runs it without tracing, lowering or compiling.
 
 The entry's name is a hash of everything the program depends on: the function's name, the source
 of the kneejax package (any edit makes new entries), the JAX and jaxlib versions, the backend, the
-``jax_enable_x64`` flag, and the structure, shapes, dtypes and weak types of the arguments (static
+``jax_enable_x64`` flag, the compiler's settings (:func:`compile_settings`: XLA's optimisation
+switches, ``XLA_FLAGS``), and the structure, shapes, dtypes and weak types of the arguments (static
 fields of the pytrees included). Entries are written to a temporary file and renamed
 (:func:`kneejax.cache.write_entry`), so concurrent processes see an entry whole or not at all.
 
@@ -29,6 +30,7 @@ import contextlib
 import functools
 import hashlib
 import io
+import os
 import pickle
 import re
 import warnings
@@ -43,6 +45,10 @@ from jax.experimental import serialize_executable
 from . import cache
 
 _SUFFIX = ".jaxexport"  # kneejax.cache.clear deletes these
+#: JAX options that change the compiled code (``jax_enable_x64`` is keyed on its own): an
+#: executable compiled under other values is another program, which may not even load here
+_COMPILE_OPTIONS = ("jax_disable_most_optimizations", "jax_default_matmul_precision", "jax_optimization_level",
+                    "jax_exec_time_optimization_effort", "jax_memory_fitting_effort")
 
 try:  # a thread-local switch of JAX's persistent compilation cache
     from jax._src.config import enable_compilation_cache as _compilation_cache_state
@@ -97,6 +103,21 @@ def source_fingerprint() -> str:
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
+
+
+def compile_settings() -> str:
+    """The settings a compiled program depends on beyond its source and arguments: the values of
+    :data:`_COMPILE_OPTIONS` and the ``XLA_FLAGS`` environment variable (read by XLA once, at start-up)."""
+    values = []
+    for name in _COMPILE_OPTIONS:
+        try:
+            values.append((name, getattr(jax.config, name)))
+        except AttributeError:
+            try:  # options without a context manager
+                values.append((name, jax.config.read(name)))
+            except AttributeError:  # not in this JAX
+                values.append((name, None))
+    return repr((values, os.environ.get("XLA_FLAGS", "")))
 
 
 def _plain(x) -> bool:
@@ -174,7 +195,8 @@ class Persistent:
             return None
         h = hashlib.sha256()
         for part in (self.name, source_fingerprint(), jax.__version__, jaxlib.__version__, jax.default_backend(),
-                     str(jax.config.jax_enable_x64), repr([(a.shape, str(a.dtype), a.weak_type) for a in avals])):
+                     str(jax.config.jax_enable_x64), compile_settings(),
+                     repr([(a.shape, str(a.dtype), a.weak_type) for a in avals])):
             h.update(part.encode())
             h.update(b"\0")
         h.update(tree)

@@ -92,6 +92,24 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
 #: the correction :func:`stand_referenced_shank` measures the movement's IE with (updates only where
 #: the person stands, so the knee's IE in movement is not taken for frame misalignment)
 STAND_REFERENCE = "tracked"
+#: the correction :func:`default_correction` gives a calibration from ordinary movement
+MOVEMENT_CORRECTION = STAND_REFERENCE
+
+
+def default_correction(calibration: Calibration) -> str:
+    """The correction a session gets where none is asked for (``kneejax estimate`` without
+    ``--correction`` or ``--params``), from where its calibration came from.
+
+    ``"paper"`` for the paper's calibration (a flexion-only ``hinge_cal`` window: the paper's
+    protocol and its method, Eqs. 6-13, unchanged). :data:`MOVEMENT_CORRECTION` (``"tracked"``) for
+    a calibration from ordinary movement (``calibration.movement``): such a recording is people
+    walking, landing or cutting, where Eqs. 10-13 hold for moments while the knee turns in IE/AA,
+    so the paper's updates take the knee's own IE/AA for frame misalignment (simulated drop landings
+    IE 3.6 deg RMS, cutting 6.9, walking 6.7, against 1.0 / 1.5 / 1.0 with ``"tracked"``;
+    docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this choice is made where
+    the calibration is known.
+    """
+    return MOVEMENT_CORRECTION if float(calibration.movement) > 0 else "paper"
 
 
 def stand_referenced_shank(session: Session, calibration: Calibration) -> Calibration:

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from ._version import __version__
-from .api import calibrate, estimate, for_knee, with_orientation
+from .api import calibrate, default_correction, estimate, for_knee, with_orientation
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -43,7 +43,7 @@ from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
 from .movement_calibration import angle_uncertainty
-from .params import MAX_GAP_S, Params, adjust_from_json, load_params  # noqa: F401 (MAX_GAP_S: --max-gap's default)
+from .params import MAX_GAP_S, Params, adjust_from_json, load_params, names_correction  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .readers import EXTENSIONS, load_with_options
 from .session import SessionError
@@ -96,8 +96,10 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
     source = options.get("calibration")
+    chosen = options.get("correction") or options.get("no_correction") or (options.get("params") and names_correction(options["params"]))
+    why = "" if chosen or correction == "paper" else " (the default for a calibration from ordinary movement; --correction paper: the paper's)"
     lines = [
-        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}; "
+        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}{why}; "
         f"{options.get('knee') or 'right'} knee",
         f"  calibration  {'from ' + source if source else 'from the session'}: "
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
@@ -248,7 +250,7 @@ def load_file(path: str, options: Mapping[str, Any]):
 def file_method(options: Mapping[str, Any], calibration):
     """``(params, correction name, calibration)`` for ``options``: the PARAMS.json's thresholds with the
     chosen correction, and its population calibration offsets fitted by ``kneejax tune`` applied."""
-    params, correction = method(options)
+    params, correction = method(options, calibration)
     if options.get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
         calibration = adjust_from_json(options["params"], calibration, options.get("knee") or "right")
     return params, correction, calibration
@@ -265,11 +267,15 @@ def refine(session, calibration, params: Params, options: Mapping[str, Any]):
                             f"AA SD {ct.aa_sd_before:.2f} -> {ct.aa_sd_after:.2f} deg"]
 
 
-def method(options: Mapping[str, Any]) -> tuple[Params, str]:
-    """``(params, correction name)``: the PARAMS.json's thresholds (or the paper's) with the chosen correction."""
+def method(options: Mapping[str, Any], calibration) -> tuple[Params, str]:
+    """``(params, correction name)``: the PARAMS.json's thresholds (or the paper's) with the chosen
+    correction: ``--no-correction``'s ``"none"``, else ``--correction``, else the one the PARAMS.json
+    names (the one it was tuned with), else :func:`kneejax.api.default_correction` of ``calibration``."""
     get = options.get
     params = load_params(get("params")) if get("params") else Params.default()
-    correction = "none" if get("no_correction") else (get("correction") or params.correction)
+    named = bool(get("params")) and names_correction(get("params"))
+    chosen = get("correction") or (params.correction if named else default_correction(calibration))
+    correction = "none" if get("no_correction") else chosen
     params = dataclasses.replace(params, correction=correction,
                                  max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
     return params, correction
@@ -479,13 +485,12 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
     jobs = list(jobs)
     _, n_devices = recording_sharding()
     pending: dict[int, list] = {}  # padded length -> [(job index, session, windows, warnings so far), ...]
-    params, correction = method(options)
 
     def failed(k, message):
         path, out = jobs[k]
         return FileOutcome(k, path, out, "FAILED", [], [], message, [])
 
-    def finish(k, session, windows, cal, result, problems):
+    def finish(k, session, windows, cal, result, problems, params):
         path, out = jobs[k]
         try:
             lines, problems, files = finish_file(path, out, options, session, windows, cal, result, params, problems, True)
@@ -499,8 +504,8 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
             return failed(k, f"{path}: unexpected {type(e).__name__}: {e}")
 
     def calibrated(members):
-        """``(k, session, windows, calibration, warnings)`` per member that calibrates, and the
-        outcomes of those that fail.
+        """``(k, session, windows, calibration, warnings, params)`` per member that calibrates (``params``
+        with its correction, :func:`method`), and the outcomes of those that fail.
 
         Where :func:`calibration_group` > 1 (an accelerator), the members with a flexion-only
         ``hinge_cal`` calibrate in vmapped calls (:func:`kneejax.calibration.calibrate_many`) of
@@ -536,10 +541,9 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
                     with _collect() as new:
                         cal = calibrate(session, options.get("calibration_method") or "auto", **movement_options(options))  # warns about a poor fit
                 problems = problems + new
-                if options.get("params"):  # population calibration offsets fitted by `kneejax tune`
-                    cal = adjust_from_json(options["params"], cal, options.get("knee") or "right")
+                params, _, cal = file_method(options, cal)
                 cal, _ = refine(session, cal, params, options)
-                good.append((k, session, windows, cal, problems))
+                good.append((k, session, windows, cal, problems, params))
             except (SessionError, ValueError) as e:
                 bad.append(failed(k, str(e)))
             except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
@@ -547,32 +551,35 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         return good, bad
 
     def run(length):
-        members, bad = calibrated(pending.pop(length))
+        good, bad = calibrated(pending.pop(length))
         yield from bad
-        if not members:
-            return
-        try:
-            rows = [padded_fields(m[1], length) for m in members]
-            results = estimate_padded(rows, [m[3] for m in members], params, group_size(length, n_devices),
-                                      [m[1].n for m in members])
-        except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
-            for m in members:
-                yield failed(m[0], f"{jobs[m[0]][0]}: unexpected {type(e).__name__}: {e}")
-            return
-        for (k, session, windows, cal, problems), result in zip(members, results):
-            yield finish(k, session, windows, cal, result, problems)
+        by_correction: dict[str, list] = {}  # one program per correction (a static field of Params)
+        for m in good:
+            by_correction.setdefault(m[5].correction, []).append(m)
+        for members in by_correction.values():
+            params = members[0][5]
+            try:
+                rows = [padded_fields(m[1], length) for m in members]
+                results = estimate_padded(rows, [m[3] for m in members], params, group_size(length, n_devices),
+                                          [m[1].n for m in members])
+            except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
+                for m in members:
+                    yield failed(m[0], f"{jobs[m[0]][0]}: unexpected {type(e).__name__}: {e}")
+                continue
+            for m, result in zip(members, results):
+                yield finish(*m[:4], result, *m[4:])
 
     def run_long(member):
         """A recording longer than one call: in pieces, on its own (:func:`kneejax.long.estimate_long`)."""
         good, bad = calibrated([member])
         yield from bad
-        for k, session, windows, cal, problems in good:
+        for k, session, windows, cal, problems, params in good:
             try:
                 result = estimate(session, cal, params)
             except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
                 yield failed(k, f"{jobs[k][0]}: unexpected {type(e).__name__}: {e}")
                 continue
-            yield finish(k, session, windows, cal, result, problems)
+            yield finish(k, session, windows, cal, result, problems, params)
 
     with _warnings_per_thread(), _reader() as reader:
         ahead: deque = deque()

@@ -261,6 +261,14 @@ def load_params(path: str | os.PathLike) -> Params:
     return Params.from_json_dict(d.get("params", d), source=str(path))
 
 
+def names_correction(path: str | os.PathLike) -> bool:
+    """Whether a ``PARAMS.json`` names its correction (``kneejax tune`` writes the one it tuned);
+    a file of thresholds alone leaves the choice to :func:`kneejax.api.default_correction`."""
+    d = _read_json(path)
+    block = d.get("params", d)
+    return isinstance(block, dict) and "correction" in block
+
+
 # --------------------------------------------------------------------------- calibration offsets
 def offsets_to_json(hinge_offsets, superior_offsets, mirrored: bool = True) -> dict:
     """The ``calibration`` block of ``PARAMS.json``: population offsets of the axes, degrees.

@@ -129,3 +129,28 @@ def test_a_program_that_does_not_run_is_dropped_and_compiled_again(folder):
         out = g(x4, pair)
     np.testing.assert_array_equal(np.asarray(out["sum"]), np.ones(4))
     assert four.exists() and four.read_bytes() != three.read_bytes()
+
+
+def test_entries_are_keyed_on_the_compiler_settings(folder, monkeypatch):
+    """A program compiled with XLA's passes off (the suite, tests/conftest.py) or under other
+    ``XLA_FLAGS`` is another entry: a process at other settings never loads it."""
+    f = aot.persistent(jax.jit(_fn), "test_fn_settings")
+    pair = (np.float32(1.0), np.eye(2, dtype=np.float32))
+    leaves = jax.tree.leaves((np.zeros(3, np.float32), pair))
+    tree, avals = jax.tree.structure((np.zeros(3, np.float32), pair)), tuple(aot._aval(v) for v in leaves)
+    here = f._entry(str(folder), tree, avals)
+    was = jax.config.read("jax_disable_most_optimizations")
+    try:
+        jax.config.update("jax_disable_most_optimizations", not was)
+        other = f._entry(str(folder), tree, avals)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", was)
+    flags = os.environ.get("XLA_FLAGS")
+    monkeypatch.setenv("XLA_FLAGS", (flags or "") + " --xla_cpu_enable_fast_math=false")
+    flagged = f._entry(str(folder), tree, avals)
+    assert len({here, other, flagged}) == 3
+    if flags is None:
+        monkeypatch.delenv("XLA_FLAGS")
+    else:
+        monkeypatch.setenv("XLA_FLAGS", flags)
+    assert f._entry(str(folder), tree, avals) == here

@@ -184,3 +184,20 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
     progress.set_quiet(False)
     assert list(progress.iterate(range(3), desc="x")) == [0, 1, 2]
     assert "0/3" in tty.getvalue() and "?" in tty.getvalue()  # a tqdm bar was drawn, with a count and its ETA
+
+
+def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path):
+    """No --correction: in one batch a recording with a flexion-only movement gets the paper's
+    correction and a walk without one ``tracked`` (kneejax.default_correction): one vmapped call
+    per correction."""
+    from kneejax import sim_human
+
+    walk = tmp_path / "walk.npz"
+    sim.save_session(walk, sim_human.simulate_human("walking", 3, duration_s=15.0))
+    jobs = [(cohort[0][0], str(tmp_path / "batch" / "rec0.csv")), (str(walk), str(tmp_path / "batch" / "walk.csv"))]
+    options = _options()
+    outcomes = {o.path: o for o in estimate_files(jobs, options, None, [p for p, _ in jobs])}
+    assert [outcomes[p].status for p, _ in jobs] == ["ok", "ok"], [outcomes[p].detail for p, _ in jobs]
+    assert "correction: paper;" in "\n".join(outcomes[jobs[0][0]].lines)
+    assert "correction: tracked (the default" in "\n".join(outcomes[str(walk)].lines)
+    assert all(os.path.exists(out) for _, out in jobs)

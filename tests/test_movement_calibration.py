@@ -166,7 +166,12 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     assert main(["estimate", str(path), "--out", str(out), "--calibration-method", "movement"]) == 0
     text = capsys.readouterr().out
     assert "from ordinary movement" in text and "uncertainty" in text and "IE " in text
-    assert "--correction tracked or standing" in text  # the paper's updates in movement: a hint
+    # a calibration from ordinary movement gets the stand-anchored correction unless one is asked for
+    assert "correction: tracked (the default for a calibration from ordinary movement" in text and "hint" not in text
+    paper = tmp_path / "p.csv"
+    assert main(["estimate", str(path), "--out", str(paper), "--calibration-method", "movement", "--correction", "paper"]) == 0
+    text = capsys.readouterr().out
+    assert "correction: paper;" in text and "--correction tracked or standing" in text  # the paper's updates in movement: a hint
     sag = tmp_path / "s.csv"
     assert main(["estimate", str(path), "--out", str(sag), "--calibration-method", "movement", "--movement-axes", "sagittal",
                  "--correction", "tracked"]) == 0
@@ -180,3 +185,27 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     assert main(["estimate", str(path), "--out", str(tmp_path / "c.csv")]) == 0
     text = capsys.readouterr().out
     assert "the paper's, from the flexion-only hinge_cal window" in text and "hint" not in text
+    assert "correction: paper;" in text  # and the paper's correction with it
+
+
+def test_default_correction_follows_the_calibration(tmp_path):
+    """No --correction: the paper's for the paper's calibration, tracked for one from movement;
+    --correction, --no-correction and a PARAMS.json's own correction win."""
+    from kneejax.outputs import method
+
+    a0 = jnp.array([0.0, 0.0, 9.81])
+    paper = Calibration(a0_thigh=a0, a0_shank=a0, n_thigh=jnp.array([1.0, 0, 0]), n_shank=jnp.array([1.0, 0, 0]))
+    moved = eqx.tree_at(lambda c: c.movement, paper, jnp.asarray(1.0))
+    assert kneejax.default_correction(paper) == "paper" and kneejax.default_correction(moved) == "tracked"
+    assert method({}, paper)[1] == "paper" and method({}, moved)[1] == "tracked"
+    assert method({"correction": "robust"}, moved)[1] == "robust"
+    assert method({"no_correction": True}, moved)[1] == "none"
+    tuned = tmp_path / "params.json"
+    tuned.write_text(json.dumps({"params": {"correction": "smoother"}}))
+    assert method({"params": str(tuned)}, moved)[1] == "smoother"
+    assert method({"params": str(tuned)}, paper)[1] == "smoother"
+    thresholds = tmp_path / "thresholds.json"  # thresholds alone: the default by the calibration
+    thresholds.write_text(json.dumps({"params": {"tilt_max_deg": 4.0}}))
+    assert method({"params": str(thresholds)}, moved)[1] == "tracked"
+    assert method({"params": str(thresholds)}, paper)[1] == "paper"
+    assert method({}, moved)[0].correction == "tracked"
