@@ -247,10 +247,11 @@ def load_file(path: str, options: Mapping[str, Any]):
     return with_orientation(session, recompute=options.get("orientation") == "recompute"), windows
 
 
-def file_method(options: Mapping[str, Any], calibration):
+def file_method(options: Mapping[str, Any], calibration, choose=None):
     """``(params, correction name, calibration)`` for ``options``: the PARAMS.json's thresholds with the
-    chosen correction, and its population calibration offsets fitted by ``kneejax tune`` applied."""
-    params, correction = method(options, calibration)
+    chosen correction (``choose``: :func:`method_for` of ``options``, made here where not given), and
+    its population calibration offsets fitted by ``kneejax tune`` applied."""
+    params, correction = (choose or method_for(options))(calibration)
     if options.get("params"):  # population calibration offsets fitted by `kneejax tune` (none: unchanged)
         calibration = adjust_from_json(options["params"], calibration, options.get("knee") or "right")
     return params, correction, calibration
@@ -267,18 +268,23 @@ def refine(session, calibration, params: Params, options: Mapping[str, Any]):
                             f"AA SD {ct.aa_sd_before:.2f} -> {ct.aa_sd_after:.2f} deg"]
 
 
-def method(options: Mapping[str, Any], calibration) -> tuple[Params, str]:
-    """``(params, correction name)``: the PARAMS.json's thresholds (or the paper's) with the chosen
-    correction: ``--no-correction``'s ``"none"``, else ``--correction``, else the one the PARAMS.json
-    names (the one it was tuned with), else :func:`kneejax.api.default_correction` of ``calibration``."""
+def method_for(options: Mapping[str, Any]):
+    """``calibration -> (params, correction name)``: the PARAMS.json's thresholds (or the paper's)
+    with the chosen correction: ``--no-correction``'s ``"none"``, else ``--correction``, else the
+    one the PARAMS.json names (the one it was tuned with), else
+    :func:`kneejax.api.default_correction` of the calibration. The PARAMS.json is read here, once
+    (a bad one is an error before any recording)."""
     get = options.get
     params = load_params(get("params")) if get("params") else Params.default()
     named = bool(get("params")) and names_correction(get("params"))
-    chosen = get("correction") or (params.correction if named else default_correction(calibration))
-    correction = "none" if get("no_correction") else chosen
-    params = dataclasses.replace(params, correction=correction,
-                                 max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
-    return params, correction
+    params = dataclasses.replace(params, max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
+
+    def choose(calibration) -> tuple[Params, str]:
+        chosen = get("correction") or (params.correction if named else default_correction(calibration))
+        correction = "none" if get("no_correction") else chosen
+        return dataclasses.replace(params, correction=correction), correction
+
+    return choose
 
 
 def finish_file(path: str, out: str | None, options: Mapping[str, Any], session, windows, calibration, result,
@@ -485,6 +491,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
     jobs = list(jobs)
     _, n_devices = recording_sharding()
     pending: dict[int, list] = {}  # padded length -> [(job index, session, windows, warnings so far), ...]
+    choose = method_for(options)
 
     def failed(k, message):
         path, out = jobs[k]
@@ -541,7 +548,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
                     with _collect() as new:
                         cal = calibrate(session, options.get("calibration_method") or "auto", **movement_options(options))  # warns about a poor fit
                 problems = problems + new
-                params, _, cal = file_method(options, cal)
+                params, _, cal = file_method(options, cal, choose)
                 cal, _ = refine(session, cal, params, options)
                 good.append((k, session, windows, cal, problems, params))
             except (SessionError, ValueError) as e:
