@@ -93,7 +93,7 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
 #: the person stands, so the knee's IE in movement is not taken for frame misalignment)
 STAND_REFERENCE = "tracked"
 #: the correction :func:`default_correction` gives a calibration from ordinary movement
-MOVEMENT_CORRECTION = STAND_REFERENCE
+MOVEMENT_CORRECTION = "standing"
 
 
 def default_correction(calibration: Calibration) -> str:
@@ -101,13 +101,14 @@ def default_correction(calibration: Calibration) -> str:
     ``--correction`` or ``--params``), from where its calibration came from.
 
     ``"paper"`` for the paper's calibration (a flexion-only ``hinge_cal`` window: the paper's
-    protocol and its method, Eqs. 6-13, unchanged). :data:`MOVEMENT_CORRECTION` (``"tracked"``) for
-    a calibration from ordinary movement (``calibration.movement``): such a recording is people
-    walking, landing or cutting, where Eqs. 10-13 hold for moments while the knee turns in IE/AA,
-    so the paper's updates take the knee's own IE/AA for frame misalignment (simulated drop landings
-    IE 3.6 deg RMS, cutting 6.9, walking 6.7, against 1.0 / 1.5 / 1.0 with ``"tracked"``;
-    docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this choice is made where
-    the calibration is known.
+    protocol and its method, Eqs. 6-13, unchanged). :data:`MOVEMENT_CORRECTION` (``"standing"``:
+    updates only where the person stands still) for a calibration from ordinary movement
+    (``calibration.movement``): such a recording is people walking, landing or cutting, where
+    Eqs. 10-13 hold for moments while the knee turns in IE/AA, so the paper's updates take the
+    knee's own IE/AA for frame misalignment (simulated subjects without a calibration movement,
+    IE RMS walking 6.7 deg, drop landings 3.6, cutting 6.1, against 1.2-1.5 / 0.8-1.7 / 2.0 with
+    ``"standing"``; docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this
+    choice is made where the calibration is known.
     """
     return MOVEMENT_CORRECTION if float(calibration.movement) > 0 else "paper"
 

@@ -188,7 +188,7 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
 
 def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path):
     """No --correction: in one batch a recording with a flexion-only movement gets the paper's
-    correction and a walk without one ``tracked`` (kneejax.default_correction): one vmapped call
+    correction and a walk without one ``standing`` (kneejax.default_correction): one vmapped call
     per correction."""
     from kneejax import sim_human
 
@@ -199,5 +199,5 @@ def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path):
     outcomes = {o.path: o for o in estimate_files(jobs, options, None, [p for p, _ in jobs])}
     assert [outcomes[p].status for p, _ in jobs] == ["ok", "ok"], [outcomes[p].detail for p, _ in jobs]
     assert "correction: paper;" in "\n".join(outcomes[jobs[0][0]].lines)
-    assert "correction: tracked (the default" in "\n".join(outcomes[str(walk)].lines)
+    assert "correction: standing (the default" in "\n".join(outcomes[str(walk)].lines)
     assert all(os.path.exists(out) for _, out in jobs)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -204,3 +205,19 @@ def test_params_json_bad_calibration_block(tmp_path, cal, match):
     assert float(kneejax.load_params(path).still_rate_max) == float("inf")  # Infinity is allowed there
     with pytest.raises(ValueError, match=r"P\.json: (parameter )?" + match):
         tuning.load_tuned(path)
+
+
+def test_training_correction_follows_the_calibrations(human):
+    """tune without --correction tunes what estimate runs without one: paper for the paper's
+    calibrations, standing for calibrations from ordinary movement; a mix of both is an error."""
+    _, s, cal = human
+    moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
+    assert tuning.training_correction([cal, cal]) == "paper" and not tuning.windows_whole("paper")
+    assert tuning.training_correction([moved]) == "standing" and tuning.windows_whole("standing")
+    with pytest.raises(ValueError, match="name one with --correction"):
+        tuning.training_correction([cal, moved])
+    # the stand-anchored corrections are tuned on whole recordings, scored over the trials alone
+    whole = tuning.prepare([s], [cal], whole=True)
+    (g,) = whole.groups
+    assert g.mask.shape[0] == 1 and g.mask.shape[1] >= s.n
+    assert float(jnp.sum(g.mask)) == float(np.sum(kneejax.evaluation.trial_mask(s)))

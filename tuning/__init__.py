@@ -14,19 +14,22 @@ from .loss import (
     TrainingSet,
     Tunable,
     adjust_calibration,
+    calibrate_sessions,
     hard_rms,
     load_tuned,
     loss,
     prepare,
     save_tuned,
     session_rms,
+    training_correction,
     tunable_from_json,
     tunable_to_json,
+    windows_whole,
 )
 from .search import SearchResult, grid_search, random_search
 
 __all__ = [
-    "SPAN", "FitResult", "SearchResult", "TrainingSet", "Tunable", "adjust_calibration",
-    "fit", "grid_search", "hard_rms", "load_tuned", "loss", "prepare",
-    "random_search", "save_tuned", "session_rms", "tunable_from_json", "tunable_to_json",
+    "SPAN", "FitResult", "SearchResult", "TrainingSet", "Tunable", "adjust_calibration", "calibrate_sessions",
+    "fit", "grid_search", "hard_rms", "load_tuned", "loss", "prepare", "random_search", "save_tuned",
+    "session_rms", "training_correction", "tunable_from_json", "tunable_to_json", "windows_whole",
 ]

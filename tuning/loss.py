@@ -46,7 +46,7 @@ from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import trial_windows
 from kneejax.files import atomic_write
 from kneejax.params import SMOOTHER_FIELDS as _SMOOTHER_FIELDS
-from kneejax.params import knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
+from kneejax.params import STANDING_ONLY, knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
 
 #: each threshold (and ``1 - align_min``) can move by this factor either side of the paper's value
 SPAN = 10.0
@@ -244,10 +244,11 @@ class TrainingSet(eqx.Module):
         return sum(int(np.asarray(g.signals.valid).sum()) for g in self.groups)
 
 
-def _calibrate_quietly(session, method="auto"):
+def calibrate_sessions(sessions, method: str = "auto") -> list[Calibration]:
+    """Each session's own calibration (:func:`kneejax.calibrate`, ``method``), its warnings silenced."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return kneejax.calibrate(session, method)
+        return [kneejax.calibrate(s, method) for s in sessions]
 
 
 #: NPZ keys that name a session's knee (``"right"`` / ``"left"``), in the order they are looked for
@@ -273,7 +274,7 @@ def session_knee(session) -> str:
 
 
 def prepare(sessions, calibrations=None, length: int | None = None, margin_s: float | None = None,
-            knees=None, calibration_method: str = "auto") -> TrainingSet:
+            knees=None, calibration_method: str = "auto", whole: bool = False) -> TrainingSet:
     """Cut labelled sessions into one :class:`TrainingSet` (batches of windows of similar length).
 
     Args:
@@ -284,6 +285,10 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         margin_s: rest kept around each trial (default that of :func:`kneejax.evaluation.trial_windows`).
         knees: ``"right"`` / ``"left"`` per session (default :func:`session_knee`).
         calibration_method: of :func:`kneejax.calibrate` where ``calibrations`` is ``None``.
+        whole: one window per session, the whole recording (the error still counted over its
+            trials only), instead of each trial with ``margin_s`` of rest: for the corrections
+            anchored where the person stands (``"standing"``, ``"tracked"``), whose information
+            lies in the stands between the trials (:func:`windows_whole`).
     """
     sessions = [kneejax.load_session(s) if not isinstance(s, kneejax.Session) else s for s in sessions]
     if not sessions:
@@ -292,11 +297,11 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
         if s.trials is None or s.truth_deg is None:
             raise ValueError(f"{s.source}: fields 'trials'/'truth_deg': needed for tuning (labelled sessions)")
     if calibrations is None:
-        calibrations = [_calibrate_quietly(s, calibration_method) for s in sessions]
+        calibrations = calibrate_sessions(sessions, calibration_method)
     knees = [session_knee(s) for s in sessions] if knees is None else list(knees)
     signs = [-1.0 if k == "left" else 1.0 for k in knees]
     kw = {} if margin_s is None else {"margin_s": margin_s}
-    windows = [trial_windows(s, **kw) for s in sessions]
+    windows = [np.array([[0, s.n]]) if whole else trial_windows(s, **kw) for s in sessions]
     # (session, window) pairs, each with its padded length
     items = [(k, j, int(w[j, 1] - w[j, 0])) for k, w in enumerate(windows) for j in range(len(w))]
     bucket = lambda n: -(-n // BUCKET) * BUCKET  # noqa: E731
@@ -337,6 +342,26 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
             knee_sign=jnp.asarray(np.asarray(side, np.float32)),
         ))
     return TrainingSet(groups=tuple(groups), names=tuple(s.source for s in sessions))
+
+
+def windows_whole(correction: str) -> bool:
+    """Whether :func:`prepare` should take whole recordings for ``correction``: the stand-anchored
+    ones (:data:`kneejax.params.STANDING_ONLY`) measure the frames where the person stands, which
+    a trial window with a margin of rest mostly leaves out (simulated cutting, ``"tracked"``:
+    IE 4.0 deg RMS on trial windows, 1.1 on the whole recording)."""
+    return correction in STANDING_ONLY
+
+
+def training_correction(calibrations) -> str:
+    """The correction to tune where none is named: :func:`kneejax.default_correction` of the
+    training sessions' calibrations (``"paper"`` for the paper's, ``"tracked"`` for calibrations
+    from ordinary movement), which ``kneejax estimate --params`` then runs. A set that mixes both
+    kinds is a ``ValueError``: one correction is tuned for all of them."""
+    kinds = {kneejax.default_correction(c) for c in calibrations}
+    if len(kinds) > 1:
+        raise ValueError(f"the training sessions mix calibrations whose default corrections differ ({', '.join(sorted(kinds))}: "
+                         "some with a flexion-only hinge_cal, some from ordinary movement); name one with --correction")
+    return kinds.pop()
 
 
 def _wrap(e):

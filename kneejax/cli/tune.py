@@ -8,7 +8,18 @@ import time
 
 import numpy as np
 
-from tuning import Tunable, fit, grid_search, hard_rms, prepare, random_search, save_tuned
+from tuning import (
+    Tunable,
+    calibrate_sessions,
+    fit,
+    grid_search,
+    hard_rms,
+    prepare,
+    random_search,
+    save_tuned,
+    training_correction,
+    windows_whole,
+)
 
 from .. import progress
 from ..files import session_files
@@ -43,8 +54,10 @@ def add_arguments(p) -> None:
                    help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
                         "and the rate condition's limit; random: all of them)")
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
-    p.add_argument("--correction", choices=("paper",) + SMOOTHED, default="paper",
-                   help="correction the fit runs; smoother, tracked: also fit the smoother's noise and weight parameters (docs/corrections.md)")
+    p.add_argument("--correction", choices=("auto", "paper") + SMOOTHED, default="auto",
+                   help="correction the fit runs; smoother, tracked: also fit the smoother's noise and weight parameters "
+                   "(docs/corrections.md); auto (default): what kneejax estimate runs without one, paper for sessions with "
+                   "a flexion-only hinge_cal, standing for sessions calibrated from their ordinary movement")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 
@@ -69,12 +82,18 @@ def cli_tune(args) -> int:
         raise ValueError("no training sessions (*.npz)")
     print(f"kneejax tune: {len(train_files)} training, {len(hold_files)} held-out sessions", flush=True)
     method = getattr(args, "calibration_method", "auto")
-    train = prepare([load_session(f) for f in train_files], calibration_method=method)
-    hold = prepare([load_session(f) for f in hold_files], calibration_method=method) if hold_files else None
-    print(f"  training set: {train.n_windows} trial windows in {len(train.groups)} batches, {train.n_samples} samples", flush=True)
+    train_sessions, hold_sessions = [load_session(f) for f in train_files], [load_session(f) for f in hold_files]
+    train_cals = calibrate_sessions(train_sessions, method)
+    correction = getattr(args, "correction", "auto")
+    correction = training_correction(train_cals) if correction == "auto" else correction
+    whole = windows_whole(correction)
+    train = prepare(train_sessions, train_cals, whole=whole)
+    hold = prepare(hold_sessions, calibrate_sessions(hold_sessions, method), whole=whole) if hold_sessions else None
+    print(f"  training set: {train.n_windows} {'whole recordings' if whole else 'trial windows'} in {len(train.groups)} "
+          f"batches, {train.n_samples} samples; correction {correction}", flush=True)
     paper = Tunable.paper()
-    if getattr(args, "correction", "paper") != "paper":
-        paper = dataclasses.replace(paper, correction=args.correction)
+    if correction != "paper":
+        paper = dataclasses.replace(paper, correction=correction)
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
               fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
