@@ -106,8 +106,8 @@ def default_correction(calibration: Calibration) -> str:
     (``calibration.movement``): such a recording is people walking, landing or cutting, where
     Eqs. 10-13 hold for moments while the knee turns in IE/AA, so the paper's updates take the
     knee's own IE/AA for frame misalignment (simulated subjects without a calibration movement,
-    IE RMS walking 6.7 deg, drop landings 3.6, cutting 6.1, against 1.2-1.5 / 0.8-1.7 / 2.0 with
-    ``"standing"``; docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this
+    consumer sensors: IE RMS walking 6.5-6.7 deg, drop landings 3.5-3.6, cutting 6.6, against
+    1.4-1.5 / 0.9-1.7 / 2.0-2.2 with ``"standing"``; docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this
     choice is made where the calibration is known.
     """
     return MOVEMENT_CORRECTION if float(calibration.movement) > 0 else "paper"

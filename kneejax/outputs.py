@@ -348,6 +348,9 @@ def result_problem(result, calibration, params: Params) -> str | None:
     detail = ""
     if code == RESULTS.long_gap:
         detail = f" (longest gap {float(result.longest_gap_s):.1f} s > {float(params.max_gap_s):g} s)"
+        if params.correction in ("paper", "robust", "standing"):  # Case 2 across the gap: exact for a linear drift only
+            detail += ("; movement without stands that long: --correction tracked follows the frames' drift through it "
+                       "from the hinge information (docs/corrections.md)")
     elif code == RESULTS.ill_conditioned:
         detail = (f" (identifiability {float(calibration.identifiability):.3g}, sign agreement "
                   f"{float(calibration.sign_agreement):.2f})")

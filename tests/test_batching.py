@@ -186,18 +186,27 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
     assert "0/3" in tty.getvalue() and "?" in tty.getvalue()  # a tqdm bar was drawn, with a count and its ETA
 
 
-def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path):
-    """No --correction: in one batch a recording with a flexion-only movement gets the paper's
-    correction and a walk without one ``standing`` (kneejax.default_correction): one vmapped call
-    per correction."""
-    from kneejax import sim_human
+def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, monkeypatch):
+    """No --correction: in one batch a recording calibrated the paper's way gets the paper's
+    correction and one calibrated from its ordinary movement ``standing``
+    (kneejax.default_correction): one vmapped call per correction, each as the single-file path."""
+    import equinox as eqx
 
-    walk = tmp_path / "walk.npz"
-    sim.save_session(walk, sim_human.simulate_human("walking", 3, duration_s=15.0))
-    jobs = [(cohort[0][0], str(tmp_path / "batch" / "rec0.csv")), (str(walk), str(tmp_path / "batch" / "walk.csv"))]
-    options = _options()
-    outcomes = {o.path: o for o in estimate_files(jobs, options, None, [p for p, _ in jobs])}
-    assert [outcomes[p].status for p, _ in jobs] == ["ok", "ok"], [outcomes[p].detail for p, _ in jobs]
-    assert "correction: paper;" in "\n".join(outcomes[jobs[0][0]].lines)
-    assert "correction: standing (the default" in "\n".join(outcomes[str(walk)].lines)
-    assert all(os.path.exists(out) for _, out in jobs)
+    from kneejax import outputs
+
+    (p0, _, cal0), (p1, _, cal1) = cohort[0], cohort[2]
+    moved = eqx.tree_at(lambda c: c.movement, cal1, jnp.asarray(1.0))  # as from calibrate_movement
+    own = {p0: cal0, p1: moved}
+    monkeypatch.setattr(outputs, "calibrate", lambda session, *a, **k: own[session.source])
+    jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in (p0, p1)]
+    options, inputs = _options(), [p for p, _ in jobs]
+    outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
+    assert [outcomes[p].status for p in inputs] == ["ok", "ok"], [outcomes[p].detail for p in inputs]
+    assert "correction: paper;" in "\n".join(outcomes[p0].lines)
+    assert "correction: standing (the default" in "\n".join(outcomes[p1].lines)
+    for path, out in jobs:
+        single = tmp_path / "single" / os.path.basename(out)
+        estimate_file(path, str(single), options, None, inputs)
+        a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, single))
+        np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
+        assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9

@@ -124,6 +124,7 @@ def test_cli_reports_long_gap_and_strict_refuses(session_file, tmp_path, capsys)
     assert main(["estimate", str(session_file), "--out", str(out), "--max-gap", "0.05"]) == 0
     text = capsys.readouterr().out
     assert "warning: the longest stretch without a hinge update exceeds" in text and "> 0.05 s" in text
+    assert "--correction tracked follows the frames' drift" in text  # the paper's Case 2 across a long gap: the way out
     out2 = tmp_path / "b.csv"
     assert main(["estimate", str(session_file), "--out", str(out2), "--max-gap", "0.05", "--strict"]) == 2
     assert "--strict" in capsys.readouterr().err and not out2.exists()

@@ -37,7 +37,9 @@ def test_cli_choices_list_the_variants():
     assert {"paper", "absolute", "heading", "windowed", "robust", "none"} <= set(CORRECTIONS)
 
 
-@pytest.mark.parametrize("name", ["heading", "windowed", "robust"])
+# "robust" and "standing" run the paper's variant (corrections.PRESETS), whose soft gradients with
+# the rate condition on are checked against finite differences in tests/test_tuning.py
+@pytest.mark.parametrize("name", ["heading", "windowed"])
 def test_variant_finite_with_finite_soft_gradients(short, name):
     sig, cal = short
     p = kneejax.Params(correction=name, temperature=0.1, still_rate_max=np.radians(20.0))
