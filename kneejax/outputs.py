@@ -515,7 +515,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
 
     def calibrated(members):
         """``(k, session, windows, calibration, warnings, params)`` per member that calibrates (``params``
-        with its correction, :func:`method`), and the outcomes of those that fail.
+        with its correction, :func:`method_for`), and the outcomes of those that fail.
 
         Where :func:`calibration_group` > 1 (an accelerator), the members with a flexion-only
         ``hinge_cal`` calibrate in vmapped calls (:func:`kneejax.calibration.calibrate_many`) of

@@ -198,6 +198,7 @@ def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, mon
     moved = eqx.tree_at(lambda c: c.movement, cal1, jnp.asarray(1.0))  # as from calibrate_movement
     own = {p0: cal0, p1: moved}
     monkeypatch.setattr(outputs, "calibrate", lambda session, *a, **k: own[session.source])
+    monkeypatch.setattr(outputs, "calibration_group", lambda: 1)  # one by one on an accelerator too
     jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in (p0, p1)]
     options, inputs = _options(), [p for p, _ in jobs]
     outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
