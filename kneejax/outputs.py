@@ -96,8 +96,8 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
     source = options.get("calibration")
-    chosen = options.get("correction") or options.get("no_correction") or (options.get("params") and names_correction(options["params"]))
-    why = "" if chosen or correction == "paper" else " (the default for a calibration from ordinary movement; --correction paper: the paper's)"
+    why = ("" if named_correction(options) or correction == "paper"
+           else " (the default for a calibration from ordinary movement; --correction paper: the paper's)")
     lines = [
         f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}{why}; "
         f"{options.get('knee') or 'right'} knee",
@@ -268,20 +268,30 @@ def refine(session, calibration, params: Params, options: Mapping[str, Any]):
                             f"AA SD {ct.aa_sd_before:.2f} -> {ct.aa_sd_after:.2f} deg"]
 
 
+def named_correction(options: Mapping[str, Any]) -> str | None:
+    """The correction the options name: ``--no-correction``'s ``"none"``, else ``--correction``, else
+    the one the ``--params`` PARAMS.json names (the one it was tuned with); ``None``: none named."""
+    get = options.get
+    if get("no_correction"):
+        return "none"
+    if get("correction"):
+        return get("correction")
+    if get("params") and names_correction(get("params")):
+        return load_params(get("params")).correction
+    return None
+
+
 def method_for(options: Mapping[str, Any]):
     """``calibration -> (params, correction name)``: the PARAMS.json's thresholds (or the paper's)
-    with the chosen correction: ``--no-correction``'s ``"none"``, else ``--correction``, else the
-    one the PARAMS.json names (the one it was tuned with), else
-    :func:`kneejax.api.default_correction` of the calibration. The PARAMS.json is read here, once
-    (a bad one is an error before any recording)."""
+    with :func:`named_correction`, else :func:`kneejax.api.default_correction` of the calibration.
+    The PARAMS.json is read here, once (a bad one is an error before any recording)."""
     get = options.get
     params = load_params(get("params")) if get("params") else Params.default()
-    named = bool(get("params")) and names_correction(get("params"))
     params = dataclasses.replace(params, max_gap_s=params.max_gap_s if get("max_gap") is None else float(get("max_gap")))
+    named = named_correction(options)
 
     def choose(calibration) -> tuple[Params, str]:
-        chosen = get("correction") or (params.correction if named else default_correction(calibration))
-        correction = "none" if get("no_correction") else chosen
+        correction = named or default_correction(calibration)
         return dataclasses.replace(params, correction=correction), correction
 
     return choose
