@@ -276,7 +276,7 @@ def named_correction(options: Mapping[str, Any]) -> str | None:
         return "none"
     if get("correction"):
         return get("correction")
-    if get("params") and names_correction(get("params")):
+    if get("params") and names_correction(get("params")):  # a file of thresholds alone names none
         return load_params(get("params")).correction
     return None
 

@@ -160,9 +160,10 @@ def quat_from_two_vectors(a: Float[ArrayLike, "... 3"], b: Float[ArrayLike, "...
     Rodrigues' DCM; the same rotation as a quaternion needs no trigonometry:
     ``normalise(1 + a . b, a x b)`` of the unit vectors, with ``1 + a . b`` computed as
     ``|a + b|^2 / 2`` (exact where the vectors are nearly opposite and ``1 + a . b`` cancels).
-    Where ``a`` and ``b`` are (anti)parallel to rounding the minimal rotation is not unique: the half-turn is taken about the world vertical ``z`` made
-    perpendicular to ``a`` (what two world frames that share the vertical need; ``x`` if ``a``
-    itself is vertical). Finite in value and gradient everywhere.
+    Where ``a`` and ``b`` are (anti)parallel to rounding the minimal rotation is not unique: the
+    half-turn is taken about the world vertical ``z`` made perpendicular to ``a`` (what two world
+    frames that share the vertical need; ``x`` if ``a`` itself is vertical). Finite in value and
+    gradient everywhere.
     """
     a, b = jnp.broadcast_arrays(jnp.asarray(a), jnp.asarray(b))
     return jnp.stack(soa.quat_from_two_vectors(split(a), split(b)), axis=-1)
