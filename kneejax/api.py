@@ -86,14 +86,15 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
         session.thigh_quat[cal],
         session.shank_quat[cal],
         fs=session.fs,
+        thigh_gyr_still=session.thigh_gyr[still],
+        shank_gyr_still=session.shank_gyr[still],
     )
 
 
-#: the correction :func:`stand_referenced_shank` measures the movement's IE with (updates only where
-#: the person stands, so the knee's IE in movement is not taken for frame misalignment)
-STAND_REFERENCE = "tracked"
-#: the correction :func:`default_correction` gives a calibration from ordinary movement
-MOVEMENT_CORRECTION = "standing"
+#: the correction of a calibration from ordinary movement: :func:`default_correction` gives it, and
+#: :func:`stand_referenced_shank` measures the movement's IE with it (updates only where the person
+#: stands, so the knee's IE in movement is not taken for frame misalignment)
+MOVEMENT_CORRECTION = "tracked"
 
 
 def default_correction(calibration: Calibration) -> str:
@@ -101,14 +102,16 @@ def default_correction(calibration: Calibration) -> str:
     ``--correction`` or ``--params``), from where its calibration came from.
 
     ``"paper"`` for the paper's calibration (a flexion-only ``hinge_cal`` window: the paper's
-    protocol and its method, Eqs. 6-13, unchanged). :data:`MOVEMENT_CORRECTION` (``"standing"``:
-    updates only where the person stands still) for a calibration from ordinary movement
-    (``calibration.movement``): such a recording is people walking, landing or cutting, where
-    Eqs. 10-13 hold for moments while the knee turns in IE/AA, so the paper's updates take the
-    knee's own IE/AA for frame misalignment (simulated subjects without a calibration movement,
-    consumer sensors: IE RMS walking 6.5-6.7 deg, drop landings 3.5-3.6, cutting 6.6, against
-    1.4-1.5 / 0.9-1.7 / 2.0-2.2 with ``"standing"``; docs/corrections.md). :class:`Params` keeps ``"paper"`` as its default: this
-    choice is made where the calibration is known.
+    protocol and its method, Eqs. 6-13, unchanged). :data:`MOVEMENT_CORRECTION` (``"tracked"``:
+    updates only where the person stands still, the hinge information of the movement tracking the
+    frames' drift in between) for a calibration from ordinary movement (``calibration.movement``):
+    such a recording is people walking, landing or cutting, where Eqs. 10-13 hold for moments while
+    the knee turns in IE/AA, so the paper's updates take the knee's own IE/AA for frame misalignment
+    (simulated subjects without a calibration movement, consumer sensors: IE RMS walking 6.6 deg,
+    drop landings 3.6, cutting 6.1, against 1.5 / 1.6 / 2.0 with ``"tracked"``), and bouts run
+    for tens of seconds between stands (qmt's walking recording: 46 s without an update for
+    ``"standing"``, 1.5 s without information for ``"tracked"``; docs/corrections.md).
+    :class:`Params` keeps ``"paper"`` as its default: this choice is made where the calibration is known.
     """
     return MOVEMENT_CORRECTION if float(calibration.movement) > 0 else "paper"
 
@@ -119,12 +122,12 @@ def stand_referenced_shank(session: Session, calibration: Calibration) -> Calibr
     A hinge axis fitted on movement is, in the shank's frame, the knee's flexion axis in the
     movement's mean pose: ``K^T X = Ry(-AA) Rz(-IE) X`` for ``K = Rx(FE) Rz(IE) Ry(AA)`` (Eq. 9's
     decomposition), i.e. the standing pose's axis turned by the mean IE about the superior axis ``Z``.
-    The ``"tracked"`` correction anchors the world frames where the person stands (IE = 0 by the
+    :data:`MOVEMENT_CORRECTION` anchors the world frames where the person stands (IE = 0 by the
     truth's convention), so its IE over the moving samples (either segment turning faster than
     :data:`~kneejax.movement_calibration.MIN_RATE`) measures that turn; the axis is turned back by it.
     One pass (a second moved the simulated axes by under 0.3 deg; docs/calibration.md).
     """
-    r = estimate(session, calibration, Params(correction=STAND_REFERENCE))
+    r = estimate(session, calibration, Params(correction=MOVEMENT_CORRECTION))
     gyr = np.stack([np.asarray(session.thigh_gyr), np.asarray(session.shank_gyr)])
     moving = np.any(np.linalg.norm(gyr, axis=-1) > MIN_RATE, axis=0)
     ie = np.asarray(r.ie, np.float64)[moving]

@@ -72,6 +72,11 @@ class Calibration(eqx.Module):
             ``(Y_T, Z_T, Y_S, Z_S)``, rad^2 (:mod:`kneejax.movement_calibration`); zeros: not estimated.
         movement: 1 where the axes come from ordinary movement
             (:func:`kneejax.movement_calibration.calibrate_movement`), 0 for the flexion-only window.
+        w0_thigh, w0_shank: mean angular rate in the still period, rad/s, sensor frames: each
+            gyroscope's bias at the stand (a still segment turns at well under 1 deg/s, a consumer
+            gyroscope reads 1-2 deg/s). The stationary rate conditions (extensions of Eqs. 10-11,
+            :mod:`kneejax.criteria`) subtract it; the paper's Eqs. 10-13 read the rates as measured.
+            Zeros: not measured.
     """
 
     a0_thigh: Float[ArrayLike, "3"]
@@ -87,6 +92,8 @@ class Calibration(eqx.Module):
     fit_result: FIT_RESULTS = eqx.field(default_factory=lambda: FIT_RESULTS.successful)
     axis_cov: Float[ArrayLike, "4 4"] = eqx.field(default_factory=lambda: jnp.zeros((4, 4)))
     movement: Float[ArrayLike, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
+    w0_thigh: Float[ArrayLike, "3"] = eqx.field(default_factory=lambda: jnp.zeros(3))
+    w0_shank: Float[ArrayLike, "3"] = eqx.field(default_factory=lambda: jnp.zeros(3))
 
     @property
     def q_at_t(self) -> Float[Array, "4"]:
@@ -180,9 +187,23 @@ _calibrate_fixed = aot.persistent(jax.jit(_calibrate_window), "calibrate_window"
 _calibrate_batch = aot.persistent(jax.jit(jax.vmap(_calibrate_window)), "calibrate_windows_batch")
 
 
-def _still_mean(acc_still) -> np.ndarray:
-    """Mean specific force of a still period (float64 sum, float32 result), m/s^2."""
-    return np.mean(np.asarray(acc_still, np.float64), axis=0).astype(np.float32)
+def _still_mean(x_still) -> np.ndarray:
+    """Mean of a still period's samples (float64 sum, float32 result): specific force (m/s^2) or
+    angular rate (rad/s)."""
+    return np.mean(np.asarray(x_still, np.float64), axis=0).astype(np.float32)
+
+
+def with_still_rates(calibration: Calibration, thigh_gyr_still, shank_gyr_still) -> Calibration:
+    """``calibration`` with its still period's mean angular rates (``w0_thigh``, ``w0_shank``, rad/s,
+    sensor frames; ``(N, 3)`` samples each, or ``None``: left as they are). A batch takes one
+    ``(N_i, 3)`` array per recording (a sequence) and gets ``(B, 3)`` rates."""
+    if thigh_gyr_still is None or shank_gyr_still is None:
+        return calibration
+
+    def mean(x):
+        return jnp.asarray(np.stack([_still_mean(w) for w in x]) if isinstance(x, (list, tuple)) else _still_mean(x))
+
+    return eqx.tree_at(lambda c: (c.w0_thigh, c.w0_shank), calibration, (mean(thigh_gyr_still), mean(shank_gyr_still)))
 
 
 def calibrate_windows(
@@ -195,6 +216,8 @@ def calibrate_windows(
     seed: int = 0,
     fs: float | None = None,
     hinge_method: str = "auto",
+    thigh_gyr_still: Float[ArrayLike, "N 3"] | None = None,
+    shank_gyr_still: Float[ArrayLike, "N 3"] | None = None,
 ) -> Calibration:
     """Calibration from the still-period accelerations and the flexion-only movement.
 
@@ -211,6 +234,7 @@ def calibrate_windows(
     del seed
     inputs = _fit_inputs(thigh_gyr_cal, shank_gyr_cal, thigh_quat_cal, shank_quat_cal, fs, hinge_method)
     cal = _calibrate_fixed(_still_mean(thigh_acc_still), _still_mean(shank_acc_still), *inputs)
+    cal = with_still_rates(cal, thigh_gyr_still, shank_gyr_still)
     for w in cal.warnings():
         _warnings.warn(w, stacklevel=2)
     return cal
@@ -231,6 +255,8 @@ def calibrate_windows_batch(
     fs: float | Sequence[float | None] | None = None,
     hinge_method: str = "auto",
     names: Sequence[str] | None = None,
+    thigh_gyr_still: Sequence[Float[ArrayLike, "_ 3"]] | None = None,
+    shank_gyr_still: Sequence[Float[ArrayLike, "_ 3"]] | None = None,
 ) -> Calibration:
     """Many recordings' calibrations in one vmapped, jitted call; equal to :func:`calibrate_windows` on each.
 
@@ -260,7 +286,9 @@ def calibrate_windows_batch(
     ]
     rows += [rows[0]] * (_batch_size(n) - n)
     stacked = [np.stack(col) for col in zip(*rows)]
-    cal = jax.tree.map(lambda x: x[:n], _calibrate_batch(*stacked))
+    cal = with_still_rates(jax.tree.map(lambda x: x[:n], _calibrate_batch(*stacked)),
+                           None if thigh_gyr_still is None else list(thigh_gyr_still),
+                           None if shank_gyr_still is None else list(shank_gyr_still))
     labels = list(names) if names is not None else [f"recording {i}" for i in range(n)]
     for i, one in enumerate(unstack(cal)):
         for w in one.warnings():
@@ -294,6 +322,8 @@ def calibrate_many(sessions: Sequence[Session], hinge_method: str = "auto") -> C
         fs=[s.fs for s in sessions],
         hinge_method=hinge_method,
         names=[s.source for s in sessions],
+        thigh_gyr_still=[s.thigh_gyr[w] for s, w in zip(sessions, still)],
+        shank_gyr_still=[s.shank_gyr[w] for s, w in zip(sessions, still)],
     )
 
 

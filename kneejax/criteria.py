@@ -35,8 +35,8 @@ How the paper's formulas are read:
   world frames alike) and slow hinge motion keep their Case 1a updates. The window keeps the slow
   turning points of a rotation out as well.
 * Tilt-rate condition (an extension, off by default: ``Params.still_tilt_rate_max = inf``; on for
-  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s, and ``"tracked"``,
-  ``TRACKED_TILT_RATE``, 3 deg/s): Eq. 11 lets each segment tilt
+  ``correction="smoother"``, which then uses ``ROBUST_TILT_RATE``, 2 deg/s, and ``"standing"`` and
+  ``"tracked"``, ``STAND_TILT_RATE``, 3 deg/s): Eq. 11 lets each segment tilt
   by up to 3 deg, and an AA movement with the leg near the vertical stays within that, so it
   passes as "stationary" too, and the rate condition above does not see it (it is a turn about the
   horizontal). Case 1a then also needs the relative turn about the third axis,
@@ -50,6 +50,12 @@ How the paper's formulas are read:
   IE wave), and the swing passes Eqs. 12-13, so both cases' updates take gait IE for frame
   misalignment. Case 1a then also needs the faster segment's rate, ``max(|w_T|, |w_S|)`` averaged
   by the same window, to be at most that limit: the person stands still, where the knee is in its standing pose.
+* The three stationary rate conditions above read each gyroscope's rate less its bias at the
+  stand (``w0``, the still period's mean rate, :attr:`kneejax.calibration.Calibration.w0_thigh`):
+  their limits (2-15 deg/s) are of the order of a consumer gyroscope's bias (1-2 deg/s per sensor,
+  and the conditions read the difference of two), which would otherwise block the quiet
+  stands they are there to keep. Eqs. 12-13 read the rates as measured (30 deg/s and a direction:
+  a bias of 1-2 deg/s does not matter there).
 * Case 1b ("when the conditions for the stationary case above are not met") holds when Case 1a
   does not and Eqs. 12 and 13 do. The update weight is ``case1a + case1b`` (their disjunction).
 """
@@ -107,6 +113,8 @@ def hinge_criteria(
     params: Params,
     fs: Float[Array, ""] | None = None,
     valid: Float[Array, " N"] | None = None,
+    w0_thigh: Float[Array, "3"] | None = None,
+    w0_shank: Float[Array, "3"] | None = None,
 ) -> HingeCriteria:
     """Cases 1a (Eqs. 10-11) and 1b (Eqs. 12-13) for every sample.
 
@@ -120,6 +128,8 @@ def hinge_criteria(
             condition reads the instantaneous rate).
         valid: 1 for real samples, 0 for padding (default: all real); padding stays out of the
             rate condition's window.
+        w0_thigh, w0_shank: each gyroscope's bias at the stand, rad/s, sensor frames (the still
+            period's mean rate), subtracted in the stationary rate conditions (default: none).
     """
     T = params.temperature
     g = units.G
@@ -139,16 +149,18 @@ def hinge_criteria(
     case1a = eq10 * eq11
     rate_t = soa.safe_norm(tw)
     rate_s = soa.safe_norm(sw)
-    # rate condition (off by default): the relative turn about the superior axes (the vertical)
+    # the stationary rate conditions (off by default) read the rates less the stand's bias
+    tb, sb = _less_bias(tw, w0_thigh), _less_bias(sw, w0_shank)
+    # rate condition: the relative turn about the superior axes (the vertical)
     zt, zs = soa.normalize(a0t), soa.normalize(a0s)
-    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, zt) - soa.dot(sw, zs)), params, fs, valid)
-    # tilt-rate condition (off by default): the relative turn about m = n x z (AA in the still pose)
+    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tb, zt) - soa.dot(sb, zs)), params, fs, valid)
+    # tilt-rate condition: the relative turn about m = n x z (AA in the still pose)
     mt, ms = soa.normalize(soa.cross(nt, zt)), soa.normalize(soa.cross(ns, zs))
-    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tw, mt) - soa.dot(sw, ms)), params, fs, valid,
+    case1a = case1a * still_rate_gate(jnp.abs(soa.dot(tb, mt) - soa.dot(sb, ms)), params, fs, valid,
                                       limit=params.still_tilt_rate_limit)
-    # quiet-standing condition (off by default): the faster segment turns slower than the limit
+    # quiet-standing condition: the faster segment turns slower than the limit
     quiet = params.still_gyr_limit
-    case1a = case1a * still_rate_gate(jnp.maximum(rate_t, rate_s), params, fs, valid, limit=quiet)
+    case1a = case1a * still_rate_gate(jnp.maximum(soa.safe_norm(tb), soa.safe_norm(sb)), params, fs, valid, limit=quiet)
     # Eq. 12: both segments turn fast enough (min(|w_T|, |w_S|) >= rate_min: the product of the
     # per-IMU gates, as for Eq. 10)
     eq12 = gate(rate_t, params.rate_min, T, upper=False) * gate(rate_s, params.rate_min, T, upper=False)
@@ -161,6 +173,11 @@ def hinge_criteria(
     eq13 = gate(align, params.align_min, T, upper=False)
     case1b = (1.0 - case1a) * eq12 * eq13 if params.rotating_case else jnp.zeros_like(case1a)
     return HingeCriteria(case1a=case1a, case1b=case1b)
+
+
+def _less_bias(w, w0):
+    """Component tuple ``w - w0`` (``w0``: a (3,) bias, or ``None``: ``w`` itself)."""
+    return w if w0 is None else tuple(c - b for c, b in zip(w, split(w0)))
 
 
 def still_rate_gate(turn, params: Params, fs=None, valid=None, limit=None):

@@ -197,7 +197,8 @@ def measure_updates(signals: Signals, calibration: Calibration, params: Params) 
 
     def criteria(s, c, params, valid):
         crit = hinge_criteria(s.thigh_acc, s.shank_acc, s.thigh_gyr, s.shank_gyr, c.a0_thigh, c.a0_shank,
-                              c.n_thigh, c.n_shank, params, fs=s.fs, valid=valid)
+                              c.n_thigh, c.n_shank, params, fs=s.fs, valid=valid, w0_thigh=c.w0_thigh,
+                              w0_shank=c.w0_shank)
         return crit.case1a * valid, crit.case1b * valid
 
     # every step with several consumers is a stage: computed once, not in each consumer

@@ -111,7 +111,7 @@ def summary_lines(session, calibration, result, correction: str, options: Mappin
     ]
     if float(calibration.movement) > 0 and correction in ("paper", "robust"):
         lines.append("  hint         a recording of ordinary movement: the paper's updates during it take the knee's IE for "
-                     "frame misalignment (simulated walking: IE 6 deg); --correction standing or tracked keep it "
+                     "frame misalignment (simulated walking: IE 6 deg); --correction tracked or standing keep it "
                      "(docs/corrections.md)")
     if session.truth_deg is not None:
         m = agreement(angles, session.truth_deg, trial_mask(session)).as_dict()

@@ -33,19 +33,20 @@ MAX_GAP_S = 30.0
 #: (rad/s, window-averaged): AA moved with the leg near the vertical turns at 3-7 deg/s there
 #: (the ``vertical_aa`` scenario), a still knee at under 1 deg/s (docs/corrections.md)
 ROBUST_TILT_RATE = float(units.deg2rad(2.0))
-#: the tilt-rate limit of ``correction="tracked"``: it updates only at stands, where a consumer
-#: gyroscope's bias difference (1-2 deg/s) under the 2 deg/s limit blocks most updates; 3 deg/s
-#: still rejects ``vertical_aa``'s AA movement (slope 0.99; docs/corrections.md)
-TRACKED_TILT_RATE = float(units.deg2rad(3.0))
-#: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``,
-#: with the tilt-rate limit each uses
-STATIONARY_RATE_ON = {"smoother": ROBUST_TILT_RATE, "tracked": TRACKED_TILT_RATE}
 #: the quiet-standing limit of ``correction="standing"`` where ``still_gyr_max`` is ``inf`` (rad/s,
-#: the faster segment's rate, window-averaged): a person standing still turns at under 3 deg/s (plus a
-#: consumer gyroscope's bias of 1-2 deg/s), mid-stance of walking at 30-100 deg/s (10 and 20 deg/s measured alike)
+#: the faster segment's rate less the stand's bias, window-averaged): a person standing still turns at
+#: under 3 deg/s, mid-stance of walking at 30-100 deg/s (10 and 20 deg/s measured alike)
 STANDING_GYR = float(units.deg2rad(15.0))
 #: corrections that update only in the stationary case, at quiet standing (no Case 1b)
 STANDING_ONLY = ("standing", "tracked")
+#: the tilt-rate limit of the corrections that update only at stands (:data:`STANDING_ONLY`): it
+#: leaves room for a gyroscope's bias to drift from the one the still window measured (the
+#: conditions subtract that, :mod:`kneejax.criteria`; 2 deg/s lost stand updates on simulated
+#: consumer sensors), and still rejects ``vertical_aa``'s AA movement (slope 0.99; docs/corrections.md)
+STAND_TILT_RATE = float(units.deg2rad(3.0))
+#: variants that switch both stationary conditions (rate and tilt rate) on where they are ``inf``,
+#: with the tilt-rate limit each uses
+STATIONARY_RATE_ON = {"smoother": ROBUST_TILT_RATE, **{c: STAND_TILT_RATE for c in STANDING_ONLY}}
 #: corrections that run the smoother (its noise and weight parameters in use, fitted by ``tune``)
 SMOOTHED = ("smoother", "tracked")
 
@@ -87,9 +88,9 @@ class Params(eqx.Module):
             still pose), window-averaged as the rate condition's, at most this, rad/s
             (:mod:`kneejax.criteria`). ``correction="smoother"`` uses ``ROBUST_TILT_RATE`` while it
             is ``inf`` (and its rate condition ``ROBUST_STILL_RATE``, as ``"robust"``),
-            ``"tracked"`` ``TRACKED_TILT_RATE``.
+            ``"standing"`` and ``"tracked"`` ``STAND_TILT_RATE``.
         still_gyr_max: extension of Eqs. 10-11 (off by default, ``inf``): Case 1a also needs the
-            faster segment's angular rate ``max(|w_T|, |w_S|)``, averaged by the rate condition's
+            faster segment's angular rate ``max(|w_T|, |w_S|)`` (less the stand's bias), averaged by the rate condition's
             window, at most this, rad/s: the person stands still (mid-stance of walking passes Eqs. 10-11 at moments while
             the knee is turned in IE). ``correction="standing"`` and ``"tracked"`` use
             :data:`STANDING_GYR` while it is ``inf``, and drop Case 1b.
@@ -143,8 +144,8 @@ class Params(eqx.Module):
     @property
     def still_tilt_rate_limit(self) -> Float[Array, ""]:
         """The tilt-rate condition's limit, rad/s: ``still_tilt_rate_max``, or for a variant that
-        switches it on its limit (``"smoother"``: :data:`ROBUST_TILT_RATE`, ``"tracked"``:
-        :data:`TRACKED_TILT_RATE`) where that is ``inf``."""
+        switches it on its limit (``"smoother"``: :data:`ROBUST_TILT_RATE`, ``"standing"`` and
+        ``"tracked"``: :data:`STAND_TILT_RATE`) where that is ``inf``."""
         if self.correction in STATIONARY_RATE_ON:
             return jnp.where(jnp.isinf(self.still_tilt_rate_max), STATIONARY_RATE_ON[self.correction], self.still_tilt_rate_max)
         return self.still_tilt_rate_max

@@ -188,7 +188,7 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
 
 def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, monkeypatch):
     """No --correction: in one batch a recording calibrated the paper's way gets the paper's
-    correction and one calibrated from its ordinary movement ``standing``
+    correction and one calibrated from its ordinary movement ``tracked``
     (kneejax.default_correction): one vmapped call per correction, each as the single-file path."""
     import equinox as eqx
 
@@ -204,7 +204,7 @@ def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, mon
     outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
     assert [outcomes[p].status for p in inputs] == ["ok", "ok"], [outcomes[p].detail for p in inputs]
     assert "correction: paper;" in "\n".join(outcomes[p0].lines)
-    assert "correction: standing (the default" in "\n".join(outcomes[p1].lines)
+    assert "correction: tracked (the default" in "\n".join(outcomes[p1].lines)
     for path, out in jobs:
         single = tmp_path / "single" / os.path.basename(out)
         estimate_file(path, str(single), options, None, inputs)

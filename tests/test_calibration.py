@@ -184,3 +184,20 @@ def test_cauchy_residuals():
     np.testing.assert_allclose(np.asarray(_cauchy(r, jnp.asarray(0.0))), np.asarray(r))  # c = 0: plain least squares
     g = jax.grad(lambda x: _cauchy(x, jnp.asarray(0.5))[0])(jnp.array([0.0, 1.0]))
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_calibration_carries_the_stands_gyro_bias(fe_session):
+    """Both calibrations keep each gyroscope's mean rate over the still window (``w0_*``, rad/s):
+    the bias that the stationary rate conditions subtract."""
+    from kneejax.movement_calibration import calibrate_movement
+
+    _, s, cal = fe_session
+    still = s.window("still")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        moved = calibrate_movement(s)
+    for seg in ("thigh", "shank"):
+        want = np.mean(np.asarray(getattr(s, f"{seg}_gyr")[still], np.float64), axis=0)
+        assert np.linalg.norm(want) > np.radians(0.05)  # the simulated gyroscopes have a bias
+        for c in (cal, moved):
+            np.testing.assert_allclose(np.asarray(getattr(c, f"w0_{seg}")), want, atol=1e-7)

@@ -129,3 +129,26 @@ def test_still_gyr_max_json_round_trip():
     q = Params.from_json_dict(p.to_json_dict())
     assert q.correction == "standing" and float(q.still_gyr_max) == pytest.approx(np.radians(12.0), rel=1e-6)
     assert "still_gyr_max_dps" not in Params().to_json_dict()  # the paper's files unchanged
+
+
+@pytest.mark.parametrize("kw", [{"still_rate_max": np.radians(2.0)}, {"still_tilt_rate_max": np.radians(2.0)},
+                                {"still_gyr_max": np.radians(2.0)}])
+def test_stationary_rate_conditions_subtract_the_stands_gyro_bias(kw):
+    """A still knee read by a gyroscope with a 4 deg/s bias (2.3 deg/s on every axis): each stationary rate
+    condition (2 deg/s here) fails on the raw rates, holds on the rates less the stand's bias
+    ``w0``; the paper's Eqs. 10-13 do not read ``w0``."""
+    n, fs = 200, 100.0
+    bias = np.radians(4.0) * np.ones(3) / np.sqrt(3.0)
+    acc = jnp.tile(UP, (n, 1))
+    gyr_t, gyr_s = jnp.tile(jnp.asarray(bias, jnp.float32), (n, 1)), jnp.zeros((n, 3))
+    # the hinge along y: the tilt-rate condition's axis m = n x z is x, where the bias has a component
+    y = jnp.array([0.0, 1.0, 0.0])
+
+    def case1a(p, w0=None):
+        c = hinge_criteria(acc, acc, gyr_t, gyr_s, UP, UP, y, y, p, fs=jnp.float32(fs), w0_thigh=w0,
+                           w0_shank=None if w0 is None else jnp.zeros(3))
+        return np.asarray(c.case1a)
+
+    assert case1a(Params(**kw)).max() == 0.0
+    assert case1a(Params(**kw), jnp.asarray(bias, jnp.float32)).min() == 1.0
+    np.testing.assert_array_equal(case1a(Params()), case1a(Params(), jnp.asarray(bias, jnp.float32)))

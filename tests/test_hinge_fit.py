@@ -132,6 +132,9 @@ def test_calibrate_many_equals_one_by_one(fe_session, combined_session):
         for field in ("residual_rms", "identifiability", "sign_agreement", "hinge_aided", "vertical_rms"):
             np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(want, field)), rtol=1e-3, atol=1e-6)
         assert got.fit_result == want.fit_result
+    for got, want in zip(C.unstack(batch), singles[:2]):  # the sessions' stands' gyro biases
+        for field in ("w0_thigh", "w0_shank"):
+            np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(want, field)), atol=1e-7)
     with pytest.raises(ValueError, match="field 'thigh_quat'"):
         import dataclasses
 

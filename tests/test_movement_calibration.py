@@ -167,11 +167,11 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
     text = capsys.readouterr().out
     assert "from ordinary movement" in text and "uncertainty" in text and "IE " in text
     # a calibration from ordinary movement gets the stand-anchored correction unless one is asked for
-    assert "correction: standing (the default for a calibration from ordinary movement" in text and "hint" not in text
+    assert "correction: tracked (the default for a calibration from ordinary movement" in text and "hint" not in text
     paper = tmp_path / "p.csv"
     assert main(["estimate", str(path), "--out", str(paper), "--calibration-method", "movement", "--correction", "paper"]) == 0
     text = capsys.readouterr().out
-    assert "correction: paper;" in text and "--correction standing or tracked" in text  # the paper's updates in movement: a hint
+    assert "correction: paper;" in text and "--correction tracked or standing" in text  # the paper's updates in movement: a hint
     sag = tmp_path / "s.csv"
     assert main(["estimate", str(path), "--out", str(sag), "--calibration-method", "movement", "--movement-axes", "sagittal",
                  "--correction", "tracked"]) == 0
@@ -189,15 +189,15 @@ def test_cli_summary_and_strict_refuses_unsupported_ie_aa(gait, tmp_path, capsys
 
 
 def test_default_correction_follows_the_calibration(tmp_path):
-    """No --correction: the paper's for the paper's calibration, standing for one from movement;
+    """No --correction: the paper's for the paper's calibration, tracked for one from movement;
     --correction, --no-correction and a PARAMS.json's own correction win."""
     from kneejax.outputs import method_for
 
     a0 = jnp.array([0.0, 0.0, 9.81])
     paper = Calibration(a0_thigh=a0, a0_shank=a0, n_thigh=jnp.array([1.0, 0, 0]), n_shank=jnp.array([1.0, 0, 0]))
     moved = eqx.tree_at(lambda c: c.movement, paper, jnp.asarray(1.0))
-    assert kneejax.default_correction(paper) == "paper" and kneejax.default_correction(moved) == "standing"
-    assert method_for({})(paper)[1] == "paper" and method_for({})(moved)[1] == "standing"
+    assert kneejax.default_correction(paper) == "paper" and kneejax.default_correction(moved) == "tracked"
+    assert method_for({})(paper)[1] == "paper" and method_for({})(moved)[1] == "tracked"
     assert method_for({"correction": "robust"})(moved)[1] == "robust"
     assert method_for({"no_correction": True})(moved)[1] == "none"
     tuned = tmp_path / "params.json"
@@ -206,6 +206,6 @@ def test_default_correction_follows_the_calibration(tmp_path):
     assert method_for({"params": str(tuned)})(paper)[1] == "smoother"
     thresholds = tmp_path / "thresholds.json"  # thresholds alone: the default by the calibration
     thresholds.write_text(json.dumps({"params": {"tilt_max_deg": 4.0}}))
-    assert method_for({"params": str(thresholds)})(moved)[1] == "standing"
+    assert method_for({"params": str(thresholds)})(moved)[1] == "tracked"
     assert method_for({"params": str(thresholds)})(paper)[1] == "paper"
-    assert method_for({})(moved)[0].correction == "standing"
+    assert method_for({})(moved)[0].correction == "tracked"

@@ -86,6 +86,26 @@ def test_without_stand_updates_it_is_the_movement_only_smoother(hinge_walk):
     np.testing.assert_array_equal(np.asarray(a.since_update), np.asarray(b.since_update))
 
 
+def test_a_gyro_bias_does_not_block_the_stand_updates(hinge_walk):
+    """The thigh gyroscope reads 5 deg/s too much about the tilt-rate condition's axis
+    ``m = n x z`` (over its 3 deg/s limit): the calibration's ``w0_thigh`` measures it at the stand,
+    the stationary conditions subtract it, and the stand updates and angles are those without the
+    bias; read raw (``w0`` zeroed) the bias blocks every update."""
+    d, s, cal, _ = hinge_walk
+    z = np.asarray(cal.a0_thigh) / np.linalg.norm(cal.a0_thigh)
+    m_axis = np.cross(np.asarray(cal.n_thigh), z)
+    bias = np.radians(5.0) * m_axis / np.linalg.norm(m_axis)
+    biased, cal_b, _ = _session({**d, "thigh_gyr": d["thigh_gyr"] + bias})
+    np.testing.assert_allclose(np.asarray(cal_b.w0_thigh) - np.asarray(cal.w0_thigh), bias, atol=1e-5)
+    p = kneejax.Params(correction="tracked")
+    want, got = kneejax.estimate(s, cal, p), kneejax.estimate(biased, cal_b, p)
+    assert float(jnp.sum(want.case1a)) > 0.5 * float(s.fs)  # the stand updates
+    np.testing.assert_array_equal(np.asarray(got.case1a), np.asarray(want.case1a))
+    np.testing.assert_allclose(np.asarray(got.angles), np.asarray(want.angles), atol=0.05)
+    raw = eqx.tree_at(lambda c: c.w0_thigh, cal_b, jnp.zeros(3))
+    assert float(jnp.max(kneejax.estimate(biased, raw, p).case1a)) == 0.0
+
+
 def test_long_recording_in_pieces_equals_one_call(hinge_walk):
     _, s, cal, _ = hinge_walk
     sig = Signals.from_session(s)
@@ -125,4 +145,6 @@ def test_params_json_round_trip():
     q = kneejax.Params.from_json_dict(d)
     assert q.correction == "tracked" and float(q.smoother_heading_rw) == pytest.approx(0.2)
     assert float(q.still_tilt_rate_limit) == pytest.approx(np.radians(3.0))
+    assert float(kneejax.Params(correction="standing").still_tilt_rate_limit) == pytest.approx(np.radians(3.0))
+    assert float(kneejax.Params(correction="robust").still_tilt_rate_limit) == float("inf")
     assert not q.rotating_case

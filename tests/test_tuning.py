@@ -209,11 +209,11 @@ def test_params_json_bad_calibration_block(tmp_path, cal, match):
 
 def test_training_correction_follows_the_calibrations(human):
     """tune without --correction tunes what estimate runs without one: paper for the paper's
-    calibrations, standing for calibrations from ordinary movement; a mix of both is an error."""
+    calibrations, tracked for calibrations from ordinary movement; a mix of both is an error."""
     _, s, cal = human
     moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
     assert tuning.training_correction([cal, cal]) == "paper" and not tuning.windows_whole("paper")
-    assert tuning.training_correction([moved]) == "standing" and tuning.windows_whole("standing")
+    assert tuning.training_correction([moved]) == "tracked" and tuning.windows_whole("tracked") and tuning.windows_whole("standing")
     with pytest.raises(ValueError, match="name one with --correction"):
         tuning.training_correction([cal, moved])
     # the stand-anchored corrections are tuned on whole recordings, scored over the trials alone

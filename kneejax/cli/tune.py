@@ -57,7 +57,7 @@ def add_arguments(p) -> None:
     p.add_argument("--correction", choices=("auto", "paper") + SMOOTHED, default="auto",
                    help="correction the fit runs; smoother, tracked: also fit the smoother's noise and weight parameters "
                    "(docs/corrections.md); auto (default): what kneejax estimate runs without one, paper for sessions with "
-                   "a flexion-only hinge_cal, standing for sessions calibrated from their ordinary movement")
+                   "a flexion-only hinge_cal, tracked for sessions calibrated from their ordinary movement")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 

@@ -4,8 +4,8 @@
 :data:`PRESETS` maps a preset name to the variant it uses and the criteria option it switches on:
 ``"robust"`` is the ``"paper"`` correction with the stationary rate condition of
 :mod:`kneejax.criteria` (``Params.still_rate_max``; docs/corrections.md); ``"standing"`` is
-``"robust"`` with updates only where the person stands still (``Params.still_gyr_max``, no Case
-1b). :func:`variant` resolves either.
+``"robust"`` with updates only where the person stands still (``Params.still_gyr_max``, the
+tilt-rate condition, no Case 1b). :func:`variant` resolves either.
 """
 
 from __future__ import annotations

@@ -28,9 +28,9 @@ So the correction is ``C_WT/WS = R H``:
 **Special cases** (tests/test_tracked.py): with a constant ``H`` (the movement's information made
 negligible) it is ``"standing"``, since the slerp of Case 2 is invariant under a common right
 factor; without stand updates (``R`` the identity) it is the ``"smoother"`` on the movement's
-heading information alone. Its criteria are ``"standing"``'s (quiet stands, no Case 1b) with
-the stationary tilt-rate condition on (:data:`kneejax.params.TRACKED_TILT_RATE`), so AA moved with
-the leg near the vertical is no update. Everything is differentiable in the smoother's noise and
+heading information alone. Its criteria are ``"standing"``'s (quiet stands, no Case 1b, the
+stationary tilt-rate condition on at :data:`kneejax.params.STAND_TILT_RATE`, so AA moved with
+the leg near the vertical is no update). Everything is differentiable in the smoother's noise and
 weight parameters and the thresholds (``kneejax tune --correction tracked``).
 
 Long recordings: ``H``'s border states are the smoother's (:func:`~kneejax.corrections.smoother.filter_borders`);
