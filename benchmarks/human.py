@@ -125,12 +125,14 @@ def calibrated(d: dict, calibrate: Callable | None = None):
     return _CALIBRATIONS[key]
 
 
-def kneejax_option(correction: str = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
-    """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``)."""
+def kneejax_option(correction: str | None = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
+    """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``);
+    ``correction=None``: the one ``kneejax estimate`` runs without ``--correction``
+    (``kneejax.default_correction`` of the calibration)."""
 
     def run(d: dict) -> Estimate:
         s, cal, note = calibrated(d, calibrate)
-        ang = estimate_padded(s, cal, kneejax.Params(correction=correction))
+        ang = estimate_padded(s, cal, kneejax.Params(correction=correction or kneejax.default_correction(cal)))
         return Estimate(ang, note=note, **calibration_axes(cal))
 
     return run
@@ -138,7 +140,10 @@ def kneejax_option(correction: str = "paper", calibrate: Callable | None = None)
 
 #: name -> (what it is, session dict -> Estimate). One line per option; the first is the baseline.
 OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
-    "paper": ("the default path: still + hinge_cal where there is one, else the ordinary movement; correction paper", kneejax_option("paper")),
+    "paper": ("the calibration of the default path (still + hinge_cal where there is one, else the ordinary movement); correction paper",
+              kneejax_option("paper")),
+    "default": ("what kneejax estimate runs: the same calibration, correction paper with a hinge_cal, tracked without (kneejax.default_correction)",
+                kneejax_option(None)),
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
     "standing": ("the same calibration, correction standing (updates only while the person stands still)", kneejax_option("standing")),
     "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),

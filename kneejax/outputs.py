@@ -43,7 +43,7 @@ from .evaluation import trial_mask
 from .files import atomic_write_all
 from .metrics import agreement
 from .movement_calibration import angle_uncertainty
-from .params import MAX_GAP_S, Params, adjust_from_json, load_params, names_correction  # noqa: F401 (MAX_GAP_S: --max-gap's default)
+from .params import MAX_GAP_S, SMOOTHED, Params, adjust_from_json, load_params, names_correction  # noqa: F401 (MAX_GAP_S: --max-gap's default)
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .readers import EXTENSIONS, load_with_options
 from .session import SessionError
@@ -358,7 +358,7 @@ def result_problem(result, calibration, params: Params) -> str | None:
     detail = ""
     if code == RESULTS.long_gap:
         detail = f" (longest gap {float(result.longest_gap_s):.1f} s > {float(params.max_gap_s):g} s)"
-        if params.correction in ("paper", "robust", "standing"):  # Case 2 across the gap: exact for a linear drift only
+        if params.correction not in SMOOTHED + ("none",):  # Case 2 across the gap: exact for a linear drift only
             detail += ("; movement without stands that long: --correction tracked follows the frames' drift through it "
                        "from the hinge information (docs/corrections.md)")
     elif code == RESULTS.ill_conditioned:
