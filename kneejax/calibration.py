@@ -227,9 +227,10 @@ def calibrate_windows(
     (see the module docstring). ``fs`` (Hz) sets the aided fit's low-pass; ``None`` infers it from
     the orientations (:func:`kneejax.hinge_fit.rate_from_quaternions`). ``hinge_method``: see
     :func:`kneejax.hinge_fit.fit_hinge_axes`. ``seed`` is unused (deterministic starting points)
-    and kept for existing calls. The movement is brought to :data:`FIT_SAMPLES` samples, so this
-    compiles once per process whatever the window lengths. Warns about a poor calibration
-    (:meth:`Calibration.warnings`).
+    and kept for existing calls. ``thigh_gyr_still``, ``shank_gyr_still`` (rad/s, the still
+    period's rates): their means are the gyroscopes' biases at the stand (``w0_*``; ``None``: zeros).
+    The movement is brought to :data:`FIT_SAMPLES` samples, so this compiles once per process
+    whatever the window lengths. Warns about a poor calibration (:meth:`Calibration.warnings`).
     """
     del seed
     inputs = _fit_inputs(thigh_gyr_cal, shank_gyr_cal, thigh_quat_cal, shank_quat_cal, fs, hinge_method)
@@ -273,7 +274,8 @@ def calibrate_windows_batch(
         entry of ``names`` (default: its index).
     """
     n = len(thigh_gyr_cal)
-    lengths = {len(x) for x in (thigh_acc_still, shank_acc_still, shank_gyr_cal, thigh_quat_cal, shank_quat_cal)}
+    still_rates = [x for x in (thigh_gyr_still, shank_gyr_still) if x is not None]
+    lengths = {len(x) for x in (thigh_acc_still, shank_acc_still, shank_gyr_cal, thigh_quat_cal, shank_quat_cal, *still_rates)}
     if lengths != {n} or n == 0:
         raise ValueError(f"calibrate_windows_batch: every argument needs one array per recording, got lengths {sorted(lengths | {n})}")
     rates = list(fs) if isinstance(fs, Sequence) else [fs] * n
