@@ -29,6 +29,7 @@ _NAMES = {
     "estimate": "api",
     "for_knee": "api",
     "with_orientation": "api",
+    "with_own_stand": "api",
     "batch_windows": "batching",
     "estimate_cohort": "batching",
     "Calibration": "calibration",

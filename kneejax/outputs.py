@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from ._version import __version__
-from .api import calibrate, default_correction, estimate, for_knee, with_orientation
+from .api import calibrate, default_correction, estimate, for_knee, with_orientation, with_own_stand
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -227,6 +227,8 @@ def estimate_file(path: str, out: str | None, options: Mapping[str, Any], calibr
             # the paper's flexion-only window where the recording has one, else its ordinary movement
             calibration = calibrate(session, get("calibration_method") or "auto", **movement_options(options))  # warns about a poor fit
     problems: list[str] = [str(w.message) for w in caught] + (calibration.warnings() if given else [])
+    if given:
+        calibration = with_own_stand(session, calibration)
     params, correction, calibration = file_method(options, calibration)
     calibration, refined = refine(session, calibration, params, options)
     result = estimate(session, calibration, params)
@@ -554,7 +556,7 @@ def estimate_files(jobs, options: Mapping[str, Any], calibration=None, inputs=()
         for i, (k, session, windows, problems) in enumerate(members):
             try:
                 if calibration is not None:
-                    cal, new = calibration, calibration.warnings()
+                    cal, new = with_own_stand(session, calibration), calibration.warnings()
                 elif i in cals:
                     cal, new = cals[i], cals[i].warnings()
                 else:

@@ -201,3 +201,20 @@ def test_calibration_carries_the_stands_gyro_bias(fe_session):
         assert np.linalg.norm(want) > np.radians(0.05)  # the simulated gyroscopes have a bias
         for c in (cal, moved):
             np.testing.assert_allclose(np.asarray(getattr(c, f"w0_{seg}")), want, atol=1e-7)
+
+
+def test_a_given_calibration_takes_the_recordings_own_stand(fe_session):
+    """A calibration fitted on another recording (``estimate --calibration``) keeps its axes and takes
+    the gyroscope biases of the recording it is applied to, from that recording's still window."""
+    import dataclasses
+
+    from kneejax.api import with_own_stand
+
+    _, s, cal = fe_session
+    bias = np.radians([1.5, -0.8, 0.6]).astype(np.float32)
+    other = dataclasses.replace(s, thigh_gyr=np.asarray(s.thigh_gyr) + bias)
+    got = with_own_stand(other, cal)
+    np.testing.assert_allclose(np.asarray(got.w0_thigh), np.asarray(cal.w0_thigh) + bias, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got.w0_shank), np.asarray(cal.w0_shank), atol=1e-7)
+    for field in ("a0_thigh", "a0_shank", "n_thigh", "n_shank"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, field)), np.asarray(getattr(cal, field)))
