@@ -13,7 +13,7 @@ import numpy as np
 
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
-from .calibration import Calibration, calibrate_windows, with_still_rates
+from .calibration import Calibration, calibrate_windows
 from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
 from .long import estimate_long
 from .movement_calibration import MIN_RATE, calibrate_movement
@@ -89,19 +89,6 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
         thigh_gyr_still=session.thigh_gyr[still],
         shank_gyr_still=session.shank_gyr[still],
     )
-
-
-def with_own_stand(session: Session, calibration: Calibration) -> Calibration:
-    """``calibration``, fitted on another recording (``estimate --calibration``), with ``session``'s
-    own stand's gyroscope biases (``w0_thigh``, ``w0_shank``, rad/s: the mean rates over its still
-    window, which every session has).
-
-    The stationary rate conditions subtract the bias at the stand (:mod:`kneejax.criteria`), and a
-    MEMS gyroscope's bias changes by tenths of a deg/s to deg/s between power-ups, so the bias
-    measured in another recording is not this one's. The axes stay the calibration's.
-    """
-    still = session.window("still")
-    return with_still_rates(calibration, session.thigh_gyr[still], session.shank_gyr[still])
 
 
 #: the correction of a calibration from ordinary movement: :func:`default_correction` gives it, and

@@ -206,6 +206,20 @@ def with_still_rates(calibration: Calibration, thigh_gyr_still, shank_gyr_still)
     return eqx.tree_at(lambda c: (c.w0_thigh, c.w0_shank), calibration, (mean(thigh_gyr_still), mean(shank_gyr_still)))
 
 
+def with_own_stand(session: Session, calibration: Calibration) -> Calibration:
+    """``calibration`` with ``session``'s own stand's gyroscope biases (``w0_thigh``, ``w0_shank``,
+    rad/s: the mean rates over its still window, which every session has): for a calibration
+    fitted on another recording (``estimate --calibration``) or on this one's movement
+    (:mod:`kneejax.movement_calibration`).
+
+    The stationary rate conditions subtract the bias at the stand (:mod:`kneejax.criteria`), and a
+    MEMS gyroscope's bias changes by tenths of a deg/s to deg/s between power-ups, so the bias
+    measured in another recording is not this one's. The axes stay the calibration's.
+    """
+    still = session.window("still")
+    return with_still_rates(calibration, session.thigh_gyr[still], session.shank_gyr[still])
+
+
 def calibrate_windows(
     thigh_acc_still: Float[ArrayLike, "N 3"],
     shank_acc_still: Float[ArrayLike, "N 3"],

@@ -83,7 +83,7 @@ from jaxtyping import Array, Float
 
 from . import aot
 from .angles import decompose_xzy, knee_rotation
-from .calibration import Calibration, with_still_rates
+from .calibration import Calibration, with_own_stand
 from .corrections import aligned_correction, hinge_axes_in_world
 from .rotations import cross, normalize
 from .units import G
@@ -535,7 +535,7 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
         sign_agreement=jnp.max(jnp.abs(fit.sign_agreement)), hinge_aided=jnp.asarray(vertical_weight > 0, jnp.float32),
         axis_cov=fit.cov, movement=jnp.ones((), jnp.float32),
     )
-    cal = with_still_rates(cal, session.thigh_gyr[still[0]:still[1]], session.shank_gyr[still[0]:still[1]])
+    cal = with_own_stand(session, cal)
     return (cal, fit) if with_fit else cal
 
 

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from ._version import __version__
-from .api import calibrate, default_correction, estimate, for_knee, with_orientation, with_own_stand
+from .api import calibrate, default_correction, estimate, for_knee, with_orientation
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -35,7 +35,7 @@ from .batching import (
     padded_fields,
     recording_sharding,
 )
-from .calibration import calibrate_many, unstack
+from .calibration import calibrate_many, unstack, with_own_stand
 from .crosstalk import minimise_crosstalk
 from .diagnostics import loose_straps, wobble_lines
 from .estimator import RESULTS, Signals

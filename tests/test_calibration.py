@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.calibration import calibrate_windows, relative_sign
+from kneejax.calibration import calibrate_windows, relative_sign, with_own_stand
 from kneejax.frames import anatomical_frame
 from kneejax.hinge_fit import GYRO_ONLY_MAX_VERTICAL_RMS, _cauchy, fit_hinge_axes, lowpass, rate_from_quaternions
 
@@ -207,8 +207,6 @@ def test_a_given_calibration_takes_the_recordings_own_stand(fe_session):
     """A calibration fitted on another recording (``estimate --calibration``) keeps its axes and takes
     the gyroscope biases of the recording it is applied to, from that recording's still window."""
     import dataclasses
-
-    from kneejax.api import with_own_stand
 
     _, s, cal = fe_session
     bias = np.radians([1.5, -0.8, 0.6]).astype(np.float32)
