@@ -70,6 +70,24 @@ class FLAGS:
     uncorrected = 2
     #: the sample is an update (Case 1a or 1b weight > 0)
     update = 4
+    # a stream's samples (kneejax.stream_pairing, kneejax.lsl): what the input streams lacked
+    #: the thigh stream had no sample for this time (its values are NaN)
+    thigh_missing = 8
+    #: the shank stream had no sample for this time (its values are NaN)
+    shank_missing = 16
+    #: a stream was silent for the stall time or longer here
+    stalled = 32
+    #: the first sample of a stream opened anew (it was lost and found again)
+    reconnect = 64
+    #: a stream's measured rate differs from its declared one
+    rate = 128
+    #: a stream's channels cannot be read (wrong channel count, labels or units; its values are NaN)
+    channels = 256
+
+    @classmethod
+    def names(cls, flags: int) -> list[str]:
+        """The names of the bits set in ``flags``."""
+        return [name for name, bit in vars(cls).items() if isinstance(bit, int) and not name.startswith("_") and flags & bit]
 
 
 class Chunk(NamedTuple):

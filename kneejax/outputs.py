@@ -21,7 +21,7 @@ import numpy as np
 from ._version import __version__
 from .angles import knee_signs
 from .api import calibrate, default_correction, estimate, for_knee, with_orientation
-from .calibration import with_own_stand
+from .calibration import Calibration, with_own_stand
 from .corrections import AbstractCorrection, from_name, name_of
 from .crosstalk import minimise_crosstalk
 from .diagnostics import loose_straps, wobble_lines
@@ -34,7 +34,8 @@ from .movement_calibration import angle_uncertainty
 from .params import Params, adjust_from_json, load_params, names_correction, offsets_for
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .readers import ReaderOptions, load_with_options
-from .session import SessionError
+from .session import Session, SessionError
+from .windows import WindowReport
 
 
 class OutputError(ValueError):
@@ -329,14 +330,36 @@ def estimate_recording(path: str, options: EstimateOptions, calibration=None, ou
     """One recording read, calibrated (``calibration``: from another recording, else its own) and
     estimated as :func:`estimate_file` does it, with its summary and warnings, nothing written
     (``out``: the angles file whose contents go in ``files``). Errors as :func:`estimate_file`'s."""
+    c = calibrate_recording(path, options, calibration)
+    result = estimate(c.session, c.calibration, c.params)
+    done = finish_file(path, out, options, c.session, c.windows, c.calibration, result, c.params, c.problems)
+    return done._replace(lines=done.lines + c.lines)
+
+
+class CalibratedRecording(NamedTuple):
+    """One recording read and calibrated (:func:`calibrate_recording`): the calibration (offsets of
+    ``--params`` applied for its knee, ``--crosstalk``'s turn) and the parameters to estimate with."""
+
+    session: Session
+    windows: WindowReport | None
+    calibration: Calibration
+    params: Params
+    knee: str
+    problems: list[str]  # what validation and the calibration found
+    lines: list[str]  # summary lines of the refinement (``--crosstalk``)
+
+
+def calibrate_recording(path: str, options: EstimateOptions, calibration=None) -> CalibratedRecording:
+    """One recording read (:func:`load_file`), calibrated (:func:`file_calibration`), with its
+    method (:func:`file_method`) and refinement (:func:`refine`), as ``kneejax estimate`` and
+    ``kneejax live --calibration`` use it."""
     session, windows = load_file(path, options)
     calibration = file_calibration(session, calibration, options)
     problems = [*session.problems, *calibration.warnings()]
-    params, _, calibration = file_method(options, calibration, recording_knee(options.knee, session))
+    knee = recording_knee(options.knee, session)
+    params, _, calibration = file_method(options, calibration, knee)
     calibration, refined = refine(session, calibration, params, options)
-    result = estimate(session, calibration, params)
-    done = finish_file(path, out, options, session, windows, calibration, result, params, problems)
-    return done._replace(lines=done.lines + refined)
+    return CalibratedRecording(session, windows, calibration, params, knee, problems, refined)
 
 
 def file_calibration(session, calibration, options: EstimateOptions):

@@ -8,6 +8,7 @@ Commands:
   reproduce  the paper's Tables 1-2 on the simulated knee analog (kneejax.cli.reproduce; the main job)
   simulate   write simulated knee-analog sessions as NPZ        (kneejax.cli.reproduce)
   report     one recording, or a folder's cohort, as an HTML page (kneejax.cli.report)
+  live       knee angles from two LSL streams as they come, or a recording played as streams (kneejax.cli.live)
   tune       fit thresholds and hinge-axis offsets to labelled sessions, PARAMS.json (kneejax.cli.tune)
 """
 
@@ -24,7 +25,7 @@ from .common import CliError
 #: command -> the module of this package that defines it; a run imports only its command's module
 #: (``tune`` imports the tuning package and its optimiser, which ``estimate`` does not need)
 COMMANDS = {"estimate": "estimate", "plot": "plot", "reproduce": "reproduce", "simulate": "reproduce", "tune": "tune",
-            "report": "report"}
+            "report": "report", "live": "live"}
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
