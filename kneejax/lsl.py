@@ -131,16 +131,22 @@ class CsvSink:
 class OutletSink:
     """The angles pushed to an LSL outlet (:func:`angles_outlet`)."""
 
-    def __init__(self, name: str):
-        self.name, self.outlet = name, None
+    def __init__(self, name: str, wait_s: float = 0.0):
+        self.name, self.wait_s, self.outlet = name, wait_s, None
 
     def open(self, fs: float) -> None:
+        """Opens the outlet, and waits up to ``wait_s`` for a consumer (before the inputs are opened:
+        a consumer that connects later misses the first angles)."""
         self.outlet = angles_outlet(self.name, fs)
+        if self.wait_s > 0:
+            self.outlet.wait_for_consumers(self.wait_s)
 
     def write(self, t: np.ndarray, angles: np.ndarray, flags: np.ndarray) -> None:
         self.outlet.push_chunk(np.concatenate([angles, flags[:, None]], axis=1).astype(np.float32), t.tolist())
 
-    def close(self) -> None:
+    def close(self, linger_s: float = 0.5) -> None:
+        if self.outlet is not None and self.outlet.have_consumers():
+            time.sleep(linger_s)  # an outlet dropped at once loses what its consumers have not read yet
         self.outlet = None
 
 

@@ -8,9 +8,9 @@ stamps, both in one clock once the transport's clock offsets are applied. The li
 (``t_0``: the first time stamp seen) and hands out the slots in order, once they are final:
 
 * a slot is final when both streams have passed it, or when the stream that has not has been
-  silent (wall clock) for ``stall_s``: then the other stream's samples go on without it, the
-  silent stream's slots flagged ``stalled`` (its samples NaN, which the estimator flags and
-  keeps out of its state), so that a stalled sensor never stops the output;
+  silent (wall clock) for ``stall_s`` while the other was not: then the other stream's samples
+  go on without it, the silent stream's slots flagged ``stalled`` (its samples NaN, which the
+  estimator flags and keeps out of its state), so that a stalled sensor never stops the output;
 * a slot without a sample of a stream is flagged ``thigh_missing`` / ``shank_missing``; a run of
   missing slots of ``stall_s`` or longer is also flagged ``stalled``;
 * a sample for a slot already handed out (``late``), or for a slot that already has one
@@ -250,8 +250,10 @@ class Pairing:
         """The slots that are final at wall time ``now`` (module docstring), in order; ``None``: none."""
         if self.t0 is None:
             return None
+        # a stalled stream is waited for no longer, but where both are silent neither goes ahead
+        # of the other: a host too busy to read its inputs is no stalled sensor
         ahead = [s.newest for i, s in enumerate(self.streams) if self.silent_for(i, now) <= self.stall_s]
-        end = min(ahead) if ahead else max(s.newest for s in self.streams)
+        end = min(ahead) if ahead else min(s.newest for s in self.streams)
         return self._hand_out(min(end, max(s.newest for s in self.streams)))
 
     def flush(self) -> Block | None:

@@ -34,6 +34,8 @@ def add_command(sub) -> None:
                    "its flexion-only movement or its ordinary movement)")
     p.add_argument("--out-stream", help="LSL stream of the angles: FE, IE, AA (deg) and flags (default kneejax-angles "
                    "where no --csv is given)")
+    p.add_argument("--wait-consumer", type=float, default=0.0, help="s to wait for a consumer of --out-stream before the "
+                   "inputs are opened (default 0: none)")
     p.add_argument("--csv", help="also write the angles here: t (LSL time, s), fe_deg, ie_deg, aa_deg, flags "
                    "(kneejax.live.FLAGS bits; docs/corrections.md, Live)")
     p.add_argument("--chunk", type=int, default=10, help="samples per estimator call where that many are ready (default 10)")
@@ -94,7 +96,7 @@ def run_live(args) -> int:
 
     sinks = []
     if args.out_stream or not args.csv:
-        sinks.append(lsl.OutletSink(args.out_stream or lsl.ANGLES_STREAM))
+        sinks.append(lsl.OutletSink(args.out_stream or lsl.ANGLES_STREAM, args.wait_consumer))
     if args.csv:
         sinks.append(lsl.CsvSink(args.csv))
     print(f"kneejax live: {names[0]} + {names[1]} -> " + ", ".join(
