@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/live.py [--sessions data/pure_fe.npz ...] [--variants paper tracked ...]
                                         [--rates 100 1000] [--sizes 1 10] [--calls 2000] [--json PATH]
                                         [--people walking drop_landing --seeds 1 2 --duration 30] [--write-docs]
+                                        [--lsl SECONDS]
 
 Latency: :meth:`kneejax.live.LiveEstimator.step` on chunks of ``--sizes`` samples of a shipped
 session declared at each of ``--rates`` (Hz), once with the session's quaternions and once with the
@@ -16,7 +17,9 @@ calibration and parameters): RMS of the difference per angle (FE / IE / AA, deg)
 windows. The criterion (docs/corrections.md): causal ``paper`` within 0.3 deg on every axis of
 every session. ``--people``: the same on simulated people (:func:`kneejax.sim_human.simulate_human`,
 with a calibration movement), over the samples after it. ``--write-docs`` replaces the shipped
-sessions' table between the markers in docs/corrections.md.
+sessions' table between the markers in docs/corrections.md. ``--lsl``: the delay from a sample's
+push into an LSL stream to its angle read back from the angles' stream, through ``kneejax.lsl``
+on localhost (p50 / p99 / max ms).
 """
 
 from __future__ import annotations
@@ -98,6 +101,61 @@ def compare(session, calibration, variant: str, mask=None) -> np.ndarray:
     return np.sqrt(np.mean(d * d, axis=0))
 
 
+def lsl_delay(session, calibration, seconds: float, chunk: int) -> dict | None:
+    """End-to-end delay through LSL on localhost: a replay at real time (``seconds`` of
+    ``session``) into ``kneejax.lsl.run`` (chunks of up to ``chunk``), its angles read back by an
+    inlet; per sample, the wall time (LSL clock) at which its angle arrived minus its time stamp
+    (the replay stamps a sample with the time it pushes it). ``None`` without pylsl."""
+    try:
+        import pylsl
+
+        from kneejax import lsl
+        from kneejax.stream_pairing import estimator_for
+    except ImportError as e:
+        print(f"LSL delay skipped: {e}")
+        return None
+    import dataclasses
+    import threading
+
+    n = int(seconds * session.fs)
+    cut = {k: getattr(session, k)[:n] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat",
+                                               "shank_quat", "thigh_mag", "shank_mag") if getattr(session, k) is not None}
+    part = dataclasses.replace(session, **cut, trials=None, truth_deg=None)
+    tag = f"bench-{os.getpid()}-{chunk}"
+    names = (f"{tag}-thigh", f"{tag}-shank", f"{tag}-angles")
+    arrived, stamps = [], []
+
+    def consume():
+        inlet = pylsl.StreamInlet(lsl.resolve(names[2], 60.0))
+        inlet.open_stream(30.0)
+        heard = None
+        while heard is None or time.monotonic() - heard < 1.0:
+            _, t = inlet.pull_chunk(timeout=0.0)
+            if t:
+                now = pylsl.local_clock()
+                arrived.extend([now] * len(t))
+                stamps.extend(t)
+                heard = time.monotonic()
+            else:
+                time.sleep(0.0002)
+
+    threads = [threading.Thread(target=lsl.replay, args=(part, names[0], names[1]), kwargs={"wait_s": 60.0}, daemon=True),
+               threading.Thread(target=consume, daemon=True)]
+    for t in threads:
+        t.start()
+    sink = lsl.OutletSink(names[2], wait_s=60.0)
+    report = lsl.run(lambda fs, layouts: estimator_for(calibration, kneejax.Params(), fs, layouts), names[0], names[1],
+                     [sink], chunk=chunk, idle_stop_s=1.0, resolve_s=30.0)
+    sink.close()
+    for t in threads:
+        t.join(30)
+    delay = (np.asarray(arrived) - np.asarray(stamps)) * 1e3
+    start = (np.asarray(stamps) - stamps[0]) < 1.0  # the first second: the streams' start-up, apart
+    p50, p99 = np.percentile(delay[~start], [50, 99])
+    return {"chunk": chunk, "samples": report.samples, "received": len(stamps), "p50_ms": float(p50), "p99_ms": float(p99),
+            "max_ms": float(delay[~start].max()), "start_max_ms": float(delay[start].max())}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sessions", nargs="+", default=SESSIONS)
@@ -111,6 +169,9 @@ def main(argv=None):
                    help="also simulated people (kneejax.sim_human) doing these movements, with a calibration movement")
     p.add_argument("--seeds", type=int, nargs="+", default=[1], help="the simulated people (with --people)")
     p.add_argument("--duration", type=float, default=30.0, help="s of movement per simulated person")
+    p.add_argument("--lsl", type=float, default=0.0, metavar="SECONDS",
+                   help="also the end-to-end delay through LSL on localhost: this many s of the first session replayed "
+                   "at real time, for each of --sizes (needs kneejax[live])")
     p.add_argument("--json", help="write the figures here")
     p.add_argument("--write-docs", action="store_true")
     a = p.parse_args(argv)
@@ -176,6 +237,17 @@ def main(argv=None):
             rows.append(f"| `{variant}` | " + " | ".join(cells) + " |")
         print("\n".join(rows) + f"\n\nSimulated people (consumer sensors, {a.duration:g} s, with a calibration movement): "
               "RMS of causal - offline FE / IE / AA, deg, after the calibration movement.")
+    if a.lsl > 0:
+        path = a.sessions[0]
+        rows = [r for size in a.sizes if (r := lsl_delay(sessions[path], calibrations[path], a.lsl, size)) is not None]
+        figures["lsl"] = rows
+        if rows:
+            print(f"\nEnd-to-end delay through LSL on localhost ({path}, {a.lsl:g} s replayed at real time; from a sample's "
+                  f"push to its angle read back, after the first second; machine shared, load {os.getloadavg()[0]:.1f})")
+            print("| chunk | samples out / read back | p50 ms | p99 ms | max ms | first second's max ms |\n|---|---|---|---|---|---|")
+            for r in rows:
+                print(f"| {r['chunk']} | {r['samples']} / {r['received']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
+                      f"{r['max_ms']:.2f} | {r['start_max_ms']:.0f} |")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(figures, f, indent=1)

@@ -32,7 +32,7 @@ import numpy as np
 import pylsl
 from pylsl.util import LostError
 
-from .live import FLAGS, LiveEstimator
+from .live import FLAGS
 from .session import Session
 from .stream_pairing import STALL_S, Layout, Pairing, StreamEstimator, StreamReport, layout_of
 

@@ -31,6 +31,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.report",),
     ("kneejax.distributed",),  # the Dask adapter (ADAPTERS)
     ("kneejax.batch_mode",),
+    ("kneejax.lsl",),  # the Lab Streaming Layer adapter (ADAPTERS)
     ("kneejax.outputs",),
     ("kneejax.evaluation",),
     ("kneejax.plots", "kneejax.figures", "kneejax.report_figures"),
@@ -38,6 +39,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.crosstalk",),
     ("kneejax.api",),
     ("kneejax.batching",),
+    ("kneejax.stream_pairing",),
     ("kneejax.long", "kneejax.live"),
     ("kneejax.estimator",),
     ("kneejax.criteria",),
@@ -69,10 +71,10 @@ LAYERS: list[tuple[str, ...]] = [
 
 #: third-party packages that kneejax does not require (pyproject's extras): imported inside the
 #: functions that need them, so that ``import kneejax`` works without them
-OPTIONAL = frozenset({"matplotlib", "h5py", "dask", "distributed", "tqdm", "scipy", "qmt", "vqf", "ezc3d", "pyarrow"})
+OPTIONAL = frozenset({"matplotlib", "h5py", "dask", "distributed", "tqdm", "scipy", "qmt", "vqf", "ezc3d", "pyarrow", "pylsl"})
 #: modules that exist for one optional dependency: they import it at module level, and the modules
 #: that use them import them inside the functions that need them, like the dependency itself
-ADAPTERS = frozenset({"kneejax.distributed"})
+ADAPTERS = frozenset({"kneejax.distributed", "kneejax.lsl"})
 
 
 # --------------------------------------------------------------------------- the import graph

@@ -13,6 +13,7 @@ import dataclasses
 from ..angles import knee_signs
 from ..outputs import EstimateOptions, calibrate_recording, check_outputs, check_writable, method_for
 from ..readers import load_with_options
+from ..stream_pairing import estimator_for
 from .common import CliError, add_reader_arguments, add_result_arguments
 
 #: ``--stall`` streams
@@ -92,8 +93,6 @@ def run_live(args) -> int:
         check_writable(args.csv)
     cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
     params, correction = method_for(options)(cal.calibration)
-    from ..stream_pairing import estimator_for
-
     sinks = []
     if args.out_stream or not args.csv:
         sinks.append(lsl.OutletSink(args.out_stream or lsl.ANGLES_STREAM, args.wait_consumer))
