@@ -205,7 +205,7 @@ def stream_rate(infos: Sequence[pylsl.StreamInfo], fs: float | None = None) -> f
         return float(fs)
     if any(r <= 0 for r in rates.values()) or len(set(rates.values())) > 1:
         raise LslError("the streams declare " + ", ".join(f"{n} {r:g} Hz" for n, r in rates.items())
-                       + " (irregular or different rates: give --fs)")
+                       + " (irregular or different rates: give the grid's rate, kneejax live --rate HZ)")
     return float(next(iter(rates.values())))
 
 
@@ -306,25 +306,32 @@ def run(live_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: S
 
 # --------------------------------------------------------------------------- replay
 def replay(session: Session, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, speed: float = 1.0,
-           stall: tuple[str, float, float] | None = None, wait_s: float = 10.0, quaternions: bool = True,
-           magnetometer: bool = True, stop: threading.Event | None = None, tick_s: float = 0.002,
-           linger_s: float = 1.0) -> int:
+           stall: tuple[str, float, float] | None = None, restart: tuple[str, float, float] | None = None,
+           wait_s: float = 10.0, quaternions: bool = True, magnetometer: bool = True,
+           stop: threading.Event | None = None, tick_s: float = 0.002, linger_s: float = 1.0) -> int:
     """Play ``session`` as two LSL streams; returns the samples pushed per stream.
 
     Sample ``i`` is time-stamped ``t_start + i / fs`` (the recording's own timeline, in LSL's clock)
     and pushed at wall time ``t_start + i / (fs speed)``. ``stall`` = ``(stream, start_s, length_s)``
-    (``stream``: ``"thigh"``, ``"shank"`` or ``"both"``) leaves those samples of that stream out.
-    Waits up to ``wait_s`` for a consumer of each stream before the first sample (else starts), and
-    keeps the streams ``linger_s`` after the last one, for their consumers to read it.
+    (``stream``: ``"thigh"``, ``"shank"`` or ``"both"``) leaves those samples of that stream out;
+    ``restart`` (the same form) also closes that stream's outlet at ``start_s`` and opens a new one
+    of the same name after ``length_s``, as a sensor's app that restarts. Waits up to ``wait_s``
+    for a consumer of each stream before the first sample (else starts), and keeps the streams
+    ``linger_s`` after the last one, for their consumers to read it.
     """
+    names = (thigh, shank)
     labels_rows = [imu_channels(session, side, quaternions, magnetometer) for side in ("thigh", "shank")]
-    outlets = [imu_outlet(name, labels, session.fs) for name, (labels, _) in zip((thigh, shank), labels_rows)]
-    gone = np.zeros((2, session.n), bool)
-    if stall is not None:
-        which, start, length = stall
-        cut = (np.arange(session.n) >= start * session.fs) & (np.arange(session.n) < (start + length) * session.fs)
-        for i, side in enumerate(("thigh", "shank")):
-            gone[i] = cut if which in (side, "both") else False
+    outlets = [imu_outlet(name, labels, session.fs) for name, (labels, _) in zip(names, labels_rows)]
+    index = np.arange(session.n)
+
+    def cut(which_start_length, side):
+        if which_start_length is None or which_start_length[0] not in (side, "both"):
+            return np.zeros(session.n, bool)
+        _, start, length = which_start_length
+        return (index >= start * session.fs) & (index < (start + length) * session.fs)
+
+    gone = np.stack([cut(stall, side) | cut(restart, side) for side in ("thigh", "shank")])
+    closed = np.stack([cut(restart, side) for side in ("thigh", "shank")])
     for outlet in outlets:
         outlet.wait_for_consumers(wait_s)
     t_start, done = pylsl.local_clock(), 0
@@ -333,10 +340,14 @@ def replay(session: Session, thigh: str = THIGH_STREAM, shank: str = SHANK_STREA
         if due > done:
             idx = np.arange(done, due)
             stamps = t_start + idx / session.fs
-            for i, (outlet, (_, rows)) in enumerate(zip(outlets, labels_rows)):
+            for i, (labels, rows) in enumerate(labels_rows):
+                if closed[i, due - 1] and outlets[i] is not None:
+                    outlets[i] = None  # the app ends: its consumers lose the stream
+                elif not closed[i, due - 1] and outlets[i] is None:
+                    outlets[i] = imu_outlet(names[i], labels, session.fs)  # a new outlet, a new uid
                 keep = ~gone[i, idx]
-                if keep.any():
-                    outlet.push_chunk(rows[idx[keep]], stamps[keep].tolist())
+                if keep.any() and outlets[i] is not None:
+                    outlets[i].push_chunk(rows[idx[keep]], stamps[keep].tolist())
             done = due
         time.sleep(tick_s)
     time.sleep(linger_s)  # an outlet dropped at once loses what its consumers have not read yet

@@ -147,3 +147,42 @@ def test_the_live_command_says_what_is_missing(tmp_path, capsys):
     assert main(["live", "--no-cache"]) == 2
     assert "give --calibration RECORDING" in capsys.readouterr().err
     assert main(["live", "--replay", "x.npz", "--stall", "knee:1:2", "--no-cache"]) == 2
+
+
+def test_a_stream_whose_outlet_restarts_is_found_again_and_flagged(lsl_works, recording):
+    s, cal = recording
+    tag = f"restart-{os.getpid()}"
+    names = (f"kneejax-{tag}-thigh", f"kneejax-{tag}-shank")
+    replay = threading.Thread(target=lsl.replay, args=(s, *names),
+                              kwargs=dict(speed=1.0, restart=("thigh", 1.5, 0.5), wait_s=60.0), daemon=True)
+    replay.start()
+    sink = Memory()
+    from kneejax.stream_pairing import estimator_for
+    report = lsl.run(lambda fs, layouts: estimator_for(cal, kneejax.Params(), fs, layouts), *names, [sink],
+                     idle_stop_s=1.5, resolve_s=30.0, reconnect_s=1.0)
+    replay.join(30)
+    flags = np.concatenate(sink.flags)
+    assert report.samples == s.n and len(flags) == s.n
+    assert report.streams[0].reconnects == 1 and report.streams[1].reconnects == 0
+    first = np.flatnonzero(flags & L.FLAGS.reconnect)
+    assert len(first) == 1
+    # the flag is on the thigh's first sample after the gap, and the angles go on from it
+    missing = np.flatnonzero(flags & L.FLAGS.thigh_missing)
+    assert missing[0] == int(1.5 * s.fs) and first[0] == missing[-1] + 1
+    assert not np.any(flags[first[0]:] & L.FLAGS.thigh_missing)
+
+
+class Memory:
+    """A sink that keeps what it is given."""
+
+    def __init__(self):
+        self.flags = []
+
+    def open(self, fs):
+        pass
+
+    def write(self, t, angles, flags):
+        self.flags.append(flags)
+
+    def close(self):
+        pass

@@ -27,6 +27,8 @@ def add_command(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="--replay: times real time (default 1)")
     p.add_argument("--stall", metavar="STREAM:START:LENGTH", help="--replay: leave out LENGTH s of a stream (thigh, shank "
                    "or both) from START s, as a sensor out of radio range")
+    p.add_argument("--restart", metavar="STREAM:START:LENGTH", help="--replay: close a stream's outlet at START s and "
+                   "open a new one after LENGTH s, as a sensor's app that restarts")
     p.add_argument("--wait", type=float, default=10.0, help="--replay: s to wait for a consumer; without --replay: for "
                    "each stream to appear (default 10)")
     p.add_argument("--thigh-stream", default=None, help="the thigh IMU's stream name (default kneejax-thigh)")
@@ -58,16 +60,17 @@ def _lsl():
     return lsl
 
 
-def _stall(text: str | None):
+def _stall(text: str | None, option: str = "--stall"):
+    """``STREAM:START:LENGTH`` of ``--stall`` / ``--restart`` as ``(stream, start s, length s)``."""
     if text is None:
         return None
     parts = text.split(":")
     try:
         stream, start, length = parts[0], float(parts[1]), float(parts[2])
     except (IndexError, ValueError):
-        raise CliError(f"--stall: expected STREAM:START:LENGTH (e.g. thigh:10:2), got {text!r}") from None
+        raise CliError(f"{option}: expected STREAM:START:LENGTH (e.g. thigh:10:2), got {text!r}") from None
     if stream not in STALL_STREAMS or len(parts) != 3 or start < 0 or length <= 0:
-        raise CliError(f"--stall: expected STREAM:START:LENGTH with STREAM one of {', '.join(STALL_STREAMS)}, "
+        raise CliError(f"{option}: expected STREAM:START:LENGTH with STREAM one of {', '.join(STALL_STREAMS)}, "
                        f"START >= 0 and LENGTH > 0, got {text!r}")
     return stream, start, length
 
@@ -78,10 +81,10 @@ def run_live(args) -> int:
     options = EstimateOptions.from_mapping(vars(args))
     if args.replay:
         session, _ = load_with_options(args.replay, options.reader)
-        stall = _stall(args.stall)
+        stall, restart = _stall(args.stall), _stall(args.restart, "--restart")
         print(f"kneejax live: replaying {args.replay} as {names[0]}, {names[1]} ({session.n} samples at {session.fs:g} Hz, "
               f"x{args.speed:g})", flush=True)
-        pushed = lsl.replay(session, *names, speed=args.speed, stall=stall, wait_s=args.wait)
+        pushed = lsl.replay(session, *names, speed=args.speed, stall=stall, restart=restart, wait_s=args.wait)
         print(f"  pushed       {pushed} samples per stream")
         return 0
     if not args.calibration:
