@@ -110,7 +110,7 @@ def lsl_delay(session, calibration, seconds: float, chunk: int) -> dict | None:
         import pylsl
 
         from kneejax import lsl
-        from kneejax.stream_pairing import estimator_for
+        from kneejax.stream_pairing import calibrated
     except ImportError as e:
         print(f"LSL delay skipped: {e}")
         return None
@@ -144,7 +144,7 @@ def lsl_delay(session, calibration, seconds: float, chunk: int) -> dict | None:
     for t in threads:
         t.start()
     sink = lsl.OutletSink(names[2], wait_s=60.0)
-    report = lsl.run(lambda fs, layouts: estimator_for(calibration, kneejax.Params(), fs, layouts), names[0], names[1],
+    report = lsl.run(calibrated(calibration, kneejax.Params()), names[0], names[1],
                      [sink], chunk=chunk, idle_stop_s=1.0, resolve_s=30.0)
     sink.close()
     for t in threads:

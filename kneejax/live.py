@@ -83,6 +83,8 @@ class FLAGS:
     rate = 128
     #: a stream's channels cannot be read (wrong channel count, labels or units; its values are NaN)
     channels = 256
+    #: no calibration yet (kneejax.live_calibration: the stand or the movement being collected): no angles
+    calibrating = 512
 
     @classmethod
     def names(cls, flags: int) -> list[str]:

@@ -34,7 +34,7 @@ from pylsl.util import LostError
 
 from .live import FLAGS
 from .session import Session
-from .stream_pairing import STALL_S, Layout, Pairing, StreamEstimator, StreamReport, layout_of
+from .stream_pairing import STALL_S, Layout, Pairing, StreamReport, layout_of
 
 #: default stream names of :func:`replay` and ``kneejax live``
 THIGH_STREAM, SHANK_STREAM, ANGLES_STREAM = "kneejax-thigh", "kneejax-shank", "kneejax-angles"
@@ -160,6 +160,7 @@ class LiveReport:
     samples: int = 0
     flagged: dict = dataclasses.field(default_factory=dict)
     streams: tuple[StreamReport, StreamReport] | None = None
+    notes: list = dataclasses.field(default_factory=list)  # the feeder's own lines (a live calibration's)
 
     def count(self, flags: np.ndarray) -> None:
         self.samples += len(flags)
@@ -177,7 +178,7 @@ class LiveReport:
                        f"{rep.late} late, {rep.duplicate} duplicate, {rep.rate_flagged} off rate, "
                        f"{rep.reconnects} reconnects; channels: {what}")
         out.append("  flags        " + (", ".join(f"{k} {v}" for k, v in self.flagged.items()) or "none"))
-        return out
+        return out + self.notes
 
 
 def resolve(name: str, timeout_s: float) -> pylsl.StreamInfo:
@@ -209,7 +210,7 @@ def stream_rate(infos: Sequence[pylsl.StreamInfo], fs: float | None = None) -> f
     return float(next(iter(rates.values())))
 
 
-def run(live_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: Sequence = (), *, fs: float | None = None,
+def run(feeder_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: Sequence = (), *, fs: float | None = None,
         chunk: int = 10, stall_s: float = STALL_S, reconnect_s: float = RECONNECT_S, idle_stop_s: float | None = None,
         duration_s: float | None = None, resolve_s: float = 10.0, stop: threading.Event | None = None,
         signs: Sequence[float] = (1.0, 1.0, 1.0)) -> LiveReport:
@@ -217,8 +218,11 @@ def run(live_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: S
     passed, or every stream has been silent for ``idle_stop_s`` (module docstring).
 
     Args:
-        live_for: ``(fs Hz, layouts) -> LiveEstimator``: the estimator for the streams found
-            (:func:`kneejax.stream_pairing.estimator_for` with a calibration).
+        feeder_for: ``(fs Hz, layouts, chunk sizes) -> feeder``: what turns the paired samples into
+            angles, an object with ``compile()`` and ``feed(block) -> (t, angles, flags)``:
+            :func:`kneejax.stream_pairing.calibrated` (a calibration given) or
+            :func:`kneejax.live_calibration.calibrating` (the session's own); its ``lines()``, where
+            it has them, end the report.
         thigh, shank: the streams' names.
         sinks: objects with ``open(fs)`` (called once the rate is known), ``write(t (k,), angles
             (k, 3) deg, flags (k,))`` and ``close()`` (the caller's; :class:`CsvSink`, :class:`OutletSink`).
@@ -241,7 +245,7 @@ def run(live_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: S
     uids = [info.uid() for _, info in opened]
     layouts = tuple(layout_of_info(info) for _, info in opened)
     pairing = Pairing(rate, layouts, stall_s=stall_s)
-    estimator = StreamEstimator(live_for(rate, layouts), layouts, sizes=(chunk, 1))
+    estimator = feeder_for(rate, layouts, (chunk, 1))
     estimator.compile()  # before the streams are opened: a replay waits for them
     for inlet in inlets:
         inlet.open_stream(resolve_s)
@@ -300,7 +304,9 @@ def run(live_for, thigh: str = THIGH_STREAM, shank: str = SHANK_STREAM, sinks: S
             if inlet is not None:
                 inlet.close_stream()
     emit(pairing.flush())
+    getattr(estimator, "finish", lambda: None)()  # an attempt of a live calibration still running
     report.streams = pairing.report
+    report.notes = list(getattr(estimator, "lines", list)())
     return report
 
 

@@ -309,15 +309,33 @@ class Pairing:
 
 
 # --------------------------------------------------------------------------- the estimator on the grid
-def estimator_for(calibration, params, fs: float, layouts: Sequence[Layout]) -> LiveEstimator:
-    """The :class:`~kneejax.live.LiveEstimator` for streams of these layouts: the streams'
-    quaternions where every usable stream has them, else the VQF port inside (9D where every
-    usable stream has a magnetometer)."""
+def orientation_for(layouts: Sequence[Layout]) -> tuple[OrientationParams | None, bool]:
+    """``(orientation, magnetometer)`` of a :class:`~kneejax.live.LiveEstimator` for streams of these
+    layouts: ``(None, False)`` (the streams' quaternions) where every usable stream has them, else
+    the VQF port inside (``OrientationParams()``), 9D where every usable stream has a magnetometer."""
     usable = [layout for layout in layouts if layout.problem is None] or list(layouts)
     if all(layout.quat is not None for layout in usable):
-        return LiveEstimator(calibration, params, fs=fs)
-    return LiveEstimator(calibration, params, fs=fs, orientation=OrientationParams(),
-                         magnetometer=all(layout.mag is not None for layout in usable))
+        return None, False
+    return OrientationParams(), all(layout.mag is not None for layout in usable)
+
+
+def estimator_for(calibration, params, fs: float, layouts: Sequence[Layout]) -> LiveEstimator:
+    """The :class:`~kneejax.live.LiveEstimator` for streams of these layouts (:func:`orientation_for`)."""
+    orientation, magnetometer = orientation_for(layouts)
+    return LiveEstimator(calibration, params, fs=fs, orientation=orientation, magnetometer=magnetometer)
+
+
+def chunk_of(block: Block, layouts: Sequence[Layout], quaternions: bool, magnetometer: bool) -> Chunk:
+    """A block's samples as a :class:`~kneejax.live.Chunk` (SI units, float32; NaN where missing),
+    with the streams' quaternions where ``quaternions`` and magnetometers where ``magnetometer``."""
+    def field(side, q):
+        if (q == "quat" and not quaternions) or (q == "mag" and not magnetometer):
+            return None
+        x = layouts[side].read(block.rows[side], q)
+        return np.full((len(block), 4 if q == "quat" else 3), np.nan, np.float32) if x is None else x
+
+    return Chunk(field(0, "gyr"), field(1, "gyr"), field(0, "acc"), field(1, "acc"), field(0, "quat"), field(1, "quat"),
+                 field(0, "mag"), field(1, "mag"))
 
 
 class StreamEstimator:
@@ -340,15 +358,8 @@ class StreamEstimator:
             np.asarray(self.live.step(self.state, self.chunk(nan))[1])
 
     def chunk(self, block: Block) -> Chunk:
-        """The block's samples as a :class:`~kneejax.live.Chunk` (SI units; NaN where missing)."""
-        def field(side, q):
-            if (q == "quat" and self.live.orientation is not None) or (q == "mag" and not self.live.magnetometer):
-                return None
-            x = self.layouts[side].read(block.rows[side], q)
-            return np.full((len(block), 4 if q == "quat" else 3), np.nan, np.float32) if x is None else x
-
-        return Chunk(field(0, "gyr"), field(1, "gyr"), field(0, "acc"), field(1, "acc"), field(0, "quat"),
-                     field(1, "quat"), field(0, "mag"), field(1, "mag"))
+        """The block's samples as the estimator reads them (:func:`chunk_of`)."""
+        return chunk_of(block, self.layouts, self.live.orientation is None, self.live.magnetometer)
 
     def feed(self, block: Block) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(t (k,) s, angles (k, 3) deg, flags (k,))`` of a block: the estimator's flags with the
@@ -363,3 +374,10 @@ class StreamEstimator:
             flags.append(np.asarray(f))
             at += size
         return block.t, np.concatenate(angles), np.concatenate(flags).astype(np.int64) | block.flags
+
+
+def calibrated(calibration, params):
+    """``(fs, layouts, sizes) -> StreamEstimator`` for a given calibration and parameters: the
+    ``feeder_for`` of :func:`kneejax.lsl.run` (:func:`kneejax.live_calibration.calibrating` for a
+    live session's own calibration)."""
+    return lambda fs, layouts, sizes: StreamEstimator(estimator_for(calibration, params, fs, layouts), layouts, sizes)

@@ -424,7 +424,13 @@ def detect_hinge(
 
 
 # --------------------------------------------------------------------------- still
-def _still_candidates(d: dict[str, np.ndarray], fs: float, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s):
+def still_stretches(d: Mapping[str, np.ndarray], fs: float, smooth_s: float = 0.25, gyr_max: float = STILL_GYR_MAX,
+                    acc_std_max: float = STILL_ACC_STD_MAX, acc_tol: float = 0.15 * units.G, min_s: float = 1.5,
+                    trim_s: float = 0.1) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the stretches of at least ``min_s`` where both IMUs are at rest
+    (``thigh_gyr`` / ``shank_gyr`` / ``*_acc`` of ``d``, SI; the moving mean over ``smooth_s`` of
+    the gyro norm below ``gyr_max`` rad/s, of the specific force's norm within ``acc_tol`` of g
+    with an SD below ``acc_std_max``), each trimmed by ``trim_s`` at both ends."""
     k = max(int(round(smooth_s * fs)), 1)
     mask = np.ones(len(d["thigh_gyr"]), bool)
     for seg in ("thigh", "shank"):
@@ -442,7 +448,7 @@ def _still_candidates(d: dict[str, np.ndarray], fs: float, smooth_s, gyr_max, ac
     return out
 
 
-def _movement_mask(d: dict[str, np.ndarray], fs: float, min_rate: float = HINGE_MIN_RATE, smooth_s: float = 1.0) -> np.ndarray:
+def movement_mask(d: Mapping[str, np.ndarray], fs: float, min_rate: float = HINGE_MIN_RATE, smooth_s: float = 1.0) -> np.ndarray:
     """Samples where both segments turn (moving mean of the gyro norm over ``smooth_s``, rad/s)."""
     k = max(int(round(smooth_s * fs)), 1)
     mask = np.ones(len(d["thigh_gyr"]), bool)
@@ -474,7 +480,7 @@ def detect_still(
     what :func:`kneejax.session.check_signals` returned for ``d``, where the caller has it.
     """
     fs, arr = _arrays(d, source, checked)
-    cands = _still_candidates(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
+    cands = still_stretches(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
     notes: list[str] = []
     if not cands:
         raise SessionError(
@@ -486,7 +492,7 @@ def detect_still(
         ref_mask[slice(*hinge)] = True
         ref_what = "the hinge window"
     else:
-        ref_mask = _movement_mask(arr, fs)
+        ref_mask = movement_mask(arr, fs)
         ref_what = "the movement"
     if len(cands) == 1 or not ref_mask.any():
         w = max(cands, key=lambda c: c[1] - c[0])
@@ -534,7 +540,7 @@ def gyro_bias(arr: Mapping[str, np.ndarray], fs: float, still: tuple[int, int] |
     A consumer gyro's bias (0.5-2 deg/s) is a large share of a slowly turning thigh's rate and
     would count against the hinge constraint in :func:`hinge_residual`.
     """
-    spans = [still] if still is not None else _still_candidates(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
+    spans = [still] if still is not None else still_stretches(arr, fs, smooth_s, gyr_max, acc_std_max, acc_tol, min_s, trim_s)
     mask = np.zeros(len(arr["thigh_gyr"]), bool)
     for a, b in spans:
         mask[a:b] = True

@@ -37,6 +37,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.plots", "kneejax.figures", "kneejax.report_figures"),
     ("kneejax.sim", "kneejax.sim_human", "kneejax.scenarios"),
     ("kneejax.crosstalk",),
+    ("kneejax.live_calibration",),
     ("kneejax.api",),
     ("kneejax.batching",),
     ("kneejax.stream_pairing",),

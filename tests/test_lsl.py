@@ -79,9 +79,9 @@ def test_a_replay_streams_through_lsl_with_a_stall_flagged_and_every_sample_in_o
     consumer.start()
     csv = lsl.CsvSink(str(tmp_path / "angles.csv"))
     sinks = [lsl.OutletSink(names[2], wait_s=60.0), csv]
-    from kneejax.stream_pairing import estimator_for
+    from kneejax.stream_pairing import calibrated
     try:
-        report = lsl.run(lambda fs, layouts: estimator_for(cal, params, fs, layouts), names[0], names[1], sinks,
+        report = lsl.run(calibrated(cal, params), names[0], names[1], sinks,
                          idle_stop_s=1.5, resolve_s=30.0)
     finally:
         for sink in sinks:
@@ -144,8 +144,8 @@ def test_the_live_command_takes_a_replayed_recording_to_a_csv(lsl_works, session
 def test_the_live_command_says_what_is_missing(tmp_path, capsys):
     from kneejax.cli import main
 
-    assert main(["live", "--no-cache"]) == 2
-    assert "give --calibration RECORDING" in capsys.readouterr().err
+    assert main(["live", "--chunk", "0", "--no-cache"]) == 2
+    assert "--chunk must be at least 1" in capsys.readouterr().err
     assert main(["live", "--replay", "x.npz", "--stall", "knee:1:2", "--no-cache"]) == 2
 
 
@@ -157,8 +157,8 @@ def test_a_stream_whose_outlet_restarts_is_found_again_and_flagged(lsl_works, re
                               kwargs=dict(speed=1.0, restart=("thigh", 1.5, 0.5), wait_s=60.0), daemon=True)
     replay.start()
     sink = Memory()
-    from kneejax.stream_pairing import estimator_for
-    report = lsl.run(lambda fs, layouts: estimator_for(cal, kneejax.Params(), fs, layouts), *names, [sink],
+    from kneejax.stream_pairing import calibrated
+    report = lsl.run(calibrated(cal, kneejax.Params()), *names, [sink],
                      idle_stop_s=1.5, resolve_s=30.0, reconnect_s=1.0)
     replay.join(30)
     flags = np.concatenate(sink.flags)

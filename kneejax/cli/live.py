@@ -1,6 +1,7 @@
 """``kneejax live``: knee angles from two LSL streams as they come, or a recording played as such streams.
 
     kneejax live --calibration CAL.npz [--thigh-stream NAME --shank-stream NAME] [--out-stream NAME] [--csv FILE]
+    kneejax live [--stand 3 --movement 10] ...        # calibrated from the session's own stand and movement
     kneejax live --replay RECORDING [--speed 1] [--stall thigh:10:2]
 
 Needs ``pylsl`` (``pip install 'kneejax[live]'``); :mod:`kneejax.lsl` does the work.
@@ -11,9 +12,10 @@ from __future__ import annotations
 import dataclasses
 
 from ..angles import knee_signs
-from ..outputs import EstimateOptions, calibrate_recording, check_outputs, check_writable, method_for
+from ..live_calibration import LiveCalibrationOptions, calibrating
+from ..outputs import EstimateOptions, calibrate_recording, check_outputs, check_writable, file_method, method_for
 from ..readers import load_with_options
-from ..stream_pairing import estimator_for
+from ..stream_pairing import calibrated
 from .common import CliError, add_reader_arguments, add_result_arguments
 
 #: ``--stall`` streams
@@ -34,7 +36,12 @@ def add_command(sub) -> None:
     p.add_argument("--thigh-stream", default=None, help="the thigh IMU's stream name (default kneejax-thigh)")
     p.add_argument("--shank-stream", default=None, help="the shank IMU's stream name (default kneejax-shank)")
     p.add_argument("--calibration", help="calibrate from this recording (as kneejax estimate calibrates it: its stand, "
-                   "its flexion-only movement or its ordinary movement)")
+                   "its flexion-only movement or its ordinary movement); without it the session calibrates itself "
+                   "from a stand and then ordinary movement (kneejax.live_calibration), the angles flagged "
+                   "calibrating until then")
+    p.add_argument("--stand", type=float, default=3.0, help="live calibration: s of still stand needed first (default 3)")
+    p.add_argument("--movement", type=float, default=10.0, help="live calibration: s of ordinary movement after the "
+                   "stand before the first attempt (default 10)")
     p.add_argument("--out-stream", help="LSL stream of the angles: FE, IE, AA (deg) and flags (default kneejax-angles "
                    "where no --csv is given)")
     p.add_argument("--wait-consumer", type=float, default=0.0, help="s to wait for a consumer of --out-stream before the "
@@ -80,22 +87,33 @@ def run_live(args) -> int:
     names = (args.thigh_stream or lsl.THIGH_STREAM, args.shank_stream or lsl.SHANK_STREAM)
     options = EstimateOptions.from_mapping(vars(args))
     if args.replay:
-        session, _ = load_with_options(args.replay, options.reader)
         stall, restart = _stall(args.stall), _stall(args.restart, "--restart")
+        session, _ = load_with_options(args.replay, options.reader)
         print(f"kneejax live: replaying {args.replay} as {names[0]}, {names[1]} ({session.n} samples at {session.fs:g} Hz, "
               f"x{args.speed:g})", flush=True)
         pushed = lsl.replay(session, *names, speed=args.speed, stall=stall, restart=restart, wait_s=args.wait)
         print(f"  pushed       {pushed} samples per stream")
         return 0
-    if not args.calibration:
-        raise CliError("give --calibration RECORDING (the stand and movement to calibrate from), or --replay RECORDING")
     if args.chunk < 1:
         raise CliError(f"--chunk must be at least 1, got {args.chunk}")
     if args.csv:
-        check_outputs([args.csv], [args.calibration, *options.inputs])
+        check_outputs([args.csv], options.inputs)
         check_writable(args.csv)
-    cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
-    params, correction = method_for(options)(cal.calibration)
+    if args.calibration:
+        cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
+        params, correction = method_for(options)(cal.calibration)
+        feeder_for, knee, problems = calibrated(cal.calibration, params), cal.knee, cal.problems
+        how = f"calibration {args.calibration}, {correction}"
+    else:
+        knee, problems, choose = options.knee or "right", [], method_for(options)
+
+        def method(calibration):
+            params, _, calibration = file_method(options, calibration, knee, choose)
+            return calibration, params
+
+        feeder_for = calibrating(method, LiveCalibrationOptions(stand_s=args.stand, min_movement_s=args.movement),
+                                 say=lambda line: print(line, flush=True))
+        how = f"calibrated live: a {args.stand:g} s stand, then {args.movement:g} s or more of ordinary movement"
     sinks = []
     if args.out_stream or not args.csv:
         sinks.append(lsl.OutletSink(args.out_stream or lsl.ANGLES_STREAM, args.wait_consumer))
@@ -103,17 +121,16 @@ def run_live(args) -> int:
         sinks.append(lsl.CsvSink(args.csv))
     print(f"kneejax live: {names[0]} + {names[1]} -> " + ", ".join(
         f"stream {args.out_stream or lsl.ANGLES_STREAM}" if isinstance(s, lsl.OutletSink) else s.path for s in sinks)
-        + f" (calibration {args.calibration}, {correction}, {cal.knee} knee)", flush=True)
+        + f" ({how}; {knee} knee)", flush=True)
     try:
-        report = lsl.run(lambda fs, layouts: estimator_for(cal.calibration, params, fs, layouts), *names, sinks,
-                         fs=args.rate, chunk=args.chunk, stall_s=args.stall_after, idle_stop_s=args.idle_stop,
-                         duration_s=args.duration, resolve_s=args.wait, signs=knee_signs(cal.knee))
+        report = lsl.run(feeder_for, *names, sinks, fs=args.rate, chunk=args.chunk, stall_s=args.stall_after,
+                         idle_stop_s=args.idle_stop, duration_s=args.duration, resolve_s=args.wait, signs=knee_signs(knee))
     except lsl.LslError as e:
         raise CliError(str(e)) from None
     finally:
         for sink in sinks:
             sink.close()
     print("\n".join(report.lines()))
-    for problem in cal.problems:
+    for problem in problems:
         print(f"  warning: {problem}")
     return 0
