@@ -6,6 +6,7 @@ slerps towards the *next* update, the stationary rate conditions and the ``windo
 backward filter. :class:`LiveEstimator` reads no later sample::
 
     live = LiveEstimator(calibration, params, fs=128.0)       # calibration from an earlier recording
+                                                              # (or kneejax.live_calibration: the session's own)
     state = live.init()
     for chunk in stream:                                      # Chunk of N samples, any N
         state, angles, flags = live.step(state, chunk)        # angles (N, 3) deg [FE, IE, AA]

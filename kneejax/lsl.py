@@ -7,7 +7,9 @@ this module is imported only by the command line and by whoever wants it.
   time stamps (LSL's clock offset of each stream added; no de-jittering, which would smooth a
   gap's jump over the following samples) on one grid
   (:class:`kneejax.stream_pairing.Pairing`), feeds the pairs to the causal estimator
-  (:class:`kneejax.stream_pairing.StreamEstimator` over :class:`kneejax.live.LiveEstimator`) and
+  (:class:`kneejax.stream_pairing.StreamEstimator` over :class:`kneejax.live.LiveEstimator`, or
+  :class:`kneejax.live_calibration.CalibratingEstimator`, which calibrates from the session's own
+  stand and movement first) and
   writes every slot's angles and flags to the sinks: an LSL outlet (:func:`angles_outlet`) and / or
   a CSV file (:class:`CsvSink`). A stalled stream, a dropped sample, a bad one, a wrong channel
   layout or rate are flagged per sample (:class:`kneejax.live.FLAGS`) and counted, never an
