@@ -69,12 +69,13 @@ def left_out(paths) -> list[str]:
     return [os.path.join(p, f) for p in paths if os.path.isdir(p) for f in sorted(os.listdir(p)) if f.lower().endswith(other)]
 
 
-def batch_outputs(files, out_dir: str) -> list[str]:
-    """Batch mode's ``out_dir/NAME.csv`` per session; :class:`~kneejax.outputs.OutputError` (before
-    any computation) when two different sessions would write the same output (the same name in two folders)."""
+def batch_outputs(files, out_dir: str, extension: str = ".csv") -> list[str]:
+    """Batch mode's ``out_dir/NAME.EXT`` per session (``extension``, with its dot, picks the format:
+    :mod:`kneejax.formats`); :class:`~kneejax.outputs.OutputError` (before any computation) when
+    two different sessions would write the same output (the same name in two folders)."""
     outs, first = [], {}
     for path in files:
-        out = os.path.join(out_dir, os.path.splitext(os.path.basename(path))[0] + ".csv")
+        out = os.path.join(out_dir, os.path.splitext(os.path.basename(path))[0] + extension)
         other = first.setdefault(out, path)
         if os.path.realpath(other) != os.path.realpath(path):
             raise OutputError(f"{other} and {path} would both write {out}; run them into different --out-dir folders")

@@ -366,3 +366,20 @@ def test_tune_truth_from_c3d(tmp_path, capsys):
     out = tmp_path / "PARAMS.json"
     assert main(["tune", session, "--out", str(out), "--knee", "right", "--truth", f"{session}={c3d}"]) == 2
     assert "no point 'RKneeAngles'" in capsys.readouterr().err and not out.exists()
+
+
+def test_batch_mode_writes_the_format_asked_for(session_file, fe_session, tmp_path, capsys, monkeypatch):
+    from kneejax import outputs
+    from kneejax.cli import main
+
+    path, _ = session_file
+    out_dir = tmp_path / "angles"
+    assert main(["estimate", str(path), "--out-dir", str(out_dir), "--out-format", "mot"]) == 0
+    _, header, labels, data = _parse_storage((out_dir / "session.mot").read_text())
+    assert int(header["nRows"]) == fe_session[1].n == len(data) and labels[0] == "time"
+    assert (out_dir / "session.mot.json").exists() and not (out_dir / "session.csv").exists()
+    assert "1 ok" in capsys.readouterr().out
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # a format whose extra is missing: refused before any work
+    monkeypatch.setattr(outputs, "load_file", lambda *a, **k: pytest.fail("read before the output format was checked"))
+    assert main(["estimate", str(path), "--out-dir", str(out_dir), "--out-format", "parquet"]) == 2
+    assert "pip install 'kneejax[parquet]'" in capsys.readouterr().err

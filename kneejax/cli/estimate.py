@@ -9,6 +9,7 @@ from .. import progress
 from ..api import calibrate, with_orientation
 from ..batch_mode import batch_outputs, estimate_files, left_out, up_to_date
 from ..files import session_files
+from ..formats import supported_extensions
 from ..movement_calibration import AXES
 from ..outputs import EstimateOptions, check_angles_format, check_outputs, estimate_file, figure_format_of, movement_options
 from ..readers import load_with_options
@@ -22,7 +23,10 @@ def add_command(sub) -> None:
     e.add_argument("--out", help="angles file for one session; its extension picks the format: .csv (t,fe,ie,aa,case1a,"
                    "case1b,update,used; degrees), .mot / .sto (OpenSim), .c3d (needs kneejax[c3d]), .parquet (needs "
                    "kneejax[parquet]); docs/CONVENTIONS.md")
-    e.add_argument("--out-dir", help="batch mode: one CSV per session here; continues past bad files, summary at the end")
+    e.add_argument("--out-dir", help="batch mode: one angles file per session here (--out-format); continues past bad "
+                   "files, summary at the end")
+    e.add_argument("--out-format", choices=[x.lstrip(".") for x in supported_extensions()], default="csv",
+                   help="batch mode: the angles files' format, as --out's extension picks it (default csv)")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
     e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
     e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable, "
@@ -65,6 +69,8 @@ def run_estimate(args) -> int:
               f"name them as files): {', '.join(left[:3])}{', ...' if len(left) > 3 else ''}", file=sys.stderr)
     if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
         raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
+    if args.out_dir:  # the format's extra must import, before any work
+        check_angles_format(os.path.join(args.out_dir, f"*.{args.out_format}"))
     if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
         check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns, *shank_file])
         check_angles_format(args.out)  # the extension picks the format; its extra must import
@@ -86,7 +92,7 @@ def run_estimate(args) -> int:
         return 0
 
     deps = [p for p in (args.calibration, args.params) if p]
-    outs = batch_outputs(files, args.out_dir)
+    outs = batch_outputs(files, args.out_dir, f".{args.out_format}")
     rows: list = [None] * len(files)
     jobs, todo = [], []
     for k, (path, out) in enumerate(zip(files, outs)):
