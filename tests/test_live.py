@@ -11,6 +11,7 @@ import pytest
 
 import kneejax
 from kneejax import live as L
+from kneejax.aot import compilations
 from kneejax.case2 import Case2State, DriftState, extrapolate_corrections_soa, hold_corrections_soa, interpolate_corrections_soa
 from kneejax.orientation import OrientationParams
 from kneejax.recurrences import CausalWindows, causal_window_state, ew_causal_mean
@@ -77,12 +78,13 @@ def test_scan_equals_chunk_by_chunk(estimators, short, fed, config, size):
     estimator = estimators[config]
     own = estimator.orientation is not None
     angles, flags = fed(estimator, size)
-    compiled = L.step._cache_size()
     state = estimator.init()
     chunks = L.Chunk.of_session(s, size, quaternions=not own, magnetometer=own)
-    for i in range(3):
-        state, _, _ = estimator.step(state, chunks.at(i))
-    assert L.step._cache_size() == compiled
+    picks = [chunks.at(i) for i in range(3)]  # the slicing's own programs, outside the count
+    with compilations() as seen:
+        for chunk in picks:
+            state, _, _ = estimator.step(state, chunk)
+    assert seen == []
     _, scanned, scan_flags = estimator.scan(estimator.init(), chunks)
     assert np.all(np.isfinite(angles))
     np.testing.assert_allclose(np.asarray(scanned).reshape(-1, 3), angles, atol=1e-4, rtol=0)

@@ -11,7 +11,8 @@ def add_command(sub) -> None:
     p.add_argument("session", nargs="?", help="recording: session NPZ, APDM .h5, CSV or qmt .mat; none for an Xsens pair "
                    "given as --thigh THIGH.txt --shank SHANK.txt")
     p.add_argument("--out", required=True, help="figure file (PNG, PDF or SVG)")
-    p.add_argument("--csv", help="also write the angles CSV here")
+    p.add_argument("--csv", help="also write the angles here (its extension picks the format, as estimate --out's: "
+                   ".csv, .mot, .sto, .c3d, .parquet)")
     add_reader_arguments(p)
     add_result_arguments(p)
     p.set_defaults(func=run_plot, strict=False, plot=None)
