@@ -5,9 +5,10 @@
                                         [--people walking drop_landing --seeds 1 2 --duration 30] [--write-docs]
                                         [--lsl SECONDS]
 
-Latency: :meth:`kneejax.live.LiveEstimator.step` on chunks of ``--sizes`` samples of a shipped
-session declared at each of ``--rates`` (Hz), once with the session's quaternions and once with the
-VQF port inside the step (9D); wall time per call from the call to the angles on the host
+Latency: :meth:`kneejax.live.LiveEstimator.step` (one program for every calibration) and
+:func:`kneejax.live.bound_step` (the calibration compiled in: what a stream runs) on chunks of
+``--sizes`` samples of a shipped session declared at each of ``--rates`` (Hz), once with the
+session's quaternions and once with the VQF port inside the step (9D); wall time per call from the call to the angles on the host
 (``np.asarray``), after a warm-up, ``--calls`` calls; p50 / p99 in ms, and the CPU time per call.
 Real time: a chunk of ``n`` samples at ``fs`` must take under ``n / fs``.
 
@@ -55,28 +56,31 @@ COMPARE_BLOCK = 32
 PAPER_LIMIT = 0.3
 
 
-def latency(session, calibration, fs: float, size: int, own: bool, calls: int) -> dict:
-    """p50 / p99 wall ms and mean CPU ms per step call; compilations after the warm-up (must be 0)."""
+def latency(session, calibration, fs: float, size: int, own: bool, calls: int, bound: bool = False) -> dict:
+    """p50 / p99 wall ms and mean CPU ms per step call; compilations after the warm-up (must be 0).
+    ``bound``: :func:`kneejax.live.bound_step` (what a stream runs), else :meth:`LiveEstimator.step`."""
     live = L.LiveEstimator(calibration, kneejax.Params(), fs=fs, orientation=OrientationParams() if own else None,
                            magnetometer=own)
+    step = L.bound_step(live) if bound else live.step
     chunks = L.Chunk.of_session(session, size, quaternions=not own, magnetometer=own)
     state = live.init()
     n = chunks.thigh_gyr.shape[0]
     picks = [chunks.at(i % n) for i in range(min(n, 64))]  # device arrays made before the clock runs
     for chunk in picks[:3]:
-        state, angles, _ = live.step(state, chunk)
+        state, angles, _ = step(state, chunk)
         np.asarray(angles)
     wall = np.empty(calls)
     with compilations() as seen:
         cpu0 = time.process_time()
         for i in range(calls):
             t0 = time.perf_counter()
-            state, angles, _ = live.step(state, picks[i % len(picks)])
+            state, angles, _ = step(state, picks[i % len(picks)])
             np.asarray(angles)
             wall[i] = time.perf_counter() - t0
         cpu = (time.process_time() - cpu0) / calls
     p50, p99 = np.percentile(wall, [50, 99]) * 1e3
-    return {"fs": fs, "size": size, "orientation": "vqf 9D" if own else "given", "p50_ms": float(p50), "p99_ms": float(p99),
+    return {"fs": fs, "size": size, "orientation": "vqf 9D" if own else "given", "call": "bound_step" if bound else "step",
+            "p50_ms": float(p50), "p99_ms": float(p99),
             "cpu_ms": cpu * 1e3, "budget_ms": 1e3 * size / fs, "compilations": len(seen)}
 
 
@@ -185,15 +189,16 @@ def main(argv=None):
         path = a.sessions[0]
         print(f"latency per chunk ({path}'s samples; wall ms from the call to the angles on the host; "
               f"{a.calls} calls; machine shared, load {os.getloadavg()[0]:.1f})")
-        print("| input | chunk | orientation | p50 ms | p99 ms | CPU ms | real-time budget ms | compilations |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| input | chunk | orientation | p50 ms | p99 ms | CPU ms | real-time budget ms | compilations | call |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for fs in a.rates:
             for size in a.sizes:
                 for own in (False, True):
-                    r = latency(sessions[path], calibrations[path], fs, size, own, a.calls)
-                    figures["latency"].append(r)
-                    print(f"| {fs:g} Hz | {size} | {r['orientation']} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | "
-                          f"{r['cpu_ms']:.3f} | {r['budget_ms']:g} | {r['compilations']} |", flush=True)
+                    for bound in (False, True):
+                        r = latency(sessions[path], calibrations[path], fs, size, own, a.calls, bound)
+                        figures["latency"].append(r)
+                        print(f"| {fs:g} Hz | {size} | {r['orientation']} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | "
+                              f"{r['cpu_ms']:.3f} | {r['budget_ms']:g} | {r['compilations']} | {r['call']} |", flush=True)
 
     if not a.no_compare:
         names = [os.path.splitext(os.path.basename(path))[0] for path in a.sessions]

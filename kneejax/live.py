@@ -38,6 +38,7 @@ weight are 0), so nothing of it reaches the later samples.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -277,6 +278,15 @@ def _step(live: LiveEstimator, state: LiveState, chunk: Chunk):
 
 #: the compiled step: jax.jit caches one program per chunk size (and variant class / static fields)
 step = jax.jit(_step)
+
+
+def bound_step(live: LiveEstimator):
+    """``(state, chunk) -> (state, angles, flags)`` with ``live``'s calibration and parameters
+    compiled in as constants: one program per estimator (and chunk size), where :func:`step`
+    shares one across calibrations; a call passes only the state and the chunk, which halves a
+    small chunk's dispatch (docs/corrections.md, "Live"). What a live stream runs
+    (:class:`kneejax.stream_pairing.StreamEstimator`); the same angles as :meth:`LiveEstimator.step`."""
+    return jax.jit(functools.partial(_step, live))
 
 
 def _scan(live: LiveEstimator, state: LiveState, chunks: Chunk):

@@ -44,7 +44,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import units
-from .live import FLAGS, Chunk, LiveEstimator
+from .live import FLAGS, Chunk, LiveEstimator, bound_step
 from .orientation import OrientationParams
 
 #: time-stamp differences of a stream's rate estimate (the median of the last ones)
@@ -341,7 +341,7 @@ def chunk_of(block: Block, layouts: Sequence[Layout], quaternions: bool, magneto
 class StreamEstimator:
     """:class:`~kneejax.live.LiveEstimator` fed with :class:`Block` s: the state kept between them,
     each block cut into chunks of ``sizes`` (largest first; one compiled program per size, so any
-    block length runs without a new compilation)."""
+    block length runs without a new compilation), through :func:`kneejax.live.bound_step`."""
 
     def __init__(self, live: LiveEstimator, layouts: Sequence[Layout], sizes: Sequence[int] = (10, 1)):
         if 1 not in sizes:
@@ -349,13 +349,14 @@ class StreamEstimator:
         self.live, self.layouts = live, tuple(layouts)
         self.sizes = tuple(sorted(set(int(n) for n in sizes), reverse=True))
         self.state = live.init()
+        self._step = bound_step(live)  # the calibration compiled in: half a small chunk's dispatch
 
     def compile(self) -> None:
         """Compile the step of every size now (before the streams flow; the state is not touched)."""
         for size in self.sizes:
             nan = Block(np.zeros(size), tuple(np.full((size, layout.count), np.nan) for layout in self.layouts),
                         np.zeros(size, np.int64))
-            np.asarray(self.live.step(self.state, self.chunk(nan))[1])
+            np.asarray(self._step(self.state, self.chunk(nan))[1])
 
     def chunk(self, block: Block) -> Chunk:
         """The block's samples as the estimator reads them (:func:`chunk_of`)."""
@@ -369,7 +370,7 @@ class StreamEstimator:
         while at < len(block):
             size = next(n for n in self.sizes if n <= len(block) - at)
             part = Chunk(*(None if x is None else x[at:at + size] for x in chunk))
-            self.state, a, f = self.live.step(self.state, part)
+            self.state, a, f = self._step(self.state, part)
             angles.append(np.asarray(a))
             flags.append(np.asarray(f))
             at += size

@@ -168,7 +168,8 @@ def test_a_stream_whose_outlet_restarts_is_found_again_and_flagged(lsl_works, re
     assert len(first) == 1
     # the flag is on the thigh's first sample after the gap, and the angles go on from it
     missing = np.flatnonzero(flags & L.FLAGS.thigh_missing)
-    assert missing[0] == int(1.5 * s.fs) and first[0] == missing[-1] + 1
+    # the gap starts where the outlet closed (its last few samples may not have been sent yet)
+    assert int(1.5 * s.fs) - 5 <= missing[0] <= int(1.5 * s.fs) and first[0] == missing[-1] + 1
     assert not np.any(flags[first[0]:] & L.FLAGS.thigh_missing)
 
 
