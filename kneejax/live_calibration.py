@@ -7,8 +7,9 @@ a flexion-only movement (:func:`kneejax.calibrate`, the movement calibration of
 :mod:`kneejax.movement_calibration`). :class:`CalibratingEstimator` goes through three phases
 (:data:`PHASES`, its ``phase``):
 
-1. ``stand``: the samples are kept until a still stand of ``stand_s`` (both IMUs at rest,
-   :func:`kneejax.windows.still_stretches`) is among them: the superior axes (Eqs. 1-2);
+1. ``stand``: the samples are kept until a still stand of at least ``stand_s`` (both IMUs at
+   rest, :func:`kneejax.windows.still_stretches`) has ended, the longest if there are several:
+   the superior axes (Eqs. 1-2);
 2. ``movement``: the samples are kept; once ``min_movement_s`` of movement (both segments turning)
    follows the stand, and then every ``attempt_every_s`` of movement, the kept samples are
    calibrated. The calibration is *sound* when it has no warning (the fit converged, the axes are
@@ -194,10 +195,12 @@ class CalibratingEstimator:
         finite = np.all([np.isfinite(x).all(axis=-1) for x in d.values()], axis=0)
         clean = {k: np.nan_to_num(v) for k, v in d.items()}  # a bad sample reads as neither still nor moving
         if self.stand is None:
-            found = [(a, b) for a, b in still_stretches(clean, self.fs, min_s=self.options.stand_s) if finite[a:b].all()]
-            if found:
-                self.stand = found[0]
-                self._say(f"  calibration  stand found at {found[0][0] / self.fs:.1f}-{found[0][1] / self.fs:.1f} s; "
+            # a stand counts once it has ended (the whole of it, not its first stand_s), the longest
+            ended = [(a, b) for a, b in still_stretches(clean, self.fs, min_s=self.options.stand_s)
+                     if finite[a:b].all() and b < n - CHECK_EVERY_S * self.fs]
+            if ended:
+                self.stand = max(ended, key=lambda w: w[1] - w[0])
+                self._say(f"  calibration  stand found at {self.stand[0] / self.fs:.1f}-{self.stand[1] / self.fs:.1f} s; "
                           "now ordinary movement")
             return
         moving = movement_mask(clean, self.fs) & finite

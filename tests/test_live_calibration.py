@@ -50,7 +50,8 @@ def test_the_phases_go_stand_movement_running_and_the_angles_flow_after(fed):
     assert start > 0 and calibrating[:start].all() and not calibrating[start:].any()
     assert np.isnan(angles[:start]).all() and np.isfinite(angles[start:]).all()
     stand = est.stand
-    assert stand[1] - stand[0] >= 3.0 * part.fs and stand[1] <= int(part.still[1]) + 10
+    # the whole stand, not its first 3 s: to the fixture's still window within the smoothing's 0.25 s
+    assert abs(stand[0] - int(part.still[0])) <= 0.3 * part.fs and abs(stand[1] - int(part.still[1])) <= 0.3 * part.fs
     taken = [a for a in est.attempts if a.taken]
     assert len(taken) == 1 and est.attempts[-1].taken and not taken[0].warnings and taken[0].moved_deg <= 1.0
     assert start == taken[0].samples
