@@ -113,8 +113,7 @@ def axis_sigma_deg(calibration: Calibration, prior: bool = True) -> float:
 def axis_angle_deg(a, b) -> float:
     """The angle between two axes, deg, sign ignored (a hinge axis and its negative are one axis)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    c = abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
-    return float(np.degrees(np.arccos(min(c, 1.0))))
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), abs(float(a @ b)))))  # exact near 0
 
 
 class CalibratingEstimator:
