@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from session_cut import cut_signals
 
 import kneejax
 from kneejax import live as L
@@ -30,9 +31,7 @@ def short(fe_session):
     """(session slice of N samples, its calibration from the whole session)."""
     _, s, cal = fe_session
     start = first_sample(s)
-    cut = {k: getattr(s, k)[start:start + N] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat",
-                                                       "shank_quat", "thigh_mag", "shank_mag")}
-    return dataclasses.replace(s, **cut, trials=None, truth_deg=None), cal
+    return cut_signals(s, start, N), cal
 
 
 #: id -> (variant, whether the estimator runs its own orientation filters, 9D); compiling a step

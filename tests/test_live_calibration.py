@@ -4,10 +4,9 @@ state after it is that of a run from the first sample."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
+from session_cut import SIGNALS, cut_signals
 
 import kneejax
 from kneejax import live as L
@@ -16,7 +15,6 @@ from kneejax.stream_pairing import Block, estimator_for, layout_of
 
 #: seconds of the fixture session fed: its stand, its flexion movement, its first trials
 SECONDS = 45.0
-FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat", "thigh_mag", "shank_mag")
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +23,7 @@ def fed(fe_session):
     (session prefix, estimator, angles, flags, phases after each block)."""
     _, s, _ = fe_session
     n = int(SECONDS * s.fs)
-    part = dataclasses.replace(s, **{k: getattr(s, k)[:n] for k in FIELDS}, trials=None, truth_deg=None, hinge_cal=None)
+    part = cut_signals(s, 0, n, hinge_cal=None)
     layout = layout_of("s", 13)  # as kneejax.lsl.replay streams it: the CLI test below reuses the programs
     rows = [np.concatenate([getattr(part, f"{side}_{q}") for q in ("acc", "gyr", "mag", "quat")], 1) for side in ("thigh", "shank")]
     params = kneejax.Params()
@@ -60,7 +58,7 @@ def test_the_phases_go_stand_movement_running_and_the_angles_flow_after(fed):
 def test_the_calibration_taken_is_the_movement_calibration_of_the_kept_samples(fed):
     part, est, *_ = fed
     n = est.attempts[-1].samples
-    kept = dataclasses.replace(part, **{k: getattr(part, k)[:n] for k in FIELDS}, still=np.asarray(est.stand))
+    kept = cut_signals(part, 0, n, still=np.asarray(est.stand))
     plain = kneejax.calibrate(kept, "movement")
     for axis in ("n_thigh", "n_shank"):
         assert axis_angle_deg(getattr(plain, axis), getattr(est.calibration, axis)) < 0.5, axis  # the padded tail: ~nothing
@@ -90,7 +88,7 @@ def test_without_a_stand_nothing_is_calibrated_and_every_sample_says_so(fed):
 def test_calibrate_kept_leaves_bad_samples_out(fed):
     part, est, *_ = fed
     n = est.attempts[-1].samples
-    d = {k: np.asarray(getattr(part, k)[:n], np.float64) for k in FIELDS}
+    d = {k: np.asarray(getattr(part, k)[:n], np.float64) for k in SIGNALS}
     finite = np.ones(n, bool)
     d["thigh_gyr"][n // 2:n // 2 + 5] = 1e3  # wild samples, marked bad: left out
     finite[n // 2:n // 2 + 5] = False

@@ -6,13 +6,13 @@ Skips, with the reason, where pylsl is not installed or LSL cannot open streams 
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import threading
 import time
 
 import numpy as np
 import pytest
+from session_cut import cut_signals
 
 import kneejax
 from kneejax import live as L
@@ -43,9 +43,7 @@ def recording(fe_session):
     """SECONDS of the fixture session from its first trial (a flexion cycle in it), and its calibration."""
     _, s, cal = fe_session
     start, n = int(s.trials[0][0]), int(SECONDS * s.fs)
-    cut = {k: getattr(s, k)[start:start + n] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat",
-                                                       "shank_quat", "thigh_mag", "shank_mag")}
-    return dataclasses.replace(s, **cut, trials=None, truth_deg=None, still=np.array([0, 10])), cal
+    return cut_signals(s, start, n, still=np.array([0, 10])), cal
 
 
 class Consumer(threading.Thread):
@@ -65,6 +63,22 @@ class Consumer(threading.Thread):
                 self.rows += data
                 self.stamps += stamps
                 heard = time.monotonic()
+
+
+class Memory:
+    """A sink that keeps what it is given."""
+
+    def __init__(self):
+        self.flags = []
+
+    def open(self, fs):
+        pass
+
+    def write(self, t, angles, flags):
+        self.flags.append(flags)
+
+    def close(self):
+        pass
 
 
 def test_a_replay_streams_through_lsl_with_a_stall_flagged_and_every_sample_in_order(lsl_works, recording, tmp_path):
@@ -172,18 +186,3 @@ def test_a_stream_whose_outlet_restarts_is_found_again_and_flagged(lsl_works, re
     assert int(1.5 * s.fs) - 5 <= missing[0] <= int(1.5 * s.fs) and first[0] == missing[-1] + 1
     assert not np.any(flags[first[0]:] & L.FLAGS.thigh_missing)
 
-
-class Memory:
-    """A sink that keeps what it is given."""
-
-    def __init__(self):
-        self.flags = []
-
-    def open(self, fs):
-        pass
-
-    def write(self, t, angles, flags):
-        self.flags.append(flags)
-
-    def close(self):
-        pass

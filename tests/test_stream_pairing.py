@@ -3,10 +3,9 @@ duplicate, off-rate and unreadable samples flagged, and the estimator fed block 
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
+from session_cut import cut_signals
 
 import kneejax
 from kneejax import live as L
@@ -138,9 +137,7 @@ def short(fe_session):
     """200 samples of the fixture session around its first trial's end, and its calibration."""
     _, s, cal = fe_session
     start = int(s.trials[0][1]) - 150
-    cut = {k: getattr(s, k)[start:start + 200] for k in ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat",
-                                                         "shank_quat", "thigh_mag", "shank_mag")}
-    return dataclasses.replace(s, **cut, trials=None, truth_deg=None), cal
+    return cut_signals(s, start, 200), cal
 
 
 def session_rows(s, side):

@@ -67,7 +67,7 @@ def _lsl():
     return lsl
 
 
-def _stall(text: str | None, option: str = "--stall"):
+def _stretch(text: str | None, option: str = "--stall"):
     """``STREAM:START:LENGTH`` of ``--stall`` / ``--restart`` as ``(stream, start s, length s)``."""
     if text is None:
         return None
@@ -87,7 +87,7 @@ def run_live(args) -> int:
     names = (args.thigh_stream or lsl.THIGH_STREAM, args.shank_stream or lsl.SHANK_STREAM)
     options = EstimateOptions.from_mapping(vars(args))
     if args.replay:
-        stall, restart = _stall(args.stall), _stall(args.restart, "--restart")
+        stall, restart = _stretch(args.stall), _stretch(args.restart, "--restart")
         session, _ = load_with_options(args.replay, options.reader)
         print(f"kneejax live: replaying {args.replay} as {names[0]}, {names[1]} ({session.n} samples at {session.fs:g} Hz, "
               f"x{args.speed:g})", flush=True)
