@@ -30,6 +30,7 @@ from .batching import (
     recording_sharding,
 )
 from .calibration import Calibration, calibrate_many, unstack
+from .cohort import cohort_row
 from .corrections import name_of
 from .outputs import (
     EstimateOptions,
@@ -55,6 +56,8 @@ from .windows import WindowReport
 #: call runs every row's solver loops as long as the slowest row's and compiles one program per
 #: call size, so batch mode calibrates one recording at a time there (docs/performance.md)
 ACCELERATOR_CALIBRATION_GROUP = 8
+#: the cohort table batch mode writes into its output folder unless told otherwise (``--table``)
+COHORT_TABLE = "cohort.csv"
 
 
 def calibration_group() -> int:
@@ -83,6 +86,12 @@ def batch_outputs(files, out_dir: str, extension: str = ".csv") -> list[str]:
     return outs
 
 
+def read_record(out: str) -> dict:
+    """The run record of the angles file ``out`` (:func:`kneejax.outputs.record_path`, JSON)."""
+    with open(record_path(out)) as f:
+        return json.load(f)
+
+
 def up_to_date(path: str, out: str, deps, options: EstimateOptions) -> bool:
     """``out`` is newer than ``path`` and ``deps`` and was made with the same options (its
     :func:`~kneejax.outputs.run_record`, ``NAME.csv.json``, is this run's)."""
@@ -90,9 +99,10 @@ def up_to_date(path: str, out: str, deps, options: EstimateOptions) -> bool:
     if not (os.path.exists(out) and os.path.getmtime(out) >= newest_input):
         return False
     try:
-        with open(record_path(out)) as f:
-            recorded = json.load(f)
+        recorded = read_record(out)
         recorded.pop("recording", None)  # what the recording decided (its knee): follows from the input
+        if not isinstance(recorded.pop("cohort", None), dict):  # a record without its cohort row: redo
+            return False
         return recorded == run_record(path, options)
     except (OSError, ValueError):  # no record (an older run), or unreadable: redo
         return False
@@ -101,7 +111,8 @@ def up_to_date(path: str, out: str, deps, options: EstimateOptions) -> bool:
 # --------------------------------------------------------------------------- one recording's way through a batch
 class FileOutcome(NamedTuple):
     """What batch mode reports for one recording: ``status`` ``"ok"`` (its files written, or in
-    ``files`` where the caller writes them) or ``"FAILED"`` (``detail``: the one-line error)."""
+    ``files`` where the caller writes them) or ``"FAILED"`` (``detail``: the one-line error), and
+    its row of the cohort table (:func:`kneejax.cohort.cohort_row`: its figures, or its error)."""
 
     index: int
     path: str
@@ -111,6 +122,12 @@ class FileOutcome(NamedTuple):
     problems: list
     detail: str
     files: list
+    row: dict
+
+    @classmethod
+    def failure(cls, index: int, path: str, out: str, message: str) -> FileOutcome:
+        """A recording that failed with ``message`` (its cohort row says so)."""
+        return cls(index, path, out, "FAILED", [], [], message, [], cohort_row(path, error=message))
 
 
 class Job(NamedTuple):
@@ -125,7 +142,7 @@ class Job(NamedTuple):
         input) by its own message, any other (a bug or an input nobody foresaw) as unexpected,
         with the input's path."""
         message = str(error) if isinstance(error, expected) else f"{self.path}: unexpected {type(error).__name__}: {error}"
-        return FileOutcome(self.index, self.path, self.out, "FAILED", [], [], message, [])
+        return FileOutcome.failure(self.index, self.path, self.out, message)
 
 
 class Read(NamedTuple):
@@ -176,7 +193,8 @@ def _finish(batch: Batch, member: Calibrated, result) -> FileOutcome:
         if batch.write:
             write_files(files)
             files = []
-        return FileOutcome(job.index, job.path, job.out, "ok", lines, problems, "; ".join(problems) if problems else f"-> {job.out}", files)
+        return FileOutcome(job.index, job.path, job.out, "ok", lines, problems, "; ".join(problems) if problems else f"-> {job.out}", files,
+                           cohort_row(job.path, done))
     except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
         return job.failed(e)
 

@@ -77,7 +77,7 @@ def estimate_files_dask(client: Client | str, jobs, options: EstimateOptions, ca
                 outcomes = future.result()
             except Exception as e:  # a lost worker or a task that could not run: its files fail
                 for i, (path, out) in enumerate(jobs[start:start + max(1, chunk)]):
-                    yield FileOutcome(start + i, path, out, "FAILED", [], [], f"{path}: task failed: {type(e).__name__}: {e}", [])
+                    yield FileOutcome.failure(start + i, path, out, f"{path}: task failed: {type(e).__name__}: {e}")
                 continue
             for o in outcomes:
                 o = o._replace(index=start + o.index)

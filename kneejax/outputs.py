@@ -22,6 +22,7 @@ from ._version import __version__
 from .angles import knee_signs
 from .api import calibrate, default_correction, estimate, for_knee, with_orientation
 from .calibration import Calibration, with_own_stand
+from .cohort import Movement, cohort_row, movement_of, record_row
 from .corrections import AbstractCorrection, from_name, name_of
 from .crosstalk import minimise_crosstalk
 from .diagnostics import loose_straps, wobble_lines
@@ -312,7 +313,9 @@ class Estimated(NamedTuple):
     ``result``'s angles are signed for ``knee`` (:func:`kneejax.api.for_knee`); ``sigma``: the IE/AA
     uncertainty (:func:`kneejax.movement_calibration.angle_uncertainty`; ``None`` where the
     calibration has no axis covariance); ``lines``: the summary; ``problems``: the warnings;
-    ``files``: ``(path, text or bytes)`` of the angles file and its run record (empty without ``out``).
+    ``movement``: the strides and landings (:func:`kneejax.cohort.movement_of`); ``files``:
+    ``(path, text or bytes)`` of the angles file and its run record, which keeps the recording's
+    cohort row (:func:`kneejax.cohort.cohort_row`; empty without ``out``).
     """
 
     session: Any
@@ -323,6 +326,7 @@ class Estimated(NamedTuple):
     sigma: Any
     lines: list[str]
     problems: list[str]
+    movement: Movement
     files: list
 
 
@@ -466,19 +470,21 @@ def finish_file(path: str, out: str | None, options: EstimateOptions, session, w
                             f"{', '.join(over)} deg RMS (1 sigma, > {limit:g} deg; --max-ie-aa-sigma)")
     if options.strict and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
-    files = []
-    if out:
-        meta = {**run_record(path, options), "recording": recording_record(options.knee, session)}
-        files.append(angles_file(out, session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b), knee, meta,
-                                 np.asarray(result.used)))
-        files.append((record_path(out), json.dumps(meta, indent=1) + "\n"))
     lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma)
     if options.params:
         lines += params_lines(options.params, params, knee)
     lines.append(f"  straps       {strap_line}")
     if windows is not None:
         lines.insert(1, "  windows      " + windows.describe().replace("\n", "\n               "))
-    return Estimated(session, calibration, params, result, knee, sigma, lines, problems, files)
+    done = Estimated(session, calibration, params, result, knee, sigma, lines, problems,
+                     movement_of(session, calibration, angles), [])
+    if out:
+        meta = {**run_record(path, options), "recording": recording_record(options.knee, session)}
+        record = {**meta, "cohort": record_row(cohort_row(path, done))}
+        done.files.extend([angles_file(out, session.t, angles, np.asarray(result.case1a), np.asarray(result.case1b), knee, meta,
+                                       np.asarray(result.used)),
+                           (record_path(out), json.dumps(record, indent=1) + "\n")])
+    return done
 
 
 def write_files(files) -> None:

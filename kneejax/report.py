@@ -1,15 +1,14 @@
 """Reports people read: one recording as a self-contained HTML page, a cohort as one table and one page.
 
 * :func:`recording_report`: one recording (:func:`kneejax.outputs.estimate_recording`) with its
-  events and tables (:class:`Movement`: the strides and the landings found,
+  events and tables (:class:`kneejax.cohort.Movement`: the strides and the landings found,
   :mod:`kneejax.events`, :mod:`kneejax.strides`); :func:`report_html` its page: the summary and
   warnings, the stride table and the gait-cycle figure where the recording has strides, the landing
   table and the landing figure where it has landings, a note saying that there are none where it
   has neither (no metric is made up), and the estimator's own figure
   (:func:`kneejax.plots.render_figure`) under "diagnostics".
-* :func:`cohort_row` / :data:`COHORT_COLUMNS`: one row per recording (a recording that fails is a
-  row with its error); :func:`cohort_csv` / :func:`cohort_parquet` the table's bytes
-  (``csv`` of the standard library; ``pyarrow``, the ``parquet`` extra), :func:`cohort_html` its page.
+* :func:`cohort_html`: a cohort's page, the table of :mod:`kneejax.cohort` (one row per recording,
+  a recording that fails a row with its error) and each recording's summary.
 
 The pages hold everything they show: the figures as PNG ``data:`` URIs, the style inline, no script
 and nothing fetched from the network, so that a page can be mailed or archived and opened anywhere.
@@ -19,9 +18,7 @@ Angles are in degrees, signed for the knee (docs/CONVENTIONS.md).
 from __future__ import annotations
 
 import base64
-import csv
 import html
-import io
 import os
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -29,66 +26,38 @@ from typing import NamedTuple
 import numpy as np
 
 from ._version import __version__
-from .corrections import name_of
-from .events import GaitEvents, gait_events, landing_contacts, sagittal_rate
-from .formats import require
+from .cohort import COHORT_COLUMNS, TEXT_COLUMNS, Movement
 from .outputs import Estimated, EstimateOptions, estimate_recording
 from .plots import render_figure  # matplotlib is imported when a figure is made
 from .report_figures import gait_cycle_figure, landing_figure
-from .strides import LANDING_METRICS, STRIDE_METRICS, Table, gait_cycle, landing_table, stride_table
+from .strides import Table, gait_cycle
 
 __all__ = [
-    "COHORT_COLUMNS",
-    "COHORT_FORMATS",
-    "MEAN_COLUMNS",
-    "Movement",
     "Recording",
-    "cohort_csv",
     "cohort_html",
-    "cohort_parquet",
-    "cohort_row",
-    "cohort_writer",
-    "movement_of",
     "recording_report",
     "report_html",
     "table_html",
 ]
 
 
-class Movement(NamedTuple):
-    """The events of one recording and their tables: ``gait`` (strides, :func:`kneejax.events.gait_events`
-    on the shank's sagittal rate about the calibration's shank hinge axis), ``contacts`` (landing
-    contacts, :func:`kneejax.events.landing_contacts`), ``strides`` and ``landings``
-    (:func:`kneejax.strides.stride_table` / :func:`~kneejax.strides.landing_table`, empty with a note where none)."""
-
-    gait: GaitEvents
-    contacts: np.ndarray
-    strides: Table
-    landings: Table
-
-
 class Recording(NamedTuple):
-    """One recording estimated (:class:`kneejax.outputs.Estimated`) with its :class:`Movement`."""
+    """One recording estimated (:class:`kneejax.outputs.Estimated`, its strides and landings in
+    ``estimated.movement``)."""
 
     path: str
     estimated: Estimated
-    movement: Movement
 
-
-def movement_of(estimated: Estimated) -> Movement:
-    """The strides and landings of an estimated recording (angles signed for its knee)."""
-    session, fs = estimated.session, float(estimated.session.fs)
-    angles = np.asarray(estimated.result.angles, np.float64)
-    gait = gait_events(sagittal_rate(np.asarray(session.shank_gyr), np.asarray(estimated.calibration.n_shank)), fs)
-    contacts = landing_contacts(np.asarray(session.shank_acc), fs)
-    return Movement(gait, contacts, stride_table(angles, gait, fs), landing_table(angles, contacts, fs))
+    @property
+    def movement(self) -> Movement:
+        return self.estimated.movement
 
 
 def recording_report(path: str, options: EstimateOptions, calibration=None) -> Recording:
     """One recording read, calibrated, estimated (:func:`kneejax.outputs.estimate_recording`: the
-    summary and warnings of ``kneejax estimate``), and its events; nothing written."""
+    summary and warnings of ``kneejax estimate``, and its events); nothing written."""
     estimated = estimate_recording(path, options, calibration)
-    return Recording(path, estimated, movement_of(estimated))
+    return Recording(path, estimated)
 
 
 # --------------------------------------------------------------------------- HTML pieces
@@ -176,92 +145,6 @@ def report_html(recording: Recording) -> str:
     return _page(f"kneejax report: {name}", body)
 
 
-# --------------------------------------------------------------------------- the cohort
-#: the cohort table's per-recording columns before the metrics' means (:func:`cohort_row`)
-BASE_COLUMNS = (
-    "file", "status", "error", "knee", "duration_s", "correction", "update_pct", "longest_gap_s",
-    "calibration_method", "identifiability", "residual_deg_s", "sign_agreement", "ie_sigma_deg", "aa_sigma_deg",
-    "warnings", "n_strides", "n_landings",
-)
-#: the means over a recording's strides / landings (the event times left out: they say when, not how)
-MEAN_COLUMNS = tuple(f"mean_{m.name}" for m in (*STRIDE_METRICS, *LANDING_METRICS) if m.name not in ("start_s", "contact_s"))
-#: every column of the cohort table, in order; numbers are floats (NaN: not measured), the rest text
-COHORT_COLUMNS = BASE_COLUMNS + MEAN_COLUMNS
-_TEXT = frozenset({"file", "status", "error", "knee", "correction", "calibration_method", "warnings"})
-
-
-def cohort_row(path: str, recording: Recording | None = None, error: str = "") -> dict:
-    """One row of the cohort table (:data:`COHORT_COLUMNS`): a recording's figures, or, with
-    ``error``, a failed recording's file and error (its numbers NaN)."""
-    row = {c: ("" if c in _TEXT else float("nan")) for c in COHORT_COLUMNS}
-    row["file"] = path
-    if recording is None:
-        return {**row, "status": "FAILED", "error": error}
-    est, mv, cal = recording.estimated, recording.movement, recording.estimated.calibration
-    row.update(
-        status="ok", knee=est.knee, duration_s=est.session.n / float(est.session.fs),
-        correction=name_of(est.params.correction), update_pct=100.0 * float(est.result.update_share),
-        longest_gap_s=float(est.result.longest_gap_s),
-        calibration_method="movement" if float(cal.movement) > 0 else "paper",
-        identifiability=float(cal.identifiability), residual_deg_s=float(np.degrees(float(cal.residual_rms))),
-        sign_agreement=float(cal.sign_agreement),
-        ie_sigma_deg=float("nan") if est.sigma is None else float(est.sigma.ie),
-        aa_sigma_deg=float("nan") if est.sigma is None else float(est.sigma.aa),
-        warnings="; ".join(est.problems), n_strides=float(len(mv.strides.rows)), n_landings=float(len(mv.landings.rows)),
-    )
-    for table in (mv.strides, mv.landings):
-        for m, mean in zip(table.metrics, table.mean, strict=True):
-            if f"mean_{m.name}" in row:
-                row[f"mean_{m.name}"] = float(mean)
-    return row
-
-
-def _cell(value) -> str:
-    if isinstance(value, str):
-        return value
-    return "" if not np.isfinite(value) else f"{value:.6g}"
-
-
-def cohort_csv(rows: Sequence[dict]) -> bytes:
-    """The cohort table as CSV (UTF-8, a header of :data:`COHORT_COLUMNS`, an empty cell where a
-    figure is not measured)."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COHORT_COLUMNS)
-    w.writerows([_cell(r[c]) for c in COHORT_COLUMNS] for r in rows)
-    return buf.getvalue().encode("utf-8")
-
-
-def cohort_parquet(rows: Sequence[dict]) -> bytes:
-    """The cohort table as Parquet (``pyarrow``, the ``parquet`` extra): text columns as strings,
-    the others float64 (null where not measured)."""
-    pa = require("pyarrow", "parquet", "writing the cohort table as Parquet")
-    pq = require("pyarrow.parquet", "parquet", "writing the cohort table as Parquet")
-    cols = {}
-    for c in COHORT_COLUMNS:
-        values = [r[c] for r in rows]
-        cols[c] = (pa.array(values, pa.string()) if c in _TEXT
-                   else pa.array([None if not np.isfinite(v) else float(v) for v in values], pa.float64()))
-    buf = io.BytesIO()
-    pq.write_table(pa.table(cols), buf)
-    return buf.getvalue()
-
-
-#: the cohort table's writers by the file's extension
-COHORT_FORMATS = {".csv": cohort_csv, ".parquet": cohort_parquet}
-
-
-def cohort_writer(path: str):
-    """The writer of the cohort table ``path`` (by its extension, :data:`COHORT_FORMATS`); a
-    ``ValueError`` naming the extensions, or (Parquet) the extra to install, before any work."""
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in COHORT_FORMATS:
-        raise ValueError(f"{path}: the cohort table is written as {' or '.join(COHORT_FORMATS)} (from the extension)")
-    if ext == ".parquet":
-        require("pyarrow.parquet", "parquet", "writing the cohort table as Parquet")
-    return COHORT_FORMATS[ext]
-
-
 #: the cohort page's columns: the table's, with the long texts last (the warnings as their count)
 _PAGE_COLUMNS = tuple(c for c in COHORT_COLUMNS if c not in ("error", "warnings")) + ("warnings", "error")
 
@@ -283,7 +166,7 @@ def _shown(column: str, value) -> str:
 def cohort_html(rows: Sequence[dict], folder: str, summaries: Sequence[tuple[str, list[str]]] = ()) -> str:
     """The cohort page: the table (one row per recording, failed ones with their error; the cohort
     table's figures, rounded) and each recording's summary and warnings (``summaries``: ``(file, lines)``)."""
-    head = "".join(f'<th class="{"text" if c in _TEXT else ""}">{_e(c).replace("_", "_<wbr>")}</th>' for c in _PAGE_COLUMNS)
+    head = "".join(f'<th class="{"text" if c in TEXT_COLUMNS else ""}">{_e(c).replace("_", "_<wbr>")}</th>' for c in _PAGE_COLUMNS)
     body = []
     for r in rows:
         failed = ' class="failed"' if r["status"] != "ok" else ""

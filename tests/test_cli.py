@@ -1,5 +1,6 @@
 """The command line, run in-process (so it shares compiled functions with the other tests)."""
 
+import csv
 import json
 import os
 
@@ -87,14 +88,20 @@ def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_p
     out = tmp_path / "out"
     assert main(["estimate", str(src), "--out-dir", str(out)]) == 1
     text = capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "a.csv.json", "b.csv", "b.csv.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["a.csv", "a.csv.json", "b.csv", "b.csv.json", "cohort.csv"]
     assert json.loads((out / "a.csv.json").read_text())["options"]["correction"] is None
+    table = list(csv.DictReader((out / "cohort.csv").open()))  # a row per recording, in the inputs' order
+    assert [os.path.basename(r["file"]) for r in table] == ["a.npz", "b.npz", "broken.npz", "in_g.npz"]
+    assert [r["status"] for r in table] == ["ok", "ok", "FAILED", "FAILED"]
+    assert "not an NPZ archive" in table[2]["error"] and table[2]["update_pct"] == "" and table[0]["error"] == ""
+    assert float(table[0]["duration_s"]) == pytest.approx(len(d["thigh_acc"]) / float(d["fs"]))
     assert "broken.npz" in text and "not an NPZ archive" in text
     assert "in_g.npz" in text and "units of g" in text
     assert "2 ok, 0 up to date, 2 failed" in text
     # second run: the good ones are up to date
     assert main(["estimate", str(src / "a.npz"), str(src / "b.npz"), "--out-dir", str(out)]) == 0
     assert "0 ok, 2 up to date, 0 failed" in capsys.readouterr().out
+    assert list(csv.DictReader((out / "cohort.csv").open())) == table[:2]  # the skipped ones' rows, from their records
     assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--force"]) == 0
     assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
     # other options: not up to date (the record next to each output says what it was made with)
@@ -105,6 +112,23 @@ def test_batch_continues_past_bad_files_and_skips_up_to_date(session_file, tmp_p
     (out / "a.csv.json").unlink()  # an output without a record (an older kneejax): redone
     assert main(["estimate", str(src / "a.npz"), "--out-dir", str(out), "--no-correction"]) == 0
     assert "1 ok, 0 up to date, 0 failed" in capsys.readouterr().out
+
+
+def test_batch_cohort_table_as_asked_for(session_file, tmp_path, capsys):
+    path, _ = session_file
+    out = tmp_path / "out"
+    assert main(["estimate", str(path), "--table", str(tmp_path / "t.csv"), "--out", str(tmp_path / "a.csv")]) == 2
+    assert "--table is batch mode's" in capsys.readouterr().err
+    assert main(["estimate", str(path), "--out-dir", str(out), "--table", str(tmp_path / "t.xlsx")]) == 2
+    assert ".csv or .parquet" in capsys.readouterr().err and not out.exists()
+    # the table may not overwrite an angles file
+    assert main(["estimate", str(path), "--out-dir", str(out), "--table", str(out / "session.csv")]) == 2
+    capsys.readouterr()
+    pq = pytest.importorskip("pyarrow.parquet", reason="Parquet needs pyarrow (pip install 'kneejax[parquet]')")
+    assert main(["estimate", str(path), "--out-dir", str(out), "--table", str(tmp_path / "t.parquet")]) == 0
+    assert "cohort table -> " in capsys.readouterr().out and not (out / "cohort.csv").exists()
+    t = pq.read_table(tmp_path / "t.parquet").to_pydict()
+    assert t["status"] == ["ok"] and t["file"] == [str(path)]
 
 
 def test_batch_refuses_two_sessions_with_one_output(session_file, tmp_path, capsys):
@@ -243,7 +267,7 @@ def test_batch_reports_unexpected_errors_and_goes_on(session_file, tmp_path, cap
     cap = capsys.readouterr()
     assert "a.npz: unexpected KeyError" in cap.err and "a.npz: unexpected KeyError" in cap.out
     assert "1 ok, 0 up to date, 1 failed" in cap.out
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.csv", "b.csv.json"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["b.csv", "b.csv.json", "cohort.csv"]
 
 
 def test_folder_without_npz_names_its_other_recordings(tmp_path, capsys):

@@ -42,7 +42,7 @@ def test_dask_batch_writes_the_local_batch_bytes(folder, client, tmp_path, capsy
     assert main(["estimate", str(folder), "--out-dir", str(remote), "--scheduler", client.scheduler.address]) == 0
     capsys.readouterr()
     a, b = _tree(local), _tree(remote)
-    assert sorted(a) == ["rec0.csv", "rec0.csv.json", "rec1.csv", "rec1.csv.json"] and sorted(b) == sorted(a)
+    assert sorted(a) == ["cohort.csv", "rec0.csv", "rec0.csv.json", "rec1.csv", "rec1.csv.json"] and sorted(b) == sorted(a)
     for name in a:
         if name.endswith(".csv"):
             assert a[name] == b[name], name

@@ -33,6 +33,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.batch_mode",),
     ("kneejax.lsl",),  # the Lab Streaming Layer adapter (ADAPTERS)
     ("kneejax.outputs",),
+    ("kneejax.cohort",),
     ("kneejax.evaluation",),
     ("kneejax.plots", "kneejax.figures", "kneejax.report_figures"),
     ("kneejax.sim", "kneejax.sim_human", "kneejax.scenarios"),

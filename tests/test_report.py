@@ -19,6 +19,7 @@ import pytest
 
 from kneejax import sim, sim_human
 from kneejax.cli import main
+from kneejax.cohort import COHORT_COLUMNS, MEAN_COLUMNS, Movement, cohort_csv, cohort_parquet, cohort_row
 from kneejax.events import GaitEvents
 from kneejax.outputs import EstimateOptions
 from kneejax.strides import landing_table, stride_table
@@ -89,8 +90,8 @@ def _with_movement(walk, strides, contacts):
     angles = np.asarray(est.result.angles, np.float64)
     gait = GaitEvents(*(np.zeros(0, np.int64),) * 3, np.asarray(strides, np.int64).reshape(-1, 3))
     fs, contacts = float(est.session.fs), np.asarray(contacts, np.int64)
-    mv = report.Movement(gait, contacts, stride_table(angles, gait, fs), landing_table(angles, contacts, fs))
-    return walk._replace(movement=mv)
+    mv = Movement(gait, contacts, stride_table(angles, gait, fs), landing_table(angles, contacts, fs))
+    return walk._replace(estimated=walk.estimated._replace(movement=mv))
 
 
 def test_landings_and_nothing_found(walk):
@@ -101,9 +102,9 @@ def test_landings_and_nothing_found(walk):
     page = report.report_html(nothing)
     assert "no strides found" in page and "no landings found" in page and "<table" not in page
     assert page.count("<img ") == 1  # the diagnostics only: no figure of nothing
-    row = report.cohort_row("x.npz", nothing)
+    row = cohort_row("x.npz", nothing.estimated)
     assert row["n_strides"] == 0 and row["n_landings"] == 0
-    assert all(np.isnan(row[c]) for c in report.MEAN_COLUMNS)
+    assert all(np.isnan(row[c]) for c in MEAN_COLUMNS)
 
 
 def test_cohort_page_and_table_have_a_row_per_recording(cohort, walk):
@@ -112,7 +113,7 @@ def test_cohort_page_and_table_have_a_row_per_recording(cohort, walk):
     text = page.read_text()
     _no_network(text)
     rows = list(csv.DictReader(table.open()))
-    assert list(rows[0]) == list(report.COHORT_COLUMNS)
+    assert list(rows[0]) == list(COHORT_COLUMNS)
     assert [os.path.basename(r["file"]) for r in rows] == ["bad.npz", "walk1.npz", "walk2.npz"]
     bad, *good = rows
     assert bad["status"] == "FAILED" and "bad.npz" in bad["error"] and bad["n_strides"] == ""
@@ -124,13 +125,13 @@ def test_cohort_page_and_table_have_a_row_per_recording(cohort, walk):
 
 def test_cohort_parquet_keeps_the_columns(walk, tmp_path):
     pq = pytest.importorskip("pyarrow.parquet", reason="Parquet needs pyarrow (pip install 'kneejax[parquet]')")
-    rows = [report.cohort_row("a.npz", walk), report.cohort_row("b.npz", error="b.npz: not a recording")]
-    (tmp_path / "c.parquet").write_bytes(report.cohort_parquet(rows))
+    rows = [cohort_row("a.npz", walk.estimated), cohort_row("b.npz", error="b.npz: not a recording")]
+    (tmp_path / "c.parquet").write_bytes(cohort_parquet(rows))
     t = pq.read_table(tmp_path / "c.parquet").to_pydict()
-    assert list(t) == list(report.COHORT_COLUMNS)
+    assert list(t) == list(COHORT_COLUMNS)
     assert t["status"] == ["ok", "FAILED"] and t["error"][1] == "b.npz: not a recording"
     assert t["n_strides"] == [float(len(walk.movement.strides.rows)), None]  # not measured: null, not NaN
-    csv_rows = list(csv.DictReader(report.cohort_csv(rows).decode().splitlines()))
+    csv_rows = list(csv.DictReader(cohort_csv(rows).decode().splitlines()))
     assert float(csv_rows[0]["update_pct"]) == pytest.approx(t["update_pct"][0], rel=1e-5)
 
 

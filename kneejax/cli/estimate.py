@@ -7,11 +7,20 @@ import sys
 
 from .. import progress
 from ..api import calibrate, with_orientation
-from ..batch_mode import batch_outputs, estimate_files, left_out, up_to_date
+from ..batch_mode import COHORT_TABLE, batch_outputs, estimate_files, left_out, read_record, up_to_date
+from ..cohort import cohort_writer, row_of_record
 from ..files import session_files
 from ..formats import supported_extensions
 from ..movement_calibration import AXES
-from ..outputs import EstimateOptions, check_angles_format, check_outputs, estimate_file, figure_format_of, movement_options
+from ..outputs import (
+    EstimateOptions,
+    check_angles_format,
+    check_outputs,
+    estimate_file,
+    figure_format_of,
+    movement_options,
+    write_files,
+)
 from ..readers import load_with_options
 from .common import CliError, add_reader_arguments, add_result_arguments, xsens_pair
 
@@ -28,6 +37,8 @@ def add_command(sub) -> None:
     e.add_argument("--out-format", choices=[x.lstrip(".") for x in supported_extensions()], default="csv",
                    help="batch mode: the angles files' format, as --out's extension picks it (default csv)")
     e.add_argument("--force", action="store_true", help="batch mode: redo outputs that are up to date")
+    e.add_argument("--table", help="batch mode: the cohort table, one row per recording (.csv, or .parquet: needs "
+                   "kneejax[parquet]; docs/report.md); default OUT_DIR/cohort.csv")
     e.add_argument("--calibration", help="calibrate from this session NPZ (its still and hinge_cal windows) instead")
     e.add_argument("--strict", action="store_true", help="fail (no output) when the calibration or the updates look unreliable, "
                    "or the IE/AA uncertainty exceeds --max-ie-aa-sigma")
@@ -69,8 +80,13 @@ def run_estimate(args) -> int:
               f"name them as files): {', '.join(left[:3])}{', ...' if len(left) > 3 else ''}", file=sys.stderr)
     if args.out_dir and os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
         raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
+    if args.table and not args.out_dir:
+        raise CliError("--table is batch mode's cohort table: give --out-dir too")
+    write_table = None
     if args.out_dir:  # the format's extra must import, before any work
         check_angles_format(os.path.join(args.out_dir, f"*.{args.out_format}"))
+        table = args.table or os.path.join(args.out_dir, COHORT_TABLE)
+        write_table = cohort_writer(table)
     if args.out:  # before the calibration file is read: fail fast on outputs that cannot be written
         check_outputs([p for p in (args.out, args.plot) if p], [*files, args.calibration, args.params, args.columns, *shank_file])
         check_angles_format(args.out)  # the extension picks the format; its extra must import
@@ -93,11 +109,14 @@ def run_estimate(args) -> int:
 
     deps = [p for p in (args.calibration, args.params) if p]
     outs = batch_outputs(files, args.out_dir, f".{args.out_format}")
+    check_outputs([table], [*files, *outs, *deps])  # not an input, nor one of the angles files
     rows: list = [None] * len(files)
+    cohort: list = [None] * len(files)
     jobs, todo = [], []
     for k, (path, out) in enumerate(zip(files, outs)):
         if not args.force and up_to_date(path, out, deps, options):
             rows[k] = (path, "skipped", "output up to date (--force to redo)")
+            cohort[k] = row_of_record(read_record(out), path)
         else:
             jobs.append((path, out))
             todo.append(k)
@@ -110,6 +129,7 @@ def run_estimate(args) -> int:
     with progress.bar(len(jobs), "kneejax estimate", unit="file") as bar:
         for done in outcomes:
             k = todo[done.index]
+            cohort[k] = done.row
             bar.update(1)
             progress.write(f"[{k + 1}/{len(files)}] {done.path}")
             if done.status == "ok":
@@ -118,12 +138,13 @@ def run_estimate(args) -> int:
             else:
                 _failed(rows, k, done.path, done.detail)
     rows = [r for r in rows if r is not None]
+    write_files([(table, write_table([r for r in cohort if r is not None]))])
     width = max(len(r[0]) for r in rows)
     print("\nsummary:")
     for path, status, detail in rows:
         print(f"  {path:{width}s}  {status:8s} {detail}")
     count = {k: sum(r[1] == k for r in rows) for k in ("ok", "skipped", "FAILED")}
-    print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed")
+    print(f"{count['ok']} ok, {count['skipped']} up to date, {count['FAILED']} failed; cohort table -> {table}")
     failed = count["FAILED"]
     return 1 if failed else 0
 

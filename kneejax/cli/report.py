@@ -5,9 +5,10 @@ from __future__ import annotations
 import os
 
 from .. import progress
+from ..cohort import cohort_row, cohort_writer
 from ..files import session_files
 from ..outputs import EstimateOptions, OutputError, check_outputs, write_files
-from ..report import cohort_html, cohort_row, cohort_writer, recording_report, report_html
+from ..report import cohort_html, recording_report, report_html
 from ..session import SessionError
 from .common import CliError, add_reader_arguments, add_result_arguments, xsens_pair
 
@@ -50,7 +51,7 @@ def run_report(args) -> int:
 
     if not cohort:  # one recording: its errors propagate (exit status 2, nothing written)
         recording = recording_report(files[0], options)
-        rows = [cohort_row(files[0], recording)]
+        rows = [cohort_row(files[0], recording.estimated)]
         page = report_html(recording)
         print("\n".join(recording.estimated.lines))
         for p in recording.estimated.problems:
@@ -62,7 +63,7 @@ def run_report(args) -> int:
                 progress.write(f"[{k + 1}/{len(files)}] {path}")
                 try:
                     recording = recording_report(path, options)
-                    rows.append(cohort_row(path, recording))
+                    rows.append(cohort_row(path, recording.estimated))
                     summaries.append((path, [*recording.estimated.lines, *(f"  warning: {p}" for p in recording.estimated.problems)]))
                 except Exception as e:  # a bug or an input nobody foresaw: this recording's row says so, the others go on
                     rows.append(_failed_row(path, e))
