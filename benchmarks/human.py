@@ -160,6 +160,8 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "smoother": ("the same calibration, correction smoother (hinge information weighted between updates)", kneejax_option("smoother")),
     "tracked": ("the same calibration, correction tracked (stand updates, the movement's hinge information tracking the drift between)",
                 kneejax_option("tracked")),
+    "swing": ("the calibration with axes='swing' (--movement-axes swing: each segment's hinge across the plane it swings in) where "
+              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="swing"))),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),

@@ -30,7 +30,7 @@ CSV's by one constant world rotation). The Vicon skeleton's own segments in the 
 :func:`kneejax.readers.read_recording` / :func:`~kneejax.readers.load_recording_dict` (windows
 detected: a stand, no flexion-only movement), :func:`kneejax.calibrate` (from the movement),
 :func:`kneejax.estimate` with :func:`kneejax.default_correction`. Variants (:data:`VARIANTS`):
-``default``; ``fit`` (``--movement-axes fit``); ``crosstalk`` (``--crosstalk``:
+``default``; ``fit`` (``--movement-axes fit``); ``swing`` (``--movement-axes swing``); ``crosstalk`` (``--crosstalk``:
 :func:`kneejax.crosstalk.minimise_crosstalk`); ``none`` (``--correction none``: Eq. 5).
 ``qmt`` (Olsson's hinge fit + ``headingCorrection``, benchmarks/qmt_side_by_side.py) where qmt
 is installed.
@@ -94,6 +94,7 @@ CSV_SEGMENTS = {"left": ("qLTH", "qLSK"), "right": ("qRTH", "qRSK")}
 VARIANTS = {
     "default": ("auto", None, False),
     "fit": ("fit", None, False),
+    "swing": ("swing", None, False),
     "crosstalk": ("auto", None, True),
     "none": ("auto", "none", False),
 }

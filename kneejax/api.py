@@ -56,8 +56,8 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
     ``method``: ``"paper"``: the still window and the flexion-only ``hinge_cal`` window (the
     paper's calibration); ``"movement"``: the still window and all of the recording's movement
     (:func:`kneejax.movement_calibration.calibrate_movement`, ``options`` passed on: ``tilt``,
-    ``vertical_weight``, ``axes``; where the thigh's axis is the sagittal one the shank's then from
-    :func:`stand_referenced_shank`); ``"auto"`` (default): ``"paper"`` where the session has a
+    ``vertical_weight``, ``axes``; where only the thigh's axis is the sagittal one the shank's then
+    from :func:`stand_referenced_shank`); ``"auto"`` (default): ``"paper"`` where the session has a
     ``hinge_cal`` window, else ``"movement"``. The session may be the recording itself or a
     separate calibration recording; orientations from kneejax's filter where it has none
     (:func:`with_orientation`).
@@ -67,7 +67,7 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
     session = with_orientation(session)
     if method == "movement" or (method == "auto" and getattr(session, "hinge_cal", None) is None):
         cal, fit = calibrate_movement(session, with_fit=True, **options)
-        return stand_referenced_shank(session, cal) if float(fit.sagittal) > 0 else cal
+        return stand_referenced_shank(session, cal) if float(fit.sagittal) == 1 else cal
     if session.hinge_cal is None:  # "paper" asked for, and the recording has no flexion-only movement
         raise no_flexion_error(session.source)
     still = session.window("still")

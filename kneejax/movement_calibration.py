@@ -74,7 +74,11 @@ Options (named, measured in docs/calibration.md)
   of its swing plane (where ``"fit"`` is exact), so ``"auto"`` uses it only where the fit's
   gyroscope residual is at least :data:`AUTO_RESIDUAL` (2%) of the rates: a knee that is no rigid
   hinge, or IMUs on soft tissue (the residuals of people and of the knee analog:
-  docs/calibration.md).
+  docs/calibration.md). ``"swing"`` takes the shank's hinge from the plane the shank swings in
+  too, in place of the fitted axis turned by the mean IE: each segment's ``X`` then lies across the
+  plane of progression, as landmark frames built in a neutral stand do, rather than along the knee's
+  functional axis (a candidate for axes that match a lab's; measured in docs/human.md, not the
+  default).
 """
 
 from __future__ import annotations
@@ -145,7 +149,8 @@ class MovementFit(eqx.Module):
             directions in the world frames at the still stand (both in [-1, 1], before the choice).
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
-        sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`), else 0.
+        sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`), 2 where both
+            segments' are (``"swing"``), else 0.
         identifiability: smallest / largest singular value of the weighted residuals' Jacobian
             over the fitted axis coordinates, in [0, 1] (the measure of
             :attr:`kneejax.hinge_fit.HingeFit.identifiability`): near 0 the movement leaves an axis
@@ -281,14 +286,14 @@ def _cost(x, data, vertical_weight):
     return jnp.sum(data["mask"] * data["move"] * jnp.log1p(u_g * u_g)) + vertical_weight * jnp.sum(data["mask"] * jnp.log1p(u_v * u_v))
 
 
-def _sagittal(j_t, data, w):
-    """``axes="sagittal"``: the thigh's hinge as the normal of the plane it swings in (module
-    docstring): the principal axis of the thigh's rates with their superior component removed
-    (weights ``w``), signed as ``j_t``."""
-    up_t = data["up_t"]
-    g = data["gyr_t"] - (data["gyr_t"] @ up_t)[:, None] * up_t
+def _swing_normal(j, gyr, up, w):
+    """A segment's hinge as the normal of the plane it swings in (``axes="sagittal"`` for the thigh,
+    ``"swing"`` for both; module docstring): the principal axis of its rates ``gyr`` (rad/s, sensor
+    frame) with their component along the superior axis ``up`` removed (weights ``w``), signed as
+    ``j`` (the fitted axis, whose sign is resolved)."""
+    g = gyr - (gyr @ up)[:, None] * up
     n = normalize(principal_axes(g, w)[-1])
-    return jnp.where(n @ j_t < 0, -n, n)
+    return jnp.where(n @ j < 0, -n, n)
 
 
 def _identifiability(h: Float[Array, "4 4"], free: Float[Array, "4"]) -> Float[Array, ""]:
@@ -364,10 +369,13 @@ def _fit(data, vertical_weight) -> MovementFit:
     evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
     cov, res, share, n_eff, ident = _sandwich((j_t, j_s), data, vertical_weight)
     # axes="auto": sagittal where the fit leaves a knee that is no rigid hinge (module docstring)
-    sag = (data["axes"] == 1.0) | ((data["axes"] == 2.0) & (res >= AUTO_RESIDUAL * rate))
-    j_t = jnp.where(sag, _sagittal(j_t, data, wm), j_t)
+    swing = data["axes"] == 3.0
+    sag = (data["axes"] == 1.0) | swing | ((data["axes"] == 2.0) & (res >= AUTO_RESIDUAL * rate))
+    j_t = jnp.where(sag, _swing_normal(j_t, data["gyr_t"], data["up_t"], wm), j_t)
+    j_s = jnp.where(swing, _swing_normal(j_s, data["gyr_s"], data["up_s"], wm), j_s)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
-                       hinge_share=share, n_effective=n_eff, sagittal=sag.astype(res.dtype), identifiability=ident)
+                       hinge_share=share, n_effective=n_eff, sagittal=(sag.astype(res.dtype) + swing.astype(res.dtype)),
+                       identifiability=ident)
 
 
 _fit_fixed = aot.persistent(jax.jit(_fit), "movement_fit")
@@ -495,13 +503,14 @@ TILTS = ("still", "fit")
 
 #: ``axes`` of :func:`fit_movement_axes`: ``"auto"`` (default: ``"sagittal"`` where the fit's
 #: residual is at least :data:`AUTO_RESIDUAL` of the rates, else ``"fit"``), ``"fit"`` (both hinges
-#: from the fit) or ``"sagittal"`` (the thigh's from the plane it swings in; module docstring)
-AXES = ("auto", "fit", "sagittal")
+#: from the fit), ``"sagittal"`` (the thigh's from the plane it swings in; module docstring) or
+#: ``"swing"`` (both segments' from the planes they swing in)
+AXES = ("auto", "fit", "sagittal", "swing")
 #: ``axes="auto"``: the fit's RMS gyroscope residual, relative to the RMS rate of the moving samples,
 #: from which the knee counts as no rigid hinge: 0.000-0.004 on the knee analog, 0.045-0.11 for
 #: simulated people (0.02-0.04 for simulated people with a hinge knee; docs/calibration.md)
 AUTO_RESIDUAL = 0.02
-_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0}  # the fit's traced switch
+_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0, "swing": 3.0}  # the fit's traced switch
 
 
 def _options(tilt: str, axes: str) -> dict:

@@ -81,6 +81,34 @@ def test_sagittal_axes_undo_the_coupling_of_a_3d_knee(knee3d):
         calibrate_movement(s, axes="pca")
 
 
+def _swing_normal_np(gyr, up, fs, min_rate=0.2):
+    """The plain-NumPy reading of ``axes="swing"``: the principal axis of a segment's low-passed
+    rates with their superior component removed, over the samples that turn."""
+    from kneejax.hinge_constraint import lowpass
+
+    g = lowpass(np.asarray(gyr, np.float64), fs, 5.0)
+    g = g[np.linalg.norm(g, axis=1) > min_rate]
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    g = g - (g @ up)[:, None] * up
+    return np.linalg.eigh(g.T @ g)[1][:, -1]
+
+
+def test_swing_axes_are_each_segments_plane_normal(gait):
+    """``axes="swing"``: both hinges across the planes the segments swing in (the thigh's as
+    ``"sagittal"``), signs as the fit's, and ``kneejax.calibrate`` leaves the shank's unturned."""
+    _, s, fitted, _ = gait
+    cal, fit = calibrate_movement(s, axes="swing", with_fit=True)
+    assert float(fit.sagittal) == 2.0
+    sagittal = calibrate_movement(s, axes="sagittal")
+    np.testing.assert_allclose(np.asarray(cal.n_thigh), np.asarray(sagittal.n_thigh), atol=1e-6)
+    for seg in ("thigh", "shank"):
+        n = np.asarray(getattr(cal, f"n_{seg}"))
+        want = _swing_normal_np(getattr(s, f"{seg}_gyr"), getattr(cal, f"a0_{seg}"), s.fs)
+        assert _angle_deg(n, want) < 0.5, seg  # the fit's rates are subsampled and impact-masked
+        assert float(n @ np.asarray(getattr(fitted, f"n_{seg}"))) > 0  # the fit's signs
+    np.testing.assert_array_equal(np.asarray(kneejax.calibrate(s, "movement", axes="swing").n_shank), np.asarray(cal.n_shank))
+
+
 def test_movement_signs_give_positive_flexion(gait):
     d, s, cal, _ = gait
     r = kneejax.estimate(s, cal)

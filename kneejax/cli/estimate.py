@@ -47,8 +47,9 @@ def add_command(sub) -> None:
                    "(docs/calibration.md); auto (default): paper where hinge_cal is given, else movement")
     e.add_argument("--movement-axes", choices=AXES, default=None,
                    help="hinge axes of the movement calibration: auto (default: sagittal where the knee is no rigid hinge), "
-                   "fit (both from the hinge fit) or sagittal (the thigh's from the plane it swings in, the shank's turned "
-                   "back by the movement's mean IE: people, whose knees couple IE to FE); docs/calibration.md")
+                   "fit (both from the hinge fit), sagittal (the thigh's from the plane it swings in, the shank's turned "
+                   "back by the movement's mean IE: people, whose knees couple IE to FE) or swing (both segments' from the "
+                   "planes they swing in); docs/calibration.md, docs/human.md")
     e.add_argument("--max-ie-aa-sigma", type=float, default=None,
                    help="IE/AA uncertainty (deg RMS, 1 sigma) above which the summary warns and --strict refuses (default 2.5)")
     add_result_arguments(e)
