@@ -83,7 +83,6 @@ def run_estimate(args) -> int:
         raise CliError(f"{args.out_dir}: --out-dir is a file, not a directory")
     if args.table and not args.out_dir:
         raise CliError("--table is batch mode's cohort table: give --out-dir too")
-    write_table = None
     if args.out_dir:  # the format's extra must import, before any work
         check_angles_format(os.path.join(args.out_dir, f"*.{args.out_format}"))
         table = args.table or os.path.join(args.out_dir, COHORT_TABLE)
