@@ -14,8 +14,9 @@ All figures of one run, side by side, on the same simulated files:
    cold (fresh cache) and warm (the same cache, ``--force``). Samples/s = all samples / wall time.
 3. **The qmt pipeline** (where ``qmt`` is installed) on a sample of the same files, as
    benchmarks/qmt_side_by_side.py runs it: Olsson's hinge axes on the ``hinge_cal`` window,
-   segment frames from the still gravity, ``qmt.headingCorrection`` (1D joint), Euler angles; in
-   this process, file reading included. Its samples/s sets the ratios.
+   segment frames from the still gravity, ``qmt.headingCorrection`` (1D joint, :data:`QMT_HEADING`:
+   a 16 s window centred on each estimate), Euler angles; in this process, file reading included.
+   Its samples/s sets the ratios.
 4. **kneejax.estimate(session, calibration)** on one 86,400-sample session in this process:
    median of repeated calls after the first (the session's signals converted once, then reused).
 
@@ -82,6 +83,12 @@ def _cli(argv: list[str], cache_dir: str) -> float:
     return wall
 
 
+#: qmt.headingCorrection's settings in the qmt row (a 1D joint, as qmt_side_by_side): those most
+#: accurate on the knee-analog sessions (issue 27: a 16 s window centred on each estimate; its
+#: default data rate of 5 Hz, 4 Hz at 128 Hz)
+QMT_HEADING = {"windowTime": 16.0, "alignment": "center"}
+
+
 def _qmt_side_by_side():
     spec = importlib.util.spec_from_file_location("qmt_side_by_side", os.path.join(os.path.dirname(__file__), "qmt_side_by_side.py"))
     mod = importlib.util.module_from_spec(spec)
@@ -103,7 +110,7 @@ def qmt_rate(files: list[dict]) -> tuple[float, int] | None:
             d = {k: z[k] for k in z.files}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            side.qmt_knee(qmt, d, tuple(d["still"]), tuple(d["hinge_cal"]), side.OLSSON_KNEE)
+            side.qmt_knee(qmt, d, tuple(d["still"]), tuple(d["hinge_cal"]), side.OLSSON_KNEE, QMT_HEADING)
         samples += len(d["thigh_gyr"])
     return time.perf_counter() - t0, samples
 

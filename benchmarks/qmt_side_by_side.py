@@ -48,8 +48,11 @@ def _axis_angle(u, v):
     return float(np.degrees(np.arccos(min(abs(u @ v) / (np.linalg.norm(u) * np.linalg.norm(v)), 1.0))))
 
 
-def qmt_knee(qmt, d, still, hinge=None, olsson_settings=None):
-    """qmt's knee pipeline on a session dict; returns (angles (N,3) deg [FE, IE, AA], info)."""
+def qmt_knee(qmt, d, still, hinge=None, olsson_settings=None, heading_settings=None):
+    """qmt's knee pipeline on a session dict; returns (angles (N,3) deg [FE, IE, AA], info).
+
+    ``heading_settings``: ``qmt.headingCorrection``'s ``estSettings`` (its defaults where ``None``;
+    the data rate is lowered to 4 Hz where the sampling rate is no multiple of 5 Hz)."""
     fs = float(d["fs"])
     n = len(d["thigh_gyr"])
     t = np.arange(n) / fs
@@ -64,7 +67,10 @@ def qmt_knee(qmt, d, still, hinge=None, olsson_settings=None):
     q_bs_s = qmt.quatFrom2Axes(z=j2, y=qmt.normalized(d["shank_acc"][st].mean(axis=0)), exactAxis="y")
     seg_t = qmt.qmult(qmt.normalized(np.asarray(d["thigh_quat"], float)), q_bs_t)
     seg_s = qmt.qmult(qmt.normalized(np.asarray(d["shank_quat"], float)), q_bs_s)
-    est = None if np.isclose(fs % 5.0, 0.0) else {"dataRate": 4.0}  # qmt needs fs divisible by its data rate
+    est = dict(heading_settings or {})
+    if not np.isclose(fs % est.get("dataRate", 5.0), 0.0):  # qmt needs fs divisible by its data rate
+        est["dataRate"] = 4.0
+    est = est or None
     out = qmt.headingCorrection(d["thigh_gyr"], d["shank_gyr"], seg_t, seg_s, t, np.array([0.0, 0.0, 1.0]), {}, est)
     q_rel = qmt.qrel(seg_t, out[0])
     e = np.degrees(qmt.eulerAngles(q_rel, "zyx", True))  # [z, y, x] = [FE, IE, AA]

@@ -9,8 +9,10 @@ stamps, both in one clock once the transport's clock offsets are applied. The li
 
 * a slot is final when both streams have passed it, or when the stream that has not has been
   silent (wall clock) for ``stall_s`` while the other was not: then the other stream's samples
-  go on without it, the silent stream's slots flagged ``stalled`` (its samples NaN, which the
-  estimator flags and keeps out of its state), so that a stalled sensor never stops the output;
+  go on without it, :data:`STALL_GRACE_S` behind the other's newest (so that the stalled
+  stream's first sample when it resumes is not raced by the other stream's of the same slot),
+  the silent stream's slots flagged ``stalled`` (its samples NaN, which the estimator flags and
+  keeps out of its state), so that a stalled sensor never stops the output;
 * a slot without a sample of a stream is flagged ``thigh_missing`` / ``shank_missing``; a run of
   missing slots of ``stall_s`` or longer is also flagged ``stalled``;
 * a sample for a slot already handed out (``late``), or for a slot that already has one
@@ -53,6 +55,10 @@ RATE_WINDOW = 64
 RATE_TOLERANCE = 0.05
 #: wall seconds of silence after which a stream counts as stalled
 STALL_S = 0.5
+#: while one stream is stalled, the other's slots are handed out this many seconds (of the grid)
+#: behind its newest: the stalled stream, resuming, pushes its first sample at the same moment as
+#: the other's of that slot, and the reader may take the other's first
+STALL_GRACE_S = 0.1
 
 #: quantity -> label prefixes it goes by (lower case, no separators)
 _PREFIXES = {"acc": ("acc", "accel", "accelerometer", "acceleration"),
@@ -253,7 +259,11 @@ class Pairing:
         # a stalled stream is waited for no longer, but where both are silent neither goes ahead
         # of the other: a host too busy to read its inputs is no stalled sensor
         ahead = [s.newest for i, s in enumerate(self.streams) if self.silent_for(i, now) <= self.stall_s]
-        end = min(ahead) if ahead else min(s.newest for s in self.streams)
+        passed = min(s.newest for s in self.streams)  # final whatever the wall clock says
+        if len(ahead) == 1:  # one stream stalled: the other goes on, a little behind (STALL_GRACE_S)
+            end = max(passed, ahead[0] - int(round(STALL_GRACE_S * self.fs)))
+        else:
+            end = min(ahead) if ahead else passed
         return self._hand_out(min(end, max(s.newest for s in self.streams)))
 
     def flush(self) -> Block | None:

@@ -10,7 +10,7 @@ from session_cut import cut_signals
 import kneejax
 from kneejax import live as L
 from kneejax import units
-from kneejax.stream_pairing import Block, Pairing, StreamEstimator, estimator_for, layout_of
+from kneejax.stream_pairing import STALL_GRACE_S, Block, Pairing, StreamEstimator, estimator_for, layout_of
 
 LABELS = ["AccX", "AccY", "AccZ", "GyroX", "GyroY", "GyroZ"]
 FS = 100.0
@@ -72,22 +72,27 @@ def test_slots_wait_for_both_streams_then_come_in_order():
 
 def test_a_stalled_stream_does_not_stop_the_other_and_its_slots_are_flagged():
     p = Pairing(FS, (six(), six()), stall_s=0.5)
+    grace = int(round(STALL_GRACE_S * FS))
     p.push(0, stamps(0, 100), rows(100), now=0.0)
     p.push(1, stamps(0, 100), rows(100), now=0.0)
     assert len(p.ready(0.0)) == 100
     p.push(0, stamps(100, 200), rows(100), now=0.4)
     assert p.ready(0.4) is None  # the shank not silent long enough yet
     p.push(0, stamps(200, 300), rows(100), now=0.9)
-    b = p.ready(0.9)  # the shank silent 0.9 s: the thigh's slots go on
-    assert len(b) == 200
+    b = p.ready(0.9)  # the shank silent 0.9 s: the thigh's slots go on, STALL_GRACE_S behind its newest
+    assert len(b) == 200 - grace
     assert np.all(b.flags == L.FLAGS.shank_missing | L.FLAGS.stalled)
     assert np.isnan(b.rows[1]).all() and np.isfinite(b.rows[0]).all()
-    p.push(1, stamps(200, 400), rows(200), now=1.0)  # it resumes; its samples for slots handed out are late
+    # it resumes at the thigh's slot, both pushed at once: the shank's first sample is not late
     p.push(0, stamps(300, 400), rows(100), now=1.0)
+    p.push(1, stamps(300, 400), rows(100), now=1.0)
     b = p.ready(1.0)
-    assert len(b) == 100 and not b.flags.any()
+    assert len(b) == 100 + grace and not b.flags[grace:].any()
+    assert np.all(b.flags[:grace] == L.FLAGS.shank_missing | L.FLAGS.stalled)
+    p.push(1, stamps(150, 160), rows(10), now=1.1)  # samples for slots handed out are late
+    assert p.ready(1.1) is None
     thigh, shank = p.report
-    assert shank.late == 100 and shank.missing == 200 and shank.stalled == 200 and thigh.missing == 0
+    assert shank.late == 10 and shank.missing == 200 and shank.stalled == 200 and thigh.missing == 0
 
 
 def test_a_gap_in_both_streams_is_flagged_missing_and_a_long_one_stalled():
