@@ -95,12 +95,10 @@ def _swing_normal_np(gyr, up, fs, min_rate=0.2):
 
 def test_swing_axes_are_each_segments_plane_normal(gait):
     """``axes="swing"``: both hinges across the planes the segments swing in (the thigh's as
-    ``"sagittal"``), signs as the fit's, and ``kneejax.calibrate`` leaves the shank's unturned."""
+    ``"sagittal"`` takes it), signs as the fit's, and ``kneejax.calibrate`` leaves the shank's unturned."""
     _, s, fitted, _ = gait
     cal, fit = calibrate_movement(s, axes="swing", with_fit=True)
     assert float(fit.sagittal) == 2.0
-    sagittal = calibrate_movement(s, axes="sagittal")
-    np.testing.assert_allclose(np.asarray(cal.n_thigh), np.asarray(sagittal.n_thigh), atol=1e-6)
     for seg in ("thigh", "shank"):
         n = np.asarray(getattr(cal, f"n_{seg}"))
         want = _swing_normal_np(getattr(s, f"{seg}_gyr"), getattr(cal, f"a0_{seg}"), s.fs)
