@@ -174,9 +174,12 @@ class Persistent:
     Attributes of the jitted function (``lower``, ``trace``, ...) are reached through the wrapper.
     """
 
-    def __init__(self, fn: Callable, name: str):
+    def __init__(self, fn: Callable, name: str, compiler_options: dict | None = None, traced: Callable | None = None):
         self.fn = fn
         self.name = name
+        self.compiler_options = compiler_options
+        self._traced = fn if traced is None else traced  # what the kept program traces: the function itself
+        # where it has compiler options (JAX takes them on the outermost jit only)
         self._calls: dict[tuple, tuple[Callable, Any] | None] = {}  # per argument signature
         functools.update_wrapper(self, fn)
 
@@ -220,7 +223,7 @@ class Persistent:
             return None
         h = hashlib.sha256()
         for part in (self.name, source_fingerprint(), jax.__version__, jaxlib.__version__, jax.default_backend(),
-                     str(jax.config.jax_enable_x64), compile_settings(),
+                     str(jax.config.jax_enable_x64), compile_settings(), repr(sorted((self.compiler_options or {}).items())),
                      repr([(a.shape, str(a.dtype), a.weak_type) for a in avals])):
             h.update(part.encode())
             h.update(b"\0")
@@ -249,13 +252,13 @@ class Persistent:
             out_tree = []
 
             def flat(*leaves):
-                out = self.fn(*jax.tree.unflatten(in_tree, leaves))
+                out = self._traced(*jax.tree.unflatten(in_tree, leaves))
                 out_leaves, tree = jax.tree.flatten(out)
                 out_tree.append(tree)
                 return out_leaves
 
             with _no_compilation_cache():  # an executable JAX read from its cache does not serialise whole
-                compiled = jax.jit(flat).lower(*avals).compile()
+                compiled = jax.jit(flat, compiler_options=self.compiler_options).lower(*avals).compile()
             executable, flat_in, flat_out = serialize_executable.serialize(compiled)
             calls = sorted(set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text() or "")))
             blob = {"executable": executable, "flat_trees": _dumps((flat_in, flat_out)), "out_tree": _dumps(out_tree[0]),
@@ -315,3 +318,19 @@ def persistent(fn: Callable, name: str) -> Persistent:
     disk while the compilation cache is on (see the module docstring). ``name``: unique, part of
     the entries' names."""
     return Persistent(fn, name)
+
+
+#: XLA's options for a program that runs once per recording (the paper calibration's hinge fit):
+#: XLA's classic CPU emitters instead of its fusion emitters. Its compile is what a first run
+#: waits for: 8.96 -> 6.27 s for ``calibrate_window`` on this 2-core CPU, its run 30.7 -> 36.8 ms,
+#: the same axes (docs/performance.md, "Compiling what runs once"; LLVM's optimisations off as
+#: well compiled in 3.6 s but ran in 169 ms, too slow for a batch of recordings). The estimator
+#: keeps the default emitters: a vmapped batch of recordings must equal each one alone bit for bit
+#: (tests/test_long.py), which the classic emitters do not keep. A GPU ignores the option.
+RUN_ONCE = {"xla_cpu_use_fusion_emitters": False}
+
+
+def persistent_jit(fn: Callable, name: str, compiler_options: dict | None = None) -> Persistent:
+    """:func:`persistent` of ``jax.jit(fn, compiler_options=compiler_options)``: XLA's
+    ``compiler_options`` (e.g. :data:`RUN_ONCE`) for this program, whether it is kept or traced."""
+    return Persistent(jax.jit(fn, compiler_options=compiler_options), name, compiler_options, traced=fn)

@@ -65,6 +65,8 @@ SMOKE: dict[str, Smoke] = {
                             (r"pure_fe/consumer/human/0 +\d+\.\d{3} +\d+\.\d{3}", r"new: mean axis error \d+\.\d+ deg"), json=True),
     "cohort.py": Smoke(("--small",), (r"\| one file, CLI, cold cache \| [\d,]+ \| \d+\.\d+ \|",
                                       r"\| 4 recordings, batch, warm cache \| [\d,]+ \| \d+\.\d+ \|"), json=True),
+    "compile_options.py": Smoke(("--minutes", "1", "--repeats", "1", "--programs", "calibrate_window", "--options", "default", "classic"),
+                                (r"\| calibrate_window \| classic \| \d+\.\d\d \| \d+\.\d\d \| \d+\.\d \| yes \|",), json=True),
     "corrections.py": Smoke(("--scenarios", "paper_fe", "--seeds", "1", "--trials", "1"),
                             (r"\| `paper_fe` \| paper \| \d+\.\d\d / \d+\.\d\d / \d+\.\d\d \|", r"all criteria met: (yes|NO)")),
     "human.py": Smoke(("--movements", "walking", "--protocols", "cal", "nocal", "--seeds", "1", "--duration", "10", "--straps", "0"),
