@@ -26,16 +26,16 @@ from .cohort import Movement, cohort_row, movement_of, record_row
 from .corrections import AbstractCorrection, from_name, name_of
 from .crosstalk import minimise_crosstalk
 from .diagnostics import loose_straps, wobble_lines
-from .estimator import RESULTS, Signals
+from .estimator import RESULTS
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .formats import FormatError, output_format
 from .metrics import agreement
-from .movement_calibration import angle_uncertainty
 from .params import Params, adjust_from_json, load_params, names_correction, offsets_for
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .readers import ReaderOptions, load_with_options
 from .session import Session, SessionError
+from .uncertainty import uncertainty_of
 from .windows import WindowReport
 
 
@@ -109,7 +109,7 @@ _NOT_RECORDED = frozenset({"strict", "max_gap", "max_ie_aa_sigma", "plot"})
 
 #: ``--strict`` refuses a recording whose IE or AA uncertainty (RMS over the recording of the
 #: 1-sigma error that the calibration's axis uncertainty implies, deg;
-#: :func:`kneejax.movement_calibration.angle_uncertainty`) exceeds this (docs/calibration.md)
+#: :func:`kneejax.uncertainty.uncertainty_of`) exceeds this (docs/calibration.md)
 MAX_IE_AA_SIGMA_DEG = 2.5
 
 
@@ -136,7 +136,7 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
                   sigma=None) -> list[str]:
     """The summary ``kneejax estimate`` prints: samples, calibration, updates (``variant``: the
     correction that ran), the IE/AA uncertainty
-    (``sigma``, :func:`kneejax.movement_calibration.angle_uncertainty`), and the agreement with
+    (``sigma``, :func:`kneejax.uncertainty.uncertainty_of`), and the agreement with
     ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
@@ -311,7 +311,7 @@ class Estimated(NamedTuple):
     """One recording estimated, its outputs ready but not written (:func:`estimate_recording`, :func:`finish_file`).
 
     ``result``'s angles are signed for ``knee`` (:func:`kneejax.api.for_knee`); ``sigma``: the IE/AA
-    uncertainty (:func:`kneejax.movement_calibration.angle_uncertainty`; ``None`` where the
+    uncertainty (:func:`kneejax.uncertainty.uncertainty_of` at its angles; ``None`` where the
     calibration has no axis covariance); ``lines``: the summary; ``problems``: the warnings;
     ``movement``: the strides and landings (:func:`kneejax.cohort.movement_of`); ``files``:
     ``(path, text or bytes)`` of the angles file and its run record, which keeps the recording's
@@ -460,9 +460,8 @@ def finish_file(path: str, out: str | None, options: EstimateOptions, session, w
     strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
     problems += strap_warnings
     sigma = None
-    if float(np.max(np.abs(np.asarray(calibration.axis_cov)))) > 0:
-        signals = Signals.from_session(session)
-        sigma = angle_uncertainty(lambda c: estimate(signals, c, params), calibration)
+    if float(np.max(np.abs(np.asarray(calibration.axis_cov)))) > 0:  # at these angles: no second estimate
+        sigma = uncertainty_of(angles, calibration)
         limit = MAX_IE_AA_SIGMA_DEG if options.max_ie_aa_sigma is None else float(options.max_ie_aa_sigma)
         over = [f"{name} {value:.1f}" for name, value in (("IE", sigma.ie), ("AA", sigma.aa)) if value > limit]
         if over:
