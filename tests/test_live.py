@@ -68,15 +68,17 @@ def fed(short):
     return run
 
 
+@pytest.mark.xla_optimized  # the optimisation level users run, where rounding can differ
 @pytest.mark.parametrize(("config", "size"), [("paper-quat", 1), ("paper-quat", 10), ("tracked-vqf", 10)])
-def test_scan_equals_chunk_by_chunk(estimators, short, fed, config, size):
+def test_scan_equals_chunk_by_chunk(estimators, short, config, size):
     """lax.scan of the step over the recording gives the angles of feeding it chunk by chunk
-    from Python, to float32 rounding (XLA fuses the step differently inside the scan: 1 ulp of
-    100 deg is 7.6e-6 deg); feeding it again compiles nothing."""
+    from Python to 1e-5 deg (:data:`kneejax.live.SAME_ROUNDING`; 1 float32 step of a 130 deg
+    angle is 7.6e-6 deg); feeding it again compiles nothing. Both at this optimisation level (not
+    the memoised ``fed``, which other tests fill at theirs)."""
     s, _ = short
     estimator = estimators[config]
     own = estimator.orientation is not None
-    angles, flags = fed(estimator, size)
+    angles, flags = L.replay(estimator, s, size, quaternions=not own)
     state = estimator.init()
     chunks = L.Chunk.of_session(s, size, quaternions=not own, magnetometer=own)
     picks = [chunks.at(i) for i in range(3)]  # the slicing's own programs, outside the count
@@ -86,7 +88,7 @@ def test_scan_equals_chunk_by_chunk(estimators, short, fed, config, size):
     assert seen == []
     _, scanned, scan_flags = estimator.scan(estimator.init(), chunks)
     assert np.all(np.isfinite(angles))
-    np.testing.assert_allclose(np.asarray(scanned).reshape(-1, 3), angles, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(np.asarray(scanned).reshape(-1, 3), angles, atol=1e-5, rtol=0)
     np.testing.assert_array_equal(np.asarray(scan_flags).reshape(-1), flags)
 
 
