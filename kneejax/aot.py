@@ -181,7 +181,7 @@ class Persistent:
         self._traced = fn if traced is None else traced  # what the kept program traces: the function itself
         # where it has compiler options (JAX takes them on the outermost jit only)
         self._calls: dict[tuple, tuple[Callable, Any] | None] = {}  # per argument signature
-        functools.update_wrapper(self, fn)
+        functools.update_wrapper(self, fn, updated=())  # its name and doc, not its attributes
 
     def __getattr__(self, attr):
         return getattr(self.fn, attr)
@@ -223,7 +223,7 @@ class Persistent:
             return None
         h = hashlib.sha256()
         for part in (self.name, source_fingerprint(), jax.__version__, jaxlib.__version__, jax.default_backend(),
-                     str(jax.config.jax_enable_x64), compile_settings(), repr(sorted((self.compiler_options or {}).items())),
+                     str(jax.config.jax_enable_x64), compile_settings(), repr(sorted((usable(self.compiler_options) or {}).items())),
                      repr([(a.shape, str(a.dtype), a.weak_type) for a in avals])):
             h.update(part.encode())
             h.update(b"\0")
@@ -257,8 +257,9 @@ class Persistent:
                 out_tree.append(tree)
                 return out_leaves
 
+            options = usable(self.compiler_options)
             with _no_compilation_cache():  # an executable JAX read from its cache does not serialise whole
-                compiled = jax.jit(flat, compiler_options=self.compiler_options).lower(*avals).compile()
+                compiled = (jax.jit(flat, compiler_options=options) if options else jax.jit(flat)).lower(*avals).compile()
             executable, flat_in, flat_out = serialize_executable.serialize(compiled)
             calls = sorted(set(re.findall(r'custom_call_target="([^"]+)"', compiled.as_text() or "")))
             blob = {"executable": executable, "flat_trees": _dumps((flat_in, flat_out)), "out_tree": _dumps(out_tree[0]),
@@ -322,15 +323,61 @@ def persistent(fn: Callable, name: str) -> Persistent:
 
 #: XLA's options for a program that runs once per recording (the paper calibration's hinge fit):
 #: XLA's classic CPU emitters instead of its fusion emitters. Its compile is what a first run
-#: waits for: 8.96 -> 6.27 s for ``calibrate_window`` on this 2-core CPU, its run 30.7 -> 36.8 ms,
-#: the same axes (docs/performance.md, "Compiling what runs once"; LLVM's optimisations off as
-#: well compiled in 3.6 s but ran in 169 ms, too slow for a batch of recordings). The estimator
-#: keeps the default emitters: a vmapped batch of recordings must equal each one alone bit for bit
-#: (tests/test_long.py), which the classic emitters do not keep. A GPU ignores the option.
+#: waits for: 5.5 -> 3.9 s for ``calibrate_window`` on this 2-core CPU, its run 22 -> 29 ms, the
+#: same axes (docs/performance.md, "Compiling what runs once"). The estimator keeps the default
+#: emitters: a vmapped batch of recordings must equal each one alone bit for bit
+#: (tests/test_long.py), which the classic emitters do not keep. A GPU ignores the option; a JAX
+#: or XLA that does not know it compiles with its defaults (:func:`usable`).
 RUN_ONCE = {"xla_cpu_use_fusion_emitters": False}
 
 
+@functools.cache
+def _usable(items: tuple) -> bool:
+    try:
+        jax.jit(lambda x: x, compiler_options=dict(items)).lower(jax.ShapeDtypeStruct((), "float32")).compile()
+    except Exception:  # noqa: BLE001 - an older jax.jit (no compiler_options), or an XLA without one of the options
+        return False
+    return True
+
+
+def usable(compiler_options: dict | None) -> dict | None:
+    """``compiler_options`` where this JAX and XLA take them (one trivial program compiled with
+    them, once per process), else ``None``: the options are a speed or rounding choice, never a
+    reason for a program not to run."""
+    return compiler_options if compiler_options and _usable(tuple(sorted(compiler_options.items()))) else None
+
+
+class Jit:
+    """``jax.jit(fn, compiler_options=...)`` made on the first call, with the options where
+    :func:`usable` (else plain ``jax.jit``): deciding needs XLA's backend, which ``import kneejax``
+    does not start. Attributes (``lower``, ...) are the jitted function's."""
+
+    def __init__(self, fn: Callable, compiler_options: dict | None):
+        self.fn, self.compiler_options = fn, compiler_options
+        self._jitted = None
+        functools.update_wrapper(self, fn, updated=())
+
+    def jitted(self):
+        if self._jitted is None:
+            options = usable(self.compiler_options)
+            self._jitted = jax.jit(self.fn, compiler_options=options) if options else jax.jit(self.fn)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        return self.jitted()(*args, **kwargs)
+
+    def __getattr__(self, attr):
+        if attr in ("fn", "compiler_options", "_jitted"):
+            raise AttributeError(attr)
+        return getattr(self.jitted(), attr)
+
+
+def jit(fn: Callable, compiler_options: dict | None = None) -> Jit:
+    """:class:`Jit`: ``jax.jit`` with XLA's ``compiler_options`` where this JAX and XLA take them."""
+    return Jit(fn, compiler_options)
+
+
 def persistent_jit(fn: Callable, name: str, compiler_options: dict | None = None) -> Persistent:
-    """:func:`persistent` of ``jax.jit(fn, compiler_options=compiler_options)``: XLA's
-    ``compiler_options`` (e.g. :data:`RUN_ONCE`) for this program, whether it is kept or traced."""
-    return Persistent(jax.jit(fn, compiler_options=compiler_options), name, compiler_options, traced=fn)
+    """:func:`persistent` of :func:`jit` ``(fn, compiler_options)``: XLA's ``compiler_options``
+    (e.g. :data:`RUN_ONCE`) for this program, whether it is kept or traced, where they are usable."""
+    return Persistent(jit(fn, compiler_options), name, compiler_options, traced=fn)

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from . import units
+from . import aot, units
 from .angles import decompose_xzy_soa, knee_rotation_soa
 from .calibration import Calibration
 from .corrections import hinge_axes_in_world_soa
@@ -279,11 +279,12 @@ def _step(live: LiveEstimator, state: LiveState, chunk: Chunk):
 #: XLA's options for the live programs: its classic CPU emitters, with which the step compiled on
 #: its own and the step inside :func:`scan` round alike (a recording's angles within 4e-6 deg of
 #: each other, where the fusion emitters leave 3.4e-5 deg: a few float32 steps of a 130 deg angle;
-#: docs/corrections.md, "Live"). A GPU ignores the option.
+#: docs/corrections.md, "Live"). A GPU ignores the option; a JAX or XLA that does not know it
+#: compiles with its defaults (:func:`kneejax.aot.usable`).
 SAME_ROUNDING = {"xla_cpu_use_fusion_emitters": False}
 
 #: the compiled step: jax.jit caches one program per chunk size (and variant class / static fields)
-step = jax.jit(_step, compiler_options=SAME_ROUNDING)
+step = aot.jit(_step, SAME_ROUNDING)
 
 
 def bound_step(live: LiveEstimator):
@@ -292,7 +293,7 @@ def bound_step(live: LiveEstimator):
     shares one across calibrations; a call passes only the state and the chunk, which halves a
     small chunk's dispatch (docs/corrections.md, "Live"). What a live stream runs
     (:class:`kneejax.stream_pairing.StreamEstimator`); the same angles as :meth:`LiveEstimator.step`."""
-    return jax.jit(functools.partial(_step, live), compiler_options=SAME_ROUNDING)
+    return aot.jit(functools.partial(_step, live), SAME_ROUNDING)
 
 
 def _scan(live: LiveEstimator, state: LiveState, chunks: Chunk):
@@ -304,7 +305,7 @@ def _scan(live: LiveEstimator, state: LiveState, chunks: Chunk):
     return state, angles, flags
 
 
-scan = jax.jit(_scan, compiler_options=SAME_ROUNDING)
+scan = aot.jit(_scan, SAME_ROUNDING)
 
 
 def replay(live: LiveEstimator, session: Session, size: int, quaternions: bool = True) -> tuple[np.ndarray, np.ndarray]:

@@ -171,3 +171,11 @@ def test_programs_to_keep_compile_past_jax_s_cache(monkeypatch):
         assert not jax_cache.is_cache_used(backend)
     assert jax_cache.is_cache_used(backend)
 
+
+
+def test_compiler_options_this_xla_does_not_know_are_left_out():
+    """XLA's options are a speed or rounding choice: an XLA without one compiles with its defaults."""
+    assert aot.usable({"xla_no_such_option_here": True}) is None
+    assert aot.usable(aot.RUN_ONCE) == aot.RUN_ONCE  # this jaxlib knows the classic emitters' switch
+    f = aot.jit(lambda x: 2.0 * x, {"xla_no_such_option_here": True})
+    np.testing.assert_array_equal(np.asarray(f(np.ones(3, np.float32))), 2.0)
