@@ -45,6 +45,7 @@ from .api import calibrate
 from .batching import bucket_length
 from .calibration import Calibration
 from .live import FLAGS, LiveEstimator
+from .rotations import angle_between
 from .session import validate_session
 from .stream_pairing import Block, Layout, StreamEstimator, chunk_of, estimator_for, orientation_for
 from .uncertainty import MOVEMENT_MODEL, prior_cov
@@ -111,9 +112,10 @@ def axis_sigma_deg(calibration: Calibration, prior: bool = True) -> float:
 
 
 def axis_angle_deg(a, b) -> float:
-    """The angle between two axes, deg, sign ignored (a hinge axis and its negative are one axis)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), abs(float(a @ b)))))  # exact near 0
+    """The angle between two axes, deg, sign ignored (a hinge axis and its negative are one axis):
+    :func:`kneejax.rotations.angle_between` (exact near 0), folded at 90 deg."""
+    angle = float(np.degrees(angle_between(a, b)))
+    return min(angle, 180.0 - angle)
 
 
 class CalibratingEstimator:
