@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--pairs", type=int, default=4, choices=range(0, 5), help="gaittoolbox pairs (0-4)")
     p.add_argument("--no-qmt-recording", action="store_true", help="leave the qmt example recording out")
-    p.add_argument("--ic-feature", default="minimum", choices=events.IC_FEATURES, help="the IC feature (kneejax.events)")
+    p.add_argument("--ic-feature", default=events.GaitParams().ic_feature, choices=events.IC_FEATURES, help="the IC feature (kneejax.events)")
     p.add_argument("--write-docs", action="store_true", help="write the table into docs/real_data.md")
     p.add_argument("--figures", metavar="DIR", help="write the gait-cycle figures (PNG) into DIR (matplotlib)")
     p.add_argument("--landings", action="store_true", help="also the landing table (and with --figures its figure) of a simulated drop-landing session")

@@ -20,13 +20,16 @@ inertial sensor", J NeuroEng Rehabil 11:152) (:func:`gait_events`):
 1. mid-swing: the maximum of each interval where the (smoothed, ``swing_smooth_s``) rate stays
    above ``swing_threshold`` (rad/s; 50 deg/s, the candidate threshold of Salarian et al.) for at
    least ``min_swing_s``;
-2. initial contact (IC): the first local minimum of the lightly smoothed rate (``smooth_s``) after
-   each mid-swing, within ``ic_window_s``, among the minima below ``below`` (0 rad/s: the shank
-   turning backwards; a notch at the top of a swing peak, as the qmt recording's, is no contact) (``ic_feature="minimum"``, the published rule); or, with
-   ``ic_feature="zero_crossing"``, the first sample after mid-swing where that rate is no longer
-   positive: the end of the shank's forward rotation, which the heel's contact stops. On the
-   gaittoolbox walking recording (docs/real_data.md) the minimum comes 50-80 ms after the heel
-   marker's contact (Zeni et al. 2008), the zero crossing 5-25 ms after it;
+2. initial contact (IC): the first sample after each mid-swing, within ``ic_window_s``, where the
+   lightly smoothed rate (``smooth_s``) is no longer positive: the end of the shank's forward
+   rotation, which the heel's contact stops (``ic_feature="zero_crossing"``, the default); or, with
+   ``ic_feature="minimum"``, the published rule: the first local minimum of that rate after
+   mid-swing among the minima below ``below`` (0 rad/s: the shank turning backwards; a notch at the
+   top of a swing peak, as the qmt recording's, is no contact). The minimum comes once the knee's
+   loading-response flexion has turned the shank back, after the contact: on the gaittoolbox
+   walking recording (docs/real_data.md) 50-130 ms after the heel marker's contact (Zeni et al.
+   2008), the zero crossing 5-25 ms after it; on :mod:`kneejax.sim_human`'s people, whose shank
+   turns back at the heel strike as a real one does, 80-90 ms and 0-10 ms;
 3. toe-off (TO): the last local minimum below ``below`` before each mid-swing, within ``to_window_s``;
 4. a stride runs from one IC to the next IC of the same leg and holds one toe-off; it is kept only
    where its duration is plausible (``stride_s``): between two bouts of walking the IC-to-IC time
@@ -48,7 +51,10 @@ A landing's contact makes the shank's acceleration norm rise to a sharp peak of 
 landings) and the contact as the impact's onset: the first sample of the rise that reaches the
 peak after ``|a|`` was last below ``onset_g`` g, the acceleration-norm features of IMU contact
 detection (the norm's maximum and the minimum before it, as reviewed by Falbriard et al. 2018,
-Front Physiol 9:610, doi:10.3389/fphys.2018.00610).
+Front Physiol 9:610, doi:10.3389/fphys.2018.00610). A running or cutting foot lands from a swing
+whose deceleration already holds the shank above ``onset_g``: there the onset is where the
+impact's own steep rise (faster than ``onset_jerk`` g/s, a swing's norm changes ten times more
+slowly) begins, the later of the two.
 
 Repetitions of other movements (squats, sit-to-stand): from the flexion angle
 -------------------------------------------------------------------------------
@@ -101,7 +107,7 @@ class GaitParams(NamedTuple):
     #: IC: the first local minimum at most this long after mid-swing (s)
     ic_window_s: float = 0.4
     #: which feature after mid-swing is the IC: ``"minimum"`` or ``"zero_crossing"`` (module docstring)
-    ic_feature: str = "minimum"
+    ic_feature: str = "zero_crossing"
     #: TO: the last local minimum at most this long before mid-swing (s)
     to_window_s: float = 0.7
     #: plausible stride times (s): running strides 0.6-0.8 s, very slow walking up to about 2 s
@@ -131,6 +137,8 @@ class LandingParams(NamedTuple):
     onset_g: float = 1.5
     #: one landing per this interval (s): the largest impact in it
     separation_s: float = 1.0
+    #: the impact's steep rise: the norm grows faster than this (g/s) from the onset to the peak
+    onset_jerk: float = 150.0
     #: the onset at most this long before its peak (s)
     rise_s: float = 0.1
 
@@ -276,6 +284,10 @@ def landing_contacts(shank_acc: Float[np.ndarray, "N 3"], fs: float, params: Lan
     below = np.flatnonzero(a < p.onset_g)
     j = np.searchsorted(below, peaks) - 1
     onset = np.where(j >= 0, below[np.maximum(j, 0)] + 1 if len(below) else 0, 0)
+    steep = np.diff(a) * fs >= p.onset_jerk  # steep[i]: the norm steps up steeply into sample i + 1
+    rises = np.flatnonzero(steep & ~np.concatenate([[False], steep[:-1]])) + 1  # the first sample of each steep rise
+    k = np.searchsorted(rises, peaks, side="right") - 1
+    onset = np.maximum(onset, np.where(k >= 0, rises[np.maximum(k, 0)] if len(rises) else 0, 0))
     ok = (peaks - onset) <= round(p.rise_s * fs)
     return onset[ok].astype(np.int64)
 

@@ -129,6 +129,13 @@ EVENTS = ("initial_contact", "toe_off", "landing_contact")
 #: the toe-off's phase in the gait cycle (heel strike at 0): walking 62% (Perry & Burnfield 2010),
 #: where the simulated knee has flexed to about 37 deg, as a knee does at toe-off
 TOE_OFF_PHASE = 0.62
+#: and a run's (stance about 38% of the stride at 3 m/s; Novacheck 1998)
+RUN_TOE_OFF_PHASE = 0.38
+#: a cut's plant: the foot on the ground this long (s) from its contact (Besier et al. 2001: 0.2-0.3 s)
+PLANT_S = 0.25
+#: when a foot leaves the ground, the pelvis's velocity blends from the closed chain's into the
+#: movement's over this long (s), smoothly (C2), so that the release is no impact
+RELEASE_S = 0.15
 #: truths :func:`simulate_human` writes (``truth=``)
 TRUTHS = ("functional", "lab", "mocap")
 
@@ -344,39 +351,78 @@ def _phase(rng, t, t0, t1, stride_s, cv=0.02):
     return ph, edges[edges < t1]
 
 
-def _per_cycle(rng, phase, cv, n_cycles):
-    """A factor ``1 + cv N(0, 1)`` per cycle, blended smoothly (C2) from one cycle to the next."""
-    f = 1 + cv * rng.standard_normal(n_cycles + 3)
-    k = np.clip(np.floor(phase).astype(int), 0, n_cycles + 1)
+def _blend(f, phase):
+    """Per-cycle values ``f[k]`` (cycle ``k = floor(phase)``) blended smoothly (C2) into the next
+    cycle's over each cycle: at the integer phases the blend is ``f[k]`` with zero slope."""
+    k = np.clip(np.floor(phase).astype(int), 0, len(f) - 2)
     w = _smoothstep(phase - np.floor(phase))
     return f[k] * (1 - w) + f[k + 1] * w
 
 
-def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_st, fe_sw, st_c=0.14, sw_c=0.71, hip_amp=20 * _D,
-          hip_mean=10 * _D, bob=0.02, turn=None, rise=0.0, ramp=1.2, impact=1.0, ie_extra=0.0, to_c=TOE_OFF_PHASE):
+def _per_cycle(rng, phase, cv, n_cycles):
+    """A factor ``1 + cv N(0, 1)`` per cycle, blended smoothly (C2) from one cycle to the next."""
+    return _blend(1 + cv * rng.standard_normal(n_cycles + 3), phase)
+
+
+def _hermite_cycles(phase, knots, values, slopes_out, slopes_in):
+    """Piecewise cubic Hermite curve over gait cycles: cycle ``k`` (``k = floor(phase)``) passes
+    through ``values[k, j]`` at the cycle fraction ``knots[j]`` (``knots[0] = 0``, ``knots[-1] = 1``),
+    leaving knot ``j`` with slope ``slopes_out[k, j]`` and reaching it with ``slopes_in[k, j]``
+    (per cycle, value units per cycle)."""
+    knots = np.asarray(knots)
+    k = np.clip(np.floor(phase).astype(int), 0, values.shape[0] - 1)
+    u = phase - np.floor(phase)
+    j = np.clip(np.searchsorted(knots, u, side="right") - 1, 0, len(knots) - 2)
+    h = knots[j + 1] - knots[j]
+    x = (u - knots[j]) / h
+    v0, v1 = values[k, j], values[k, j + 1]
+    m0, m1 = slopes_out[k, j] * h, slopes_in[k, j + 1] * h
+    x2, x3 = x * x, x * x * x
+    return (2 * x3 - 3 * x2 + 1) * v0 + (x3 - 2 * x2 + x) * m0 + (-2 * x3 + 3 * x2) * v1 + (x3 - x2) * m1
+
+
+#: the hip's sagittal swing peaks at this phase (Perry & Burnfield 2010: 85-90%), and retracts a few
+#: degrees until the heel strikes
+HIP_PEAK_PHASE = 0.9
+
+
+def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _D, hip_mean=10 * _D, bob=0.02,
+          turn=None, rise=0.0, ramp=1.2, impact=1.0, ie_extra=0.0, to_c=TOE_OFF_PHASE):
     """Gait cycles over [t0, t1] (walking, running, stairs): knee, hip, pelvis and path.
 
-    ``fe_st``/``fe_sw``: stance / swing FE peaks at phases ``st_c``/``sw_c``; ``turn``: (time, angle,
-    duration) heading changes; ``rise``: vertical climb per stride (stairs), m. Heel strikes are at
-    the integer phases, toe-offs at ``to_c`` after them; both are recorded in ``tr.events`` where
-    the bout's envelope is above one half (the strides of its ramps in and out are too small to be
-    a stride).
+    The knee's FE is ``fe_ic`` (rad) at each heel strike (the integer phases) and passes through
+    the key frames ``knee``, ``(phase, FE rad, slope rad/cycle, cv)`` in between, each key's
+    excursion from ``fe_ic`` varying by ``cv`` from cycle to cycle (:func:`_hermite_cycles`). At a
+    heel strike the knee turns at the rate the thigh does (it retracts from
+    :data:`HIP_PEAK_PHASE` on): the shank's forward rotation ends at the contact, as a real
+    shank's does, and turns back from there. ``turn``: (time, angle, duration) heading changes;
+    ``rise``: vertical climb per stride (stairs), m. Toe-offs are at ``to_c`` after the heel
+    strikes; both are recorded in ``tr.events`` where the bout's envelope is above one half (the
+    strides of its ramps in and out are too small to be a stride).
     """
     sl = tr.idx(t0, t1)
     t = tr.t[sl]
     ph, strikes = _phase(rng, t, t0, t1, stride_s)
     nc = int(np.ceil(ph.max())) + 1
     env = _window(t, t0, t1, ramp)
-    f_st, f_sw = _per_cycle(rng, ph, 0.06, nc), _per_cycle(rng, ph, 0.04, nc)
-    dc = 0.01 * _per_cycle(rng, ph, 1.0, nc) - 0.01  # timing jitter of the peaks (phase units)
-    fe = subj.fe_heel + (fe_st - subj.fe_heel) * f_st * _vm(ph, st_c + dc, 0.055) + (fe_sw - subj.fe_heel) * f_sw * _vm(ph, sw_c + dc, 0.085)
+    f_hip = 1 + 0.04 * rng.standard_normal(nc + 4)
+    hip = hip_mean + hip_amp * np.cos(2 * np.pi * (ph - HIP_PEAK_PHASE)) * _blend(f_hip, ph)
+    # the key frames per cycle, from one heel strike to the next; there the knee turns with the thigh
+    kph = np.array([0.0] + [p for p, *_ in knee] + [1.0])
+    excursion = [(v - fe_ic) * (1 + cv * rng.standard_normal(nc + 3)) for _, v, _, cv in knee]
+    vals = fe_ic + np.stack([np.zeros(nc + 3), *excursion, np.zeros(nc + 3)], -1)
+    s_out = np.tile([0.0] + [s for _, _, s, _ in knee] + [0.0], (nc + 3, 1))
+    s_in = s_out.copy()
+    at_strike = -hip_amp * 2 * np.pi * np.sin(2 * np.pi * (1 - HIP_PEAK_PHASE)) * f_hip  # the thigh's rate at each heel strike, rad/cycle
+    s_out[:, 0], s_in[:, -1] = at_strike[:-1], at_strike[1:]
+    fe = _hermite_cycles(ph, kph, vals, s_out, s_in)
     tr.knee[sl, 0] += env * fe
     load = _vm(ph, 0.12, 0.06) + 0.8 * _vm(ph, 0.45, 0.06)  # double-hump vertical load in stance
     lax = _per_cycle(rng, ph, 1.0, nc) - 1.0
     lax2 = _per_cycle(rng, ph, 1.0, nc) - 1.0
     tr.knee[sl, 1] += env * (subj.ie_stance * np.sin(2 * np.pi * (ph - 0.1)) * _vm(ph, 0.3, 0.12) + subj.laxity_ie * lax * load + ie_extra)
     tr.knee[sl, 2] += env * (subj.aa_thrust * _vm(ph, 0.2, 0.07) + subj.laxity_aa * lax2 * load)
-    tr.hip[sl, 0] += env * (hip_mean + hip_amp * np.cos(2 * np.pi * (ph - 0.9)) * _per_cycle(rng, ph, 0.04, nc))
+    tr.hip[sl, 0] += env * hip
     tr.hip[sl, 1] += env * (-4 * _D * _vm(ph, 0.25, 0.12) + 3 * _D * _vm(ph, 0.7, 0.1))
     tr.hip[sl, 2] += env * 4 * _D * np.cos(2 * np.pi * (ph - 0.2))
     tr.pelvis[sl, 0] += env * 2 * _D * np.cos(4 * np.pi * ph)
@@ -405,6 +451,29 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_st, fe_sw, st_c=0.14, sw
         strong = np.interp(at[inside], t, env) > 0.5
         tr.events[name].extend(at[inside][strong])
     return strikes
+
+
+def _walking_knee(subj, fe_st=None, fe_sw=None, heel=None):
+    """A walking knee's ``fe_ic`` and key frames for :func:`_gait` (Perry & Burnfield 2010): the heel strike at
+    ``heel``, the loading response's flexion to ``fe_st`` at 14%, extension to near ``heel`` at 40%,
+    the fast flexion through toe-off (:data:`TOE_OFF_PHASE`, about 55% of the swing's), the swing's
+    peak ``fe_sw`` at 71%, and extension to the next heel strike."""
+    fe_st = subj.fe_stance if fe_st is None else fe_st
+    fe_sw = subj.fe_swing if fe_sw is None else fe_sw
+    heel = subj.fe_heel if heel is None else heel
+    mid = heel + 0.15 * (fe_st - heel)
+    return dict(fe_ic=heel, knee=[(0.14, fe_st, 0.0, 0.06), (0.40, mid, 0.0, 0.06), _flexing(0.40, mid, 0.71, fe_sw, 0.04),
+                                  (0.71, fe_sw, 0.0, 0.04)])
+
+
+def _flexing(p0, fe0, p1, fe1, cv, at=TOE_OFF_PHASE):
+    """The toe-off's key frame (at phase ``at``) between the key frames ``(p0, fe0)`` and ``(p1, fe1)``
+    around it: the knee flexes fastest at the toe-off, as the foot leaves the ground (the shank's
+    rate has its minimum there, the feature gait events take), at twice its mean rate from ``p0``
+    to ``p1``: sharp enough that the thigh's swing does not move the minimum, under the 3 times
+    that keeps a cubic Hermite monotone on both sides."""
+    w = (at - p0) / (p1 - p0)
+    return (at, fe0 + w * (fe1 - fe0), 2.0 * (fe1 - fe0) / (p1 - p0), cv)
 
 
 def _flexion_only(tr, rng, t0, t1):
@@ -505,15 +574,17 @@ def _stairs(tr, rng, subj, t0, t1):
             break
         n = min(int(rng.integers(4, 7)), fit)  # strides per flight
         up = n * stride + 1.0
-        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_st=rng.uniform(55, 65) * _D,
-              fe_sw=rng.uniform(90, 100) * _D, st_c=0.02, sw_c=0.68, hip_amp=28 * _D, hip_mean=30 * _D,
+        fe_ic, fe_sw = rng.uniform(55, 65) * _D, rng.uniform(90, 100) * _D
+        ascent = [(0.45, 10 * _D, 0.0, 0.1), _flexing(0.45, 10 * _D, 0.72, fe_sw, 0.06), (0.72, fe_sw, 0.0, 0.04)]
+        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_ic=fe_ic, knee=ascent, hip_amp=28 * _D, hip_mean=30 * _D,
               rise=0.34, bob=0.01, ramp=0.8)
         a += up + 0.5
         sl = tr.idx(a, tr.t[-1] + tr.dt)
         tr.psi[sl] += np.pi * _smoothstep((tr.t[sl] - a) / turn_s)
         a += turn_s + 0.5
-        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_st=rng.uniform(80, 90) * _D,
-              fe_sw=rng.uniform(85, 95) * _D, st_c=0.55, sw_c=0.8, hip_amp=12 * _D, hip_mean=20 * _D,
+        fe_ic, fe_sw = subj.fe_heel + 8 * _D, rng.uniform(88, 98) * _D
+        descent = [(0.35, 40 * _D, (fe_sw - fe_ic) / 0.78, 0.08), _flexing(0.35, 40 * _D, 0.78, fe_sw, 0.05), (0.78, fe_sw, 0.0, 0.04)]
+        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_ic=fe_ic, knee=descent, hip_amp=12 * _D, hip_mean=20 * _D,
               rise=-0.34, bob=0.01, ramp=0.8, impact=1.5)
         a += up + 0.5
         sl = tr.idx(a, tr.t[-1] + tr.dt)
@@ -578,23 +649,27 @@ def _cutting(tr, rng, subj, t0, t1):
         if a + run + 2 * stride + 0.8 + walk + pause > t1:
             break
         cut = rng.choice([-1.0, 1.0]) * rng.uniform(45, 90) * _D
-        _gait(tr, rng, subj, a, a + run + 2 * stride + 0.4, stride_s=stride, speed=rng.uniform(2.5, 3.5),
-              fe_st=rng.uniform(35, 45) * _D, fe_sw=rng.uniform(80, 95) * _D, st_c=0.18, sw_c=0.66,
-              hip_amp=25 * _D, hip_mean=15 * _D, bob=0.04, ramp=0.6, impact=2.5,
-              turn=[(a + run + 0.02, cut, 0.35)])
-        tc = a + run + 0.1
+        speed, fe_st, fe_sw = rng.uniform(2.5, 3.5), rng.uniform(35, 45) * _D, rng.uniform(80, 95) * _D
+        running = [(0.18, fe_st, 0.0, 0.06), _flexing(0.18, fe_st, 0.66, fe_sw, 0.05, at=RUN_TOE_OFF_PHASE), (0.66, fe_sw, 0.0, 0.04)]
+        strikes = _gait(tr, rng, subj, a, a + run + 2 * stride + 0.4, stride_s=stride, speed=speed, fe_ic=20 * _D, knee=running,
+                        hip_amp=25 * _D, hip_mean=15 * _D, bob=0.04, ramp=0.6, impact=2.5, to_c=RUN_TOE_OFF_PHASE,
+                        turn=[(a + run + 0.02, cut, 0.35)])
+        # the plant: the run's fourth heel strike; the foot stays where it lands through the stance
+        contact = strikes[np.argmin(np.abs(strikes - (a + run)))]
+        tc = contact + 0.08
         sl = tr.idx(a, a + run + 2 * stride + 0.4)
         t = tr.t[sl]
+        tr.ankle_fixed[sl] |= (t >= contact) & (t < contact + PLANT_S)
         plant = np.exp(-0.5 * ((t - tc) / 0.09) ** 2)
         tr.knee[sl, 0] += rng.uniform(10, 20) * _D * plant
         tr.knee[sl, 2] += rng.uniform(3, 8) * _D * plant
         tr.knee[sl, 1] += rng.uniform(5, 10) * _D * plant * np.sign(cut) + rng.uniform(-5, 5) * _D * np.exp(-0.5 * ((t - tc - 0.15) / 0.08) ** 2)
         tr.hip[sl, 2] += 10 * _D * plant * np.sign(cut)
-        tr.impacts.append((tc - 0.08, 3.0))
-        tr.events["landing_contact"].append(tc - 0.08)
+        tr.impacts.append((contact, 3.0))
+        tr.events["landing_contact"].append(contact)
         a += run + 2 * stride + 0.8
-        _gait(tr, rng, subj, a, a + walk, stride_s=subj.stride_s, speed=subj.speed, fe_st=subj.fe_stance,
-              fe_sw=subj.fe_swing, turn=[(a + 0.3, np.pi - cut, 2.0)])
+        _gait(tr, rng, subj, a, a + walk, stride_s=subj.stride_s, speed=subj.speed, **_walking_knee(subj),
+              turn=[(a + 0.3, np.pi - cut, 2.0)])
         a += walk + pause
 
 
@@ -610,8 +685,7 @@ def _walking(tr, rng, subj, t0, t1):
             ang = rng.choice([-1.0, 1.0]) * (np.pi if big else rng.uniform(20, 60) * _D)
             turns.append((tt, ang, rng.uniform(2.0, 3.0) if big else rng.uniform(2, 4)))
             tt += rng.uniform(5, 9)
-        _gait(tr, rng, subj, a, a + dur, stride_s=subj.stride_s, speed=subj.speed, fe_st=subj.fe_stance,
-              fe_sw=subj.fe_swing, turn=turns)
+        _gait(tr, rng, subj, a, a + dur, stride_s=subj.stride_s, speed=subj.speed, **_walking_knee(subj), turn=turns)
         a += dur + rng.uniform(2, 3)
 
 
@@ -886,7 +960,7 @@ def simulate_human(
     pelvis = np.zeros((m, 3))
     pelvis[0] = [0.0, 0.0, subj.thigh_len + subj.shank_len + 0.1]
     base = pelvis[0] - tr.offset[0]
-    ankle = None
+    ankle, excess, released = None, np.zeros(3), -np.inf
     for i in range(1, m):
         if tr.ankle_fixed[i]:
             if ankle is None:
@@ -894,8 +968,11 @@ def simulate_human(
             pelvis[i] = ankle - hip_off[i] - hip_to_ankle[i]
             base = pelvis[i] - tr.offset[i]
         else:
+            if ankle is not None:  # the foot leaves the ground: the pelvis goes on at the velocity the leg gave it
+                excess = (base - (pelvis[i - 2] - tr.offset[i - 2])) / dt - tr.vel[i]
+                released = tr.t[i]
             ankle = None
-            base = base + tr.vel[i] * dt
+            base = base + (tr.vel[i] + excess * (1 - _smoothstep((tr.t[i] - released) / RELEASE_S))) * dt
             pelvis[i] = base + tr.offset[i]
     hip_c = pelvis + hip_off
     knee_c = hip_c + _mv(R_wt, np.array([0, 0, -subj.thigh_len]))

@@ -1,9 +1,9 @@
 """kneejax.events: gait events, landing contacts and repetitions, by hand and against the human simulator.
 
-The simulator knows its events (``sim_initial_contact``, ``sim_toe_off``, ``sim_landing_contact``).
-Where its shank signal does not carry an event the way a real shank does, the check is an
-``xfail(strict=True)`` that names the simulator's shortcoming (docs/real_data.md, "Strides"): it
-fails loudly once the simulator is fixed and the criterion holds.
+The simulator knows its events (``sim_initial_contact``, ``sim_toe_off``, ``sim_landing_contact``),
+and its shank carries them the way a real shank does: its forward rotation ends at the heel
+strike, its knee flexes once per stride, a cut's plant foot stops. The criteria are the issue's:
+initial contacts within 20 ms, toe-offs within 40 ms, landing contacts within 10 ms.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ import pytest
 from kneejax import events, sim_human, units
 
 FS = 100.0
+#: the published IC rule, which the synthetic rates below are drawn for (an IC dip after each swing)
+MINIMUM = events.GaitParams(ic_feature="minimum")
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +68,7 @@ def _synthetic_gait(swings, n):
 
 def test_gait_events_on_a_synthetic_rate():
     swings = np.array([1.0, 2.1, 3.2, 4.3])
-    g = events.gait_events(_synthetic_gait(swings, 600), FS)
+    g = events.gait_events(_synthetic_gait(swings, 600), FS, MINIMUM)
     assert np.array_equal(g.mid_swing, np.round(swings * FS).astype(int))
     assert np.all(np.abs(g.initial_contact - (swings + 0.12) * FS) <= 1)
     assert np.all(np.abs(g.toe_off - (swings - 0.2) * FS) <= 1)
@@ -80,7 +82,7 @@ def test_a_notch_in_the_swing_peak_is_no_event():
     swings = np.array([1.0, 2.1, 3.2])
     t = np.arange(450) / FS
     rate = _synthetic_gait(swings, 450) - sum(_bump(t, s + 0.03, 0.01, 1.0) + _bump(t, s - 0.04, 0.01, 1.0) for s in swings)
-    g = events.gait_events(rate, FS)
+    g = events.gait_events(rate, FS, MINIMUM)
     assert np.all(np.abs(g.initial_contact - (swings + 0.12) * FS) <= 1)
     assert np.all(np.abs(g.toe_off - (swings - 0.2) * FS) <= 1)
 
@@ -100,7 +102,7 @@ def test_small_swings_are_no_strides():
 
 def test_zero_crossing_ic_is_the_end_of_the_forward_swing():
     rate = _synthetic_gait(np.array([1.0, 2.1, 3.2]), 450)
-    g = events.gait_events(rate, FS, events.GaitParams(ic_feature="zero_crossing"))
+    g = events.gait_events(rate, FS)  # the default
     light = events.smooth(rate, 1.0)
     assert np.all(light[g.initial_contact] <= 0) and np.all(light[g.initial_contact - 1] > 0)
     assert np.all(g.initial_contact > g.mid_swing)
@@ -151,8 +153,18 @@ def test_simulator_events_are_ordered(sims):
 
 
 def test_sagittal_rate_swings_forward_positive(sims):
-    rate = events.sagittal_rate(sims["walking"]["shank_gyr"], sims["walking"]["true_n_shank"])
-    assert rate.max() > 2.0 and rate.max() > 1.5 * -rate.min()
+    """Forward positive: the shank's rate is positive through every swing from a third of it (the
+    toe-off's backward turn ends) to the heel strike, and negative on average through every
+    stance; its peak a real mid-swing's (2-8 rad/s)."""
+    d = sims["walking"]
+    rate = events.sagittal_rate(d["shank_gyr"], d["true_n_shank"])
+    ic, to = d["sim_initial_contact"], d["sim_toe_off"]
+    swings = [(t, ic[np.searchsorted(ic, t)]) for t in to if np.searchsorted(ic, t) < len(ic)]
+    stances = [(a, to[np.searchsorted(to, a)]) for a in ic if np.searchsorted(to, a) < len(to)]
+    assert len(swings) >= 6 and len(stances) >= 6
+    assert all(rate[a + (b - a) // 3:b - 1].min() > 0 for a, b in swings)
+    assert all(rate[a:b].mean() < 0 for a, b in stances)
+    assert 2.0 < rate.max() < 8.0
 
 
 def test_walking_toe_off_within_40_ms(sims):
@@ -171,16 +183,12 @@ def test_walking_strides_are_the_simulators(sims):
     assert np.mean(np.abs(err) <= 150) >= 0.9
 
 
-@pytest.mark.xfail(strict=True, reason="the simulator's shank turns backwards ~0.1 s before its heel strike (hip flexion a cosine peaking at 90% "
-                   "of the cycle), where a real shank's forward rotation ends at the contact: its first minimum after mid-swing comes ~0.1 s late")
 def test_walking_initial_contact_within_20_ms(sims):
     d = sims["walking"]
     err = _errors_ms(_gait(d).initial_contact, d["sim_initial_contact"], d["fs"])
     assert np.mean(np.abs(err) <= 20) >= 0.95
 
 
-@pytest.mark.xfail(strict=True, reason="the simulator's stair knee flexes twice per stride (a stance bump at contact and a swing bump, "
-                   "back to ~15 deg between them), so its shank swings forward twice per stride")
 def test_stairs_events_within_20_and_40_ms(sims):
     d = sims["stairs"]
     g = _gait(d)
@@ -197,7 +205,6 @@ def test_drop_landing_contacts_within_10_ms(sims):
     assert np.all(np.abs(_errors_ms(found, d["sim_landing_contact"], d["fs"])) <= 10)
 
 
-@pytest.mark.xfail(strict=True, reason="the simulator's cut is pelvis-led: the plant foot never stops, so the shank shows no impact at the plant")
 def test_cutting_contacts_within_10_ms(sims):
     d = sims["cutting"]
     found = events.landing_contacts(d["shank_acc"], d["fs"])
