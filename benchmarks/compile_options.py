@@ -1,20 +1,22 @@
-"""What XLA's options do to the calibration's programs: compile time against run time.
+"""What XLA's options do to the programs of a first run: compile time against run time.
 
     PYTHONPATH=. .venv/bin/python benchmarks/compile_options.py [--minutes 10] [--repeats 5]
-        [--programs calibrate_window movement_fit] [--options default classic o0 both] [--json OUT]
+        [--programs calibrate_window movement_fit estimate_one] [--options default classic o0 both] [--json OUT]
 
-A first run of ``kneejax estimate`` waits for the calibration's program to compile, and then runs
-it once (docs/performance.md, "Compiling what runs once"). This script simulates one recording
-(``kneejax.sim``'s ``combined`` protocol, ``--minutes`` long at 128 Hz), calibrates it through the
-library once to capture the arguments of each program, then for each set of XLA options compiles
-that program anew (``jax.jit(..., compiler_options=...)``, a fresh function each time, no cache)
-and runs it ``--repeats`` times. Reported per program and option set: the compile time (s, tracing
-and lowering apart), the median run time (ms), and whether the hinge axes equal those of the
-first option set given to 1e-5.
+A first run of ``kneejax estimate`` waits for the calibration's program and the estimator's to
+compile, and then runs each once (docs/performance.md, "Compiling what runs once"). This script
+simulates one recording (``kneejax.sim``'s ``combined`` protocol, ``--minutes`` long at 128 Hz),
+calibrates and estimates it through the library once to capture the arguments of each program,
+then for each set of XLA options compiles that program anew (``jax.jit(...,
+compiler_options=...)``, a fresh function each time, no cache) and runs it ``--repeats`` times.
+Reported per program and option set: the compile time (s, tracing and lowering apart), the median
+run time (ms), and the largest difference of its outcome from the first option set's (the hinge
+axes, unit vectors; the estimator's angles, deg).
 
 Option sets (:data:`OPTIONS`): ``default``; ``classic`` (XLA's classic CPU emitters,
-``xla_cpu_use_fusion_emitters=False``: :data:`kneejax.aot.RUN_ONCE`); ``o0`` (LLVM's optimisations
-off, as ``jax_disable_most_optimizations`` sets them); ``both``.
+``xla_cpu_use_fusion_emitters=False``: :data:`kneejax.aot.CLASSIC_EMITTERS`); ``o0`` (LLVM's
+optimisations off, as ``jax_disable_most_optimizations`` sets them); ``both``
+(:data:`kneejax.aot.RUN_ONCE`).
 """
 
 from __future__ import annotations
@@ -32,18 +34,20 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import kneejax  # noqa: E402
+import kneejax.api as api_module  # noqa: E402
 import kneejax.calibration as calibration_module  # noqa: E402
+import kneejax.estimator as estimator_module  # noqa: E402
 import kneejax.movement_calibration as movement_module  # noqa: E402
 from kneejax import sim  # noqa: E402
 
-_O0 = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+_O0 = {k: v for k, v in kneejax.aot.RUN_ONCE.items() if k not in kneejax.aot.CLASSIC_EMITTERS}
 #: name -> XLA compiler options
-OPTIONS = {"default": {}, "classic": {"xla_cpu_use_fusion_emitters": False}, "o0": _O0,
-           "both": {**_O0, "xla_cpu_use_fusion_emitters": False}}
+OPTIONS = {"default": {}, "classic": kneejax.aot.CLASSIC_EMITTERS, "o0": _O0, "both": kneejax.aot.RUN_ONCE}
 #: program -> (module, its kept wrapper's name there, the traced function, the calibration method that calls it)
 PROGRAMS = {
     "calibrate_window": (calibration_module, "_calibrate_fixed", calibration_module._calibrate_window, "paper"),
     "movement_fit": (movement_module, "_fit_fixed", movement_module._fit, "movement"),
+    "estimate_one": (api_module, "estimate_one", estimator_module.estimate_signals, "paper"),
 }
 
 
@@ -64,15 +68,19 @@ def captured(module, name: str):
 
 
 def program_args(session, program: str) -> tuple:
-    """The arguments ``kneejax.calibrate`` gives ``program`` for ``session``."""
+    """The arguments ``kneejax.calibrate`` (and ``kneejax.estimate``) give ``program`` for ``session``."""
     module, name, _, method = PROGRAMS[program]
     with captured(module, name) as calls, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        kneejax.calibrate(session, method)
+        calibration = kneejax.calibrate(session, method)
+        kneejax.estimate(session, calibration)
     return calls[0]
 
 
-def axes_of(out) -> np.ndarray:
+def outcome_of(out) -> np.ndarray:
+    """What a program gives: the hinge axes of a calibration, the angles (deg) of an estimate."""
+    if hasattr(out, "angles"):
+        return np.asarray(out.angles, np.float64).ravel()
     return np.concatenate([np.asarray(out.n_thigh, np.float64), np.asarray(out.n_shank, np.float64)])
 
 
@@ -91,7 +99,7 @@ def measure(program: str, args: tuple, options: dict, repeats: int) -> dict:
         t = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t)
-    return {"lower_s": t1 - t0, "compile_s": t2 - t1, "run_ms": 1e3 * float(np.median(runs)), "axes": axes_of(out).tolist()}
+    return {"lower_s": t1 - t0, "compile_s": t2 - t1, "run_ms": 1e3 * float(np.median(runs)), "outcome": outcome_of(out)}
 
 
 def main(argv=None) -> int:
@@ -106,7 +114,7 @@ def main(argv=None) -> int:
     d = sim.simulate_session("combined", n_trials=trials, seed=0, fs=128.0)
     session = kneejax.with_orientation(kneejax.validate_session(d, source="sim:combined"))
     print(f"{session.n} samples at {session.fs:g} Hz; {jax.devices()[0].device_kind}, {os.cpu_count()} CPUs\n")
-    print(f"| program | options | lower s | compile s | run ms (median) | axes as {args.options[0]}'s |")
+    print(f"| program | options | lower s | compile s | run ms (median) | largest difference from {args.options[0]}'s |")
     print("|---|---|---:|---:|---:|---|")
     rows = []
     for program in args.programs:
@@ -114,10 +122,11 @@ def main(argv=None) -> int:
         reference = None
         for name in args.options:
             r = measure(program, call_args, OPTIONS[name], args.repeats)
-            reference = r["axes"] if reference is None else reference
-            same = "yes" if np.allclose(r["axes"], reference, atol=1e-5) else "NO"
-            print(f"| {program} | {name} | {r['lower_s']:.2f} | {r['compile_s']:.2f} | {r['run_ms']:.1f} | {same} |", flush=True)
-            rows.append({"program": program, "options": name, **r, "same_axes": same == "yes"})
+            outcome = r.pop("outcome")
+            reference = outcome if reference is None else reference
+            diff = float(np.max(np.abs(outcome - reference)))
+            print(f"| {program} | {name} | {r['lower_s']:.2f} | {r['compile_s']:.2f} | {r['run_ms']:.1f} | {diff:.1e} |", flush=True)
+            rows.append({"program": program, "options": name, **r, "largest_difference": diff})
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"samples": session.n, "rows": rows}, f, indent=1)

@@ -321,14 +321,21 @@ def persistent(fn: Callable, name: str) -> Persistent:
     return Persistent(fn, name)
 
 
-#: XLA's options for a program that runs once per recording (the paper calibration's hinge fit):
-#: XLA's classic CPU emitters instead of its fusion emitters. Its compile is what a first run
-#: waits for: 5.5 -> 3.9 s for ``calibrate_window`` on this 2-core CPU, its run 22 -> 29 ms, the
-#: same axes (docs/performance.md, "Compiling what runs once"). The estimator keeps the default
-#: emitters: a vmapped batch of recordings must equal each one alone bit for bit
-#: (tests/test_long.py), which the classic emitters do not keep. A GPU ignores the option; a JAX
-#: or XLA that does not know it compiles with its defaults (:func:`usable`).
-RUN_ONCE = {"xla_cpu_use_fusion_emitters": False}
+#: XLA's classic CPU emitters instead of its fusion emitters: programs compile faster and, inside
+#: ``lax.scan``, round as they do outside it (:data:`kneejax.live.SAME_ROUNDING`). The batch
+#: calibration (``calibrate_windows_batch``) takes them: 5.5 -> 3.9 s to compile on this 2-core
+#: CPU, 22 -> 29 ms per recording. A GPU ignores the option; a JAX or XLA that does not know it
+#: compiles with its defaults (:func:`usable`).
+CLASSIC_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+#: XLA's options for a program that runs once per recording and process, the first run of
+#: ``kneejax estimate FILE``: the classic emitters and LLVM's optimisations off (as
+#: ``jax_disable_most_optimizations`` sets them). The single recording's paper calibration
+#: (``calibrate_window``, ``fit_hinge_window``) and estimator (``estimate_one``) take them: a first
+#: run waits for their compile, 3.9 -> 1.8 s and 3.6 -> 1.3 s here, and runs each once, 29 -> 110 ms
+#: and 14 -> 97 ms for a 10-minute recording (docs/performance.md, "Compiling what runs once").
+#: The batch programs (vmapped over recordings, run for every recording of a cohort) keep XLA's
+#: optimisations; their angles differ from these by under 1e-4 deg, the CSV's last digit.
+RUN_ONCE = {**CLASSIC_EMITTERS, "xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
 @functools.cache

@@ -189,7 +189,7 @@ def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, ma
 
 
 _calibrate_fixed = aot.persistent_jit(_calibrate_window, "calibrate_window", aot.RUN_ONCE)
-_calibrate_batch = aot.persistent_jit(jax.vmap(_calibrate_window), "calibrate_windows_batch", aot.RUN_ONCE)
+_calibrate_batch = aot.persistent_jit(jax.vmap(_calibrate_window), "calibrate_windows_batch", aot.CLASSIC_EMITTERS)
 
 
 def _still_mean(x_still) -> np.ndarray:

@@ -279,9 +279,8 @@ def _step(live: LiveEstimator, state: LiveState, chunk: Chunk):
 #: XLA's options for the live programs: its classic CPU emitters, with which the step compiled on
 #: its own and the step inside :func:`scan` round alike (a recording's angles within 4e-6 deg of
 #: each other, where the fusion emitters leave 3.4e-5 deg: a few float32 steps of a 130 deg angle;
-#: docs/corrections.md, "Live"). A GPU ignores the option; a JAX or XLA that does not know it
-#: compiles with its defaults (:func:`kneejax.aot.usable`).
-SAME_ROUNDING = {"xla_cpu_use_fusion_emitters": False}
+#: docs/corrections.md, "Live"): :data:`kneejax.aot.CLASSIC_EMITTERS`.
+SAME_ROUNDING = aot.CLASSIC_EMITTERS
 
 #: the compiled step: jax.jit caches one program per chunk size (and variant class / static fields)
 step = aot.jit(_step, SAME_ROUNDING)
