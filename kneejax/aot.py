@@ -27,6 +27,7 @@ needs the implementations of its custom calls registered, which JAX does while l
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 import hashlib
 import io
@@ -174,10 +175,12 @@ class Persistent:
     Attributes of the jitted function (``lower``, ``trace``, ...) are reached through the wrapper.
     """
 
-    def __init__(self, fn: Callable, name: str, compiler_options: dict | None = None, traced: Callable | None = None):
+    def __init__(self, fn: Callable, name: str, compiler_options: dict | None = None, traced: Callable | None = None,
+                 once: Persistent | None = None):
         self.fn = fn
         self.name = name
         self.compiler_options = compiler_options
+        self.once = once  # the program :func:`run_once` calls instead, compiled for its compile time
         self._traced = fn if traced is None else traced  # what the kept program traces: the function itself
         # where it has compiler options (JAX takes them on the outermost jit only)
         self._calls: dict[tuple, tuple[Callable, Any] | None] = {}  # per argument signature
@@ -192,6 +195,8 @@ class Persistent:
         return self.fn._cache_size() + sum(p is not None for p in self._calls.values())
 
     def __call__(self, *args):
+        if self.once is not None and _RUN_ONCE.get():
+            return self.once(*args)
         folder = cache.programs_dir()
         leaves, in_tree = jax.tree.flatten(args)
         if folder is None or not all(map(_plain, leaves)):
@@ -327,14 +332,15 @@ def persistent(fn: Callable, name: str) -> Persistent:
 #: CPU, 22 -> 29 ms per recording. A GPU ignores the option; a JAX or XLA that does not know it
 #: compiles with its defaults (:func:`usable`).
 CLASSIC_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
-#: XLA's options for a program that runs once per recording and process, the first run of
-#: ``kneejax estimate FILE``: the classic emitters and LLVM's optimisations off (as
-#: ``jax_disable_most_optimizations`` sets them). The single recording's paper calibration
-#: (``calibrate_window``, ``fit_hinge_window``) and estimator (``estimate_one``) take them: a first
-#: run waits for their compile, 3.9 -> 1.8 s and 3.6 -> 1.3 s here, and runs each once, 29 -> 110 ms
-#: and 14 -> 97 ms for a 10-minute recording (docs/performance.md, "Compiling what runs once").
-#: The batch programs (vmapped over recordings, run for every recording of a cohort) keep XLA's
-#: optimisations; their angles differ from these by under 1e-4 deg, the CSV's last digit.
+#: XLA's options for a program that runs once per process: the classic emitters and LLVM's
+#: optimisations off (as ``jax_disable_most_optimizations`` sets them). The single recording's
+#: paper calibration (``calibrate_window``, ``fit_hinge_window``) and estimator (``estimate_one``)
+#: have a variant compiled with them, which the command line's one-recording commands call
+#: (:func:`run_once`): a first ``kneejax estimate FILE`` waits for their compile, 3.9 -> 1.8 s and
+#: 3.6 -> 1.3 s on this 2-core CPU, and runs each once, 29 -> 110 ms and 14 -> 97 ms for a
+#: 10-minute recording (docs/performance.md, "Compiling what runs once"). Everywhere else (the
+#: library's calls, batch mode) they keep their own options; the two variants' angles differ by
+#: under 1e-4 deg, the CSV's last digit.
 RUN_ONCE = {**CLASSIC_EMITTERS, "xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
@@ -384,7 +390,26 @@ def jit(fn: Callable, compiler_options: dict | None = None) -> Jit:
     return Jit(fn, compiler_options)
 
 
-def persistent_jit(fn: Callable, name: str, compiler_options: dict | None = None) -> Persistent:
+def persistent_jit(fn: Callable, name: str, compiler_options: dict | None = None, once: dict | None = None) -> Persistent:
     """:func:`persistent` of :func:`jit` ``(fn, compiler_options)``: XLA's ``compiler_options``
-    (e.g. :data:`RUN_ONCE`) for this program, whether it is kept or traced, where they are usable."""
-    return Persistent(jit(fn, compiler_options), name, compiler_options, traced=fn)
+    (e.g. :data:`CLASSIC_EMITTERS`) for this program, whether it is kept or traced, where they are
+    usable; with ``once`` (e.g. :data:`RUN_ONCE`), a second program compiled with those, which
+    calls inside :func:`run_once` run instead."""
+    variant = Persistent(jit(fn, once), f"{name}-once", once, traced=fn) if once else None
+    return Persistent(jit(fn, compiler_options), name, compiler_options, traced=fn, once=variant)
+
+
+_RUN_ONCE = contextvars.ContextVar("kneejax_run_once", default=False)
+
+
+@contextlib.contextmanager
+def run_once():
+    """Inside: the programs with a run-once variant (:func:`persistent_jit`'s ``once``) call it,
+    compiled for its compile time (:data:`RUN_ONCE`), not for its run time: for a process that
+    calibrates and estimates one recording, as ``kneejax estimate FILE`` does. The context is this
+    thread's (a thread started inside begins outside it)."""
+    token = _RUN_ONCE.set(True)
+    try:
+        yield
+    finally:
+        _RUN_ONCE.reset(token)

@@ -188,7 +188,7 @@ def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, ma
     return eqx.tree_at(lambda c: (c.n_thigh, c.n_shank), cal, (s * cal.n_thigh, s * cal.n_shank))
 
 
-_calibrate_fixed = aot.persistent_jit(_calibrate_window, "calibrate_window", aot.RUN_ONCE)
+_calibrate_fixed = aot.persistent_jit(_calibrate_window, "calibrate_window", aot.CLASSIC_EMITTERS, once=aot.RUN_ONCE)
 _calibrate_batch = aot.persistent_jit(jax.vmap(_calibrate_window), "calibrate_windows_batch", aot.CLASSIC_EMITTERS)
 
 

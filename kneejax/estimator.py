@@ -303,9 +303,9 @@ def estimate_signals(signals: Signals, calibration: Calibration, params: Params)
 
 
 # plain jax.jit: every leaf of Signals, Calibration and Params is an array (the variant's class and
-# static fields are in Params' structure), and its dispatch is cheaper than eqx.filter_jit's; one
-# recording's program compiles for its compile time (aot.RUN_ONCE), a batch's for its run time
-estimate_one = aot.persistent_jit(estimate_signals, "estimate_one", aot.RUN_ONCE)
+# static fields are in Params' structure), and its dispatch is cheaper than eqx.filter_jit's; the
+# command line's one recording calls a variant compiled for its compile time (aot.run_once)
+estimate_one = aot.persistent_jit(estimate_signals, "estimate_one", once=aot.RUN_ONCE)
 estimate_batch = aot.persistent(jax.jit(jax.vmap(estimate_signals, in_axes=(0, None, None))), "estimate_batch")
 
 

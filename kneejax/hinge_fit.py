@@ -315,7 +315,7 @@ def _fit_window(
     return _fit_from_starts(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, quat_t, quat_s, mask, has_vertical, mode, starts_gyro, starts_aided)
 
 
-_fit_fixed = aot.persistent_jit(_fit_window, "fit_hinge_window", aot.RUN_ONCE)
+_fit_fixed = aot.persistent_jit(_fit_window, "fit_hinge_window", aot.CLASSIC_EMITTERS, once=aot.RUN_ONCE)
 
 
 def _to_fixed_length(x: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:

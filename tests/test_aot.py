@@ -102,8 +102,9 @@ def test_a_fresh_process_loads_the_calibration_and_estimator_with_the_same_angle
 
     cold = run(tmp_path / "cold.csv")
     before = files()
-    assert any(cache.EXPORTED in f and "calibrate_window" in f for f in before)
-    assert any(cache.EXPORTED in f and "estimate_one" in f for f in before)
+    # one recording's programs: their run-once variants (aot.run_once)
+    assert any(cache.EXPORTED in f and "calibrate_window-once" in f for f in before)
+    assert any(cache.EXPORTED in f and "estimate_one-once" in f for f in before)
     assert run(tmp_path / "warm.csv") == cold
     new = {f: size for f, size in files().items() if f not in before}
     # no program kept again, and nothing compiled but small host-side conversions (kilobytes,
@@ -176,6 +177,29 @@ def test_programs_to_keep_compile_past_jax_s_cache(monkeypatch):
 def test_compiler_options_this_xla_does_not_know_are_left_out():
     """XLA's options are a speed or rounding choice: an XLA without one compiles with its defaults."""
     assert aot.usable({"xla_no_such_option_here": True}) is None
-    assert aot.usable(aot.RUN_ONCE) == aot.RUN_ONCE  # this jaxlib knows the classic emitters' switch
+    assert aot.usable(aot.RUN_ONCE) == aot.RUN_ONCE  # this jaxlib knows the classic emitters' and LLVM's switches
     f = aot.jit(lambda x: 2.0 * x, {"xla_no_such_option_here": True})
     np.testing.assert_array_equal(np.asarray(f(np.ones(3, np.float32))), 2.0)
+
+
+def test_run_once_calls_the_variant_compiled_for_its_compile_time(folder):
+    """Inside ``aot.run_once`` (the command line's one recording) a program with a run-once variant
+    calls that one, kept under its own name; outside, and in a thread started inside, its own."""
+    import threading
+
+    f = aot.persistent_jit(lambda x, pair: _fn(x, pair), "test_once", aot.CLASSIC_EMITTERS, once=aot.RUN_ONCE)
+    x, pair = np.arange(3, dtype=np.float32), (np.float32(2.0), np.eye(2, dtype=np.float32) * 4)
+    ref = jax.jit(_fn)(x, pair)
+    with aot.run_once():
+        out = f(x, pair)
+        names = sorted(p.name.split("-")[0] + ("-once" if "-once-" in p.name else "") for p in (folder / cache.EXPORTED).iterdir())
+        assert names == ["test_once-once"]
+        seen = []
+        worker = threading.Thread(target=lambda: seen.append(aot._RUN_ONCE.get()))
+        worker.start()
+        worker.join()
+        assert seen == [False]
+    np.testing.assert_allclose(np.asarray(out["chol"]), np.asarray(ref["chol"]), rtol=1e-6)
+    assert f.once._cache_size() == 1 and f._calls == {}
+    f(x, pair)  # outside: the program with its own options, a second entry
+    assert len(list((folder / cache.EXPORTED).iterdir())) == 2 and len(f._calls) == 1

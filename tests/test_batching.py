@@ -115,23 +115,6 @@ def test_sharded_over_two_devices_equals_unsharded(cohort, plain, tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
 
 
-def _assert_same_record(a, b, where="record"):
-    """Two run records alike: the same keys, texts and flags; numbers within the angles' tolerance
-    (the batch's program and one recording's round differently, :data:`kneejax.aot.RUN_ONCE`)."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), where
-        for k in a:
-            _assert_same_record(a[k], b[k], f"{where}.{k}")
-    elif isinstance(a, list):
-        assert isinstance(b, list) and len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            _assert_same_record(x, y, f"{where}[{i}]")
-    elif isinstance(a, float) and not isinstance(a, bool):
-        assert b == pytest.approx(a, abs=TOL_DEG, rel=1e-5, nan_ok=True), where
-    else:
-        assert a == b, where
-
-
 def _options(**extra):
     from kneejax.cli import build_parser
     from kneejax.outputs import EstimateOptions
@@ -176,7 +159,7 @@ def test_batch_pipeline_equals_single_file_path_and_resumes(cohort, tmp_path):
         np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
         assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9  # the CSV's last digit at most
         with open(record_path(out)) as f1, open(record_path(str(single))) as f2:
-            _assert_same_record(json.load(f1), json.load(f2))
+            assert json.load(f1) == json.load(f2)
 
 
 def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):

@@ -71,8 +71,7 @@ def test_soft_path_in_pieces_equals_one_call(combined_session):
     one = kneejax.estimate(sig, cal, params, piece=None)
     long = estimate_long(sig, cal, params, piece=2048)
     np.testing.assert_allclose(np.asarray(long.fe), np.asarray(one.fe), atol=2e-3)
-    # the soft gates' weights: float32 programs compiled apart (one call: aot.RUN_ONCE) round apart
-    np.testing.assert_allclose(np.asarray(long.update), np.asarray(one.update), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(long.update), np.asarray(one.update), atol=1e-5)
 
 
 def test_estimate_long_rejects_a_batch(combined_session):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .. import progress
+from .. import aot, progress
 from ..api import calibrate, with_orientation
 from ..batch_mode import COHORT_TABLE, batch_outputs, estimate_files, left_out, read_record, up_to_date
 from ..cohort import cohort_writer, row_of_record
@@ -96,11 +96,13 @@ def run_estimate(args) -> int:
     calibration = None
     if args.calibration:
         cal_session = load_with_options(args.calibration, options.reader)[0]
-        calibration = calibrate(with_orientation(cal_session, recompute=options.reader.orientation == "recompute"),
-                                options.calibration_method, **movement_options(options))
+        with aot.run_once():  # one calibration for every recording
+            calibration = calibrate(with_orientation(cal_session, recompute=options.reader.orientation == "recompute"),
+                                    options.calibration_method, **movement_options(options))
 
     if args.out:  # one file: errors propagate (exit status 2, nothing written)
-        lines, problems = estimate_file(files[0], args.out, options, calibration, [*files, *shank_file])
+        with aot.run_once():  # its programs run once in this process: compiled for their compile time
+            lines, problems = estimate_file(files[0], args.out, options, calibration, [*files, *shank_file])
         print(f"kneejax estimate: {files[0]} -> {args.out}")
         print("\n".join(lines))
         for p in problems:

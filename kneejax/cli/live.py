@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from .. import aot
 from ..angles import knee_signs
 from ..live_calibration import LiveCalibrationOptions, calibrating
 from ..outputs import EstimateOptions, calibrate_recording, check_outputs, check_writable, file_method, method_for
@@ -100,7 +101,8 @@ def run_live(args) -> int:
         check_outputs([args.csv], options.inputs)
         check_writable(args.csv)
     if args.calibration:
-        cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
+        with aot.run_once():  # the calibration recording's programs run once in this process
+            cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
         params, correction = method_for(options)(cal.calibration)
         feeder_for, knee, problems = calibrated(cal.calibration, params), cal.knee, cal.problems
         how = f"calibration {args.calibration}, {correction}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .. import aot
 from ..outputs import EstimateOptions, estimate_file
 from .common import add_reader_arguments, add_result_arguments, xsens_pair
 
@@ -22,7 +23,8 @@ def run_plot(args) -> int:
     pair = xsens_pair([args.session] if args.session else [], args)
     path = pair[0] if pair else args.session
     args.plot = args.out
-    lines, problems = estimate_file(path, args.csv, EstimateOptions.from_mapping(vars(args)), inputs=[args.shank] if pair else [])
+    with aot.run_once():  # one recording: its programs run once in this process
+        lines, problems = estimate_file(path, args.csv, EstimateOptions.from_mapping(vars(args)), inputs=[args.shank] if pair else [])
     print(f"kneejax plot: {path} -> {args.out}" + (f", {args.csv}" if args.csv else ""))
     print("\n".join(lines))
     for p in problems:

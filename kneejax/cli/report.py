@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from .. import progress
+from .. import aot, progress
 from ..cohort import cohort_row, cohort_writer
 from ..files import session_files
 from ..outputs import EstimateOptions, OutputError, check_outputs, write_files
@@ -50,7 +50,8 @@ def run_report(args) -> int:
     options = EstimateOptions.from_mapping(vars(args))
 
     if not cohort:  # one recording: its errors propagate (exit status 2, nothing written)
-        recording = recording_report(files[0], options)
+        with aot.run_once():  # its programs run once in this process
+            recording = recording_report(files[0], options)
         rows = [cohort_row(files[0], recording.estimated)]
         page = report_html(recording)
         print("\n".join(recording.estimated.lines))
