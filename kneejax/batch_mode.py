@@ -30,7 +30,7 @@ from .batching import (
     recording_sharding,
 )
 from .calibration import Calibration, calibrate_many, unstack
-from .cohort import cohort_row
+from .cohort import cohort_row, row_of_record
 from .corrections import name_of
 from .outputs import (
     EstimateOptions,
@@ -90,6 +90,34 @@ def read_record(out: str) -> dict:
     """The run record of the angles file ``out`` (:func:`kneejax.outputs.record_path`, JSON)."""
     with open(record_path(out)) as f:
         return json.load(f)
+
+
+class BatchPlan(NamedTuple):
+    """What a batch run does (:func:`plan_batch`), per input in order: its summary row
+    ``(path, status, detail)`` and cohort row where it is skipped (else ``None``, filled in as its
+    job finishes), and the jobs ``(path, out)`` to run with each one's input index (``todo``)."""
+
+    rows: list
+    cohort: list
+    jobs: list[tuple[str, str]]
+    todo: list[int]
+
+
+def plan_batch(files, outs, deps, options: EstimateOptions, force: bool, redo: str = "--force") -> BatchPlan:
+    """Which of ``files`` (into ``outs``) to estimate: the ones not :func:`up_to_date` (all with
+    ``force``); a skipped one's cohort row comes from its run record (``redo``: how the message
+    says to redo it)."""
+    rows: list = [None] * len(files)
+    cohort: list = [None] * len(files)
+    jobs, todo = [], []
+    for k, (path, out) in enumerate(zip(files, outs, strict=True)):
+        if not force and up_to_date(path, out, deps, options):
+            rows[k] = (path, "skipped", f"output up to date ({redo} to redo)")
+            cohort[k] = row_of_record(read_record(out), path)
+        else:
+            jobs.append((path, out))
+            todo.append(k)
+    return BatchPlan(rows, cohort, jobs, todo)
 
 
 def up_to_date(path: str, out: str, deps, options: EstimateOptions) -> bool:

@@ -25,6 +25,7 @@ other recordings share its calls (calls of a fixed size per length bucket,
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import jax
@@ -32,9 +33,10 @@ import numpy as np
 from dask.distributed import Client, as_completed
 
 from . import cache
-from .batch_mode import FileOutcome, batch_outputs, estimate_files, up_to_date
+from .batch_mode import COHORT_TABLE, FileOutcome, batch_outputs, estimate_files, plan_batch
+from .cohort import cohort_writer
 from .files import session_files
-from .outputs import EstimateOptions, OutputError, write_files
+from .outputs import EstimateOptions, OutputError, check_outputs, write_files
 
 #: recordings per task: enough to share a vmapped call and the reading ahead, few enough that
 #: the cluster's workers all get work and a lost worker costs little
@@ -93,9 +95,12 @@ def estimate_files_dask(client: Client | str, jobs, options: EstimateOptions, ca
 
 
 def estimate_folder(sessions, out_dir: str, client: Client | str, options: EstimateOptions | None = None,
-                    force: bool = False, calibration=None, chunk: int = CHUNK, no_cache: bool = False) -> list[tuple[str, str, str]]:
+                    force: bool = False, calibration=None, chunk: int = CHUNK, no_cache: bool = False,
+                    table: str | None = None) -> list[tuple[str, str, str]]:
     """Batch mode from Python on a Dask cluster: every session file in ``sessions`` (files or
-    folders of ``*.npz``) into ``out_dir/NAME.csv`` and its record ``NAME.csv.json``.
+    folders of ``*.npz``) into ``out_dir/NAME.csv`` and its record ``NAME.csv.json``, and the
+    cohort table (a row per session, :mod:`kneejax.cohort`) into ``table`` (``.csv`` or
+    ``.parquet``; default ``out_dir/cohort.csv``), as ``kneejax estimate FOLDER --out-dir`` does.
 
     Outputs that are up to date (newer than the input, made with the same options) are skipped
     unless ``force``. ``options``: as for :func:`kneejax.outputs.estimate_file` (records compare
@@ -107,14 +112,12 @@ def estimate_folder(sessions, out_dir: str, client: Client | str, options: Estim
     files = session_files(list(sessions) if not isinstance(sessions, str) else [sessions])
     outs = batch_outputs(files, out_dir)
     deps = [p for p in (options.calibration, options.params) if p]
-    rows: list = [None] * len(files)
-    jobs, todo = [], []
-    for k, (path, out) in enumerate(zip(files, outs)):
-        if not force and up_to_date(path, out, deps, options):
-            rows[k] = (path, "skipped", "output up to date (force to redo)")
-        else:
-            jobs.append((path, out))
-            todo.append(k)
+    table = os.path.join(out_dir, COHORT_TABLE) if table is None else table
+    write_table = cohort_writer(table)  # a bad extension or a missing extra: before any work
+    check_outputs([table], [*files, *outs, *deps])
+    rows, cohort, jobs, todo = plan_batch(files, outs, deps, options, force, redo="force")
     for o in estimate_files_dask(client, jobs, options, calibration, files, chunk, no_cache):
         rows[todo[o.index]] = (o.path, o.status, o.detail)
+        cohort[todo[o.index]] = o.row
+    write_files([(table, write_table([r for r in cohort if r is not None]))])
     return rows

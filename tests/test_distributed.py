@@ -3,6 +3,7 @@ the same records and skip rules as the local batch."""
 
 from __future__ import annotations
 
+import csv
 import os
 
 import pytest
@@ -66,6 +67,12 @@ def test_python_api_takes_a_client_and_reports_bad_files(folder, client, tmp_pat
     (bad / "broken.npz").write_bytes(b"not a zip")
     rows = estimate_folder([str(folder / "rec0.npz"), str(bad)], str(tmp_path / "out"), client, chunk=1)
     assert [r[1] for r in rows] == ["ok", "FAILED"] and "broken.npz" in rows[1][2]
-    assert sorted(os.listdir(tmp_path / "out")) == ["rec0.csv", "rec0.csv.json"]
-    again = estimate_folder([str(folder / "rec0.npz")], str(tmp_path / "out"), client)
+    assert sorted(os.listdir(tmp_path / "out")) == ["cohort.csv", "rec0.csv", "rec0.csv.json"]
+    table = list(csv.DictReader(open(tmp_path / "out" / "cohort.csv")))
+    assert [r["status"] for r in table] == ["ok", "FAILED"] and "broken.npz" in table[1]["error"], table
+    again = estimate_folder([str(folder / "rec0.npz")], str(tmp_path / "out"), client, table=str(tmp_path / "again.csv"))
     assert again[0][1] == "skipped"
+    kept = list(csv.DictReader(open(tmp_path / "again.csv")))
+    assert kept == table[:1]  # the skipped recording's row, from its run record
+    with pytest.raises(ValueError, match="cohort table"):
+        estimate_folder([str(folder / "rec0.npz")], str(tmp_path / "out"), client, table=str(tmp_path / "t.txt"))

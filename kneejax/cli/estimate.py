@@ -7,8 +7,8 @@ import sys
 
 from .. import aot, progress
 from ..api import calibrate, with_orientation
-from ..batch_mode import COHORT_TABLE, batch_outputs, estimate_files, left_out, read_record, up_to_date
-from ..cohort import cohort_writer, row_of_record
+from ..batch_mode import COHORT_TABLE, batch_outputs, estimate_files, left_out, plan_batch
+from ..cohort import cohort_writer
 from ..files import session_files
 from ..formats import supported_extensions
 from ..movement_calibration import AXES
@@ -112,16 +112,7 @@ def run_estimate(args) -> int:
     deps = [p for p in (args.calibration, args.params) if p]
     outs = batch_outputs(files, args.out_dir, f".{args.out_format}")
     check_outputs([table], [*files, *outs, *deps])  # not an input, nor one of the angles files
-    rows: list = [None] * len(files)
-    cohort: list = [None] * len(files)
-    jobs, todo = [], []
-    for k, (path, out) in enumerate(zip(files, outs)):
-        if not args.force and up_to_date(path, out, deps, options):
-            rows[k] = (path, "skipped", "output up to date (--force to redo)")
-            cohort[k] = row_of_record(read_record(out), path)
-        else:
-            jobs.append((path, out))
-            todo.append(k)
+    rows, cohort, jobs, todo = plan_batch(files, outs, deps, options, args.force)
     if getattr(args, "scheduler", None):
         from ..distributed import estimate_files_dask  # dask, distributed
 
