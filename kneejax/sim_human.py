@@ -575,8 +575,12 @@ def _stairs(tr, rng, subj, t0, t1):
         n = min(int(rng.integers(4, 7)), fit)  # strides per flight
         up = n * stride + 1.0
         fe_ic, fe_sw = rng.uniform(55, 65) * _D, rng.uniform(90, 100) * _D
-        ascent = [(0.45, 10 * _D, 0.0, 0.1), _flexing(0.45, 10 * _D, 0.72, fe_sw, 0.06), (0.72, fe_sw, 0.0, 0.04)]
-        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_ic=fe_ic, knee=ascent, hip_amp=28 * _D, hip_mean=30 * _D,
+        # the stance's extension with the hip's (a cosine from its peak, HIP_PEAK_PHASE, to its trough at
+        # 0.4): the shank keeps its lean while the body rises, and turns forward only in the swing
+        ext = fe_ic - 10 * _D
+        ascent = [(0.15, fe_ic - 0.45 * ext, -3.47 * ext, 0.05), (0.40, 10 * _D, 0.0, 0.1), _flexing(0.40, 10 * _D, 0.72, fe_sw, 0.06),
+                  (0.72, fe_sw, 0.0, 0.04)]
+        _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_ic=fe_ic, knee=ascent, hip_amp=36 * _D, hip_mean=26 * _D,
               rise=0.34, bob=0.01, ramp=0.8)
         a += up + 0.5
         sl = tr.idx(a, tr.t[-1] + tr.dt)
