@@ -91,6 +91,8 @@ SMOKE: dict[str, Smoke] = {
                             data=(_QMT_RECORDING,), json=True),
     "real_walking.py": Smoke(("--pairs", "1", "--variants", "default", "--no-floor"), (r"\| \w+, shank \w+ \| default \| [+-]\d+\.\d \|",),
                              modules=("scipy",), data=("gaittoolbox",), json=True),
+    "sim_events.py": Smoke(("--seeds", "1", "--duration", "16", "--movements", "walking", "cutting"),
+                           (r"\| walking \| initial_contact \| 20 ms \| \d+\.\d % \|", r"\| cutting \| landing_contact \|"), json=True),
     "strides.py": Smoke(("--pairs", "1", "--no-qmt-recording"), (r"\| gaittoolbox left, shank 00B40BA5 \| \d+ \(\d+\) \| \d\.\d\d \+- ",),
                         modules=("scipy",), data=("gaittoolbox",), json=True),
     "windows_detection.py": Smoke(("--seeds", "1"), (r"data/pure_fe\.npz +hinge_cal ", r"human walking s1 +hinge_cal "), forbid=r" error: "),
