@@ -453,14 +453,12 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
     return strikes
 
 
-def _walking_knee(subj, fe_st=None, fe_sw=None, heel=None):
-    """A walking knee's ``fe_ic`` and key frames for :func:`_gait` (Perry & Burnfield 2010): the heel strike at
-    ``heel``, the loading response's flexion to ``fe_st`` at 14%, extension to near ``heel`` at 40%,
-    the fast flexion through toe-off (:data:`TOE_OFF_PHASE`, about 55% of the swing's), the swing's
-    peak ``fe_sw`` at 71%, and extension to the next heel strike."""
-    fe_st = subj.fe_stance if fe_st is None else fe_st
-    fe_sw = subj.fe_swing if fe_sw is None else fe_sw
-    heel = subj.fe_heel if heel is None else heel
+def _walking_knee(subj):
+    """A walking knee's ``fe_ic`` and key frames for :func:`_gait` (Perry & Burnfield 2010): the heel
+    strike at the subject's ``fe_heel``, the loading response's flexion to ``fe_stance`` at 14%,
+    extension to near ``fe_heel`` at 40%, the fast flexion through toe-off (:func:`_flexing`), the
+    swing's peak ``fe_swing`` at 71%, and extension to the next heel strike."""
+    fe_st, fe_sw, heel = subj.fe_stance, subj.fe_swing, subj.fe_heel
     mid = heel + 0.15 * (fe_st - heel)
     return dict(fe_ic=heel, knee=[(0.14, fe_st, 0.0, 0.06), (0.40, mid, 0.0, 0.06), _flexing(0.40, mid, 0.71, fe_sw, 0.04),
                                   (0.71, fe_sw, 0.0, 0.04)])
@@ -474,6 +472,20 @@ def _flexing(p0, fe0, p1, fe1, cv, at=TOE_OFF_PHASE):
     that keeps a cubic Hermite monotone on both sides."""
     w = (at - p0) / (p1 - p0)
     return (at, fe0 + w * (fe1 - fe0), 2.0 * (fe1 - fe0) / (p1 - p0), cv)
+
+
+def _with_hip(at, fe_ic, fe_low, low=HIP_PEAK_PHASE - 0.5, cv=0.05):
+    """A key frame (at phase ``at``) of a knee that extends from ``fe_ic`` at the heel strike to
+    ``fe_low`` at phase ``low`` as the hip does (its cosine from :data:`HIP_PEAK_PHASE` falls to its
+    trough at ``HIP_PEAK_PHASE - 0.5``): climbing a stair, the shank keeps its lean while the body
+    rises, and turns forward only in the swing."""
+    def shape(p):
+        return np.cos(2 * np.pi * (p - HIP_PEAK_PHASE))
+
+    fall = shape(0.0) - shape(low)
+    share = (shape(0.0) - shape(at)) / fall
+    slope = -2 * np.pi * np.sin(2 * np.pi * (at - HIP_PEAK_PHASE)) / fall
+    return (at, fe_ic - share * (fe_ic - fe_low), slope * (fe_ic - fe_low), cv)
 
 
 def _flexion_only(tr, rng, t0, t1):
@@ -575,10 +587,7 @@ def _stairs(tr, rng, subj, t0, t1):
         n = min(int(rng.integers(4, 7)), fit)  # strides per flight
         up = n * stride + 1.0
         fe_ic, fe_sw = rng.uniform(55, 65) * _D, rng.uniform(90, 100) * _D
-        # the stance's extension with the hip's (a cosine from its peak, HIP_PEAK_PHASE, to its trough at
-        # 0.4): the shank keeps its lean while the body rises, and turns forward only in the swing
-        ext = fe_ic - 10 * _D
-        ascent = [(0.15, fe_ic - 0.45 * ext, -3.47 * ext, 0.05), (0.40, 10 * _D, 0.0, 0.1), _flexing(0.40, 10 * _D, 0.72, fe_sw, 0.06),
+        ascent = [_with_hip(0.15, fe_ic, 10 * _D), (0.40, 10 * _D, 0.0, 0.1), _flexing(0.40, 10 * _D, 0.72, fe_sw, 0.06),
                   (0.72, fe_sw, 0.0, 0.04)]
         _gait(tr, rng, subj, a, a + up, stride_s=stride, speed=0.45, fe_ic=fe_ic, knee=ascent, hip_amp=36 * _D, hip_mean=26 * _D,
               rise=0.34, bob=0.01, ramp=0.8)
