@@ -327,20 +327,19 @@ def persistent(fn: Callable, name: str) -> Persistent:
 
 
 #: XLA's classic CPU emitters instead of its fusion emitters: programs compile faster and, inside
-#: ``lax.scan``, round as they do outside it (:data:`kneejax.live.SAME_ROUNDING`). The batch
-#: calibration (``calibrate_windows_batch``) takes them: 5.5 -> 3.9 s to compile on this 2-core
-#: CPU, 22 -> 29 ms per recording. A GPU ignores the option; a JAX or XLA that does not know it
-#: compiles with its defaults (:func:`usable`).
+#: ``lax.scan``, round as they do outside it (:data:`kneejax.live.SAME_ROUNDING`). The paper
+#: calibration's programs take them: they run once per recording, so their compile weighs more
+#: than their run (docs/performance.md, "Compiling what runs once"). A GPU ignores the option; a
+#: JAX or XLA that does not know it compiles with its defaults (:func:`usable`).
 CLASSIC_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 #: XLA's options for a program that runs once per process: the classic emitters and LLVM's
-#: optimisations off (as ``jax_disable_most_optimizations`` sets them). The single recording's
-#: paper calibration (``calibrate_window``, ``fit_hinge_window``) and estimator (``estimate_one``)
-#: have a variant compiled with them, which the command line's one-recording commands call
-#: (:func:`run_once`): a first ``kneejax estimate FILE`` waits for their compile, 3.9 -> 1.8 s and
-#: 3.6 -> 1.3 s on this 2-core CPU, and runs each once, 29 -> 110 ms and 14 -> 97 ms for a
-#: 10-minute recording (docs/performance.md, "Compiling what runs once"). Everywhere else (the
-#: library's calls, batch mode) they keep their own options; the two variants' angles differ by
-#: under 1e-4 deg, the CSV's last digit.
+#: optimisations off (as ``jax_disable_most_optimizations`` sets them), the fastest compile for a
+#: run several times slower. The single recording's paper calibration (``calibrate_window``,
+#: ``fit_hinge_window``) and estimator (``estimate_one``) have a variant compiled with them, which
+#: the command line's one-recording commands call (:func:`run_once`): a first ``kneejax estimate
+#: FILE`` waits for their compile and runs each once. Everywhere else (the library's calls, batch
+#: mode) they keep their own options, which run fast; the two variants' angles differ by under
+#: 1e-4 deg, the CSV's last digit (docs/performance.md, "Compiling what runs once").
 RUN_ONCE = {**CLASSIC_EMITTERS, "xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
