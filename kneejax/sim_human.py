@@ -985,7 +985,8 @@ def simulate_human(
                 excess = (base - (pelvis[i - 2] - tr.offset[i - 2])) / dt - tr.vel[i]
                 released = tr.t[i]
             ankle = None
-            base = base + (tr.vel[i] + excess * (1 - _smoothstep((tr.t[i] - released) / RELEASE_S))) * dt
+            after = tr.t[i] - released
+            base = base + (tr.vel[i] + (excess * (1 - _smoothstep(after / RELEASE_S)) if after < RELEASE_S else 0.0)) * dt
             pelvis[i] = base + tr.offset[i]
     hip_c = pelvis + hip_off
     knee_c = hip_c + _mv(R_wt, np.array([0, 0, -subj.thigh_len]))
