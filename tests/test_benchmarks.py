@@ -66,7 +66,7 @@ SMOKE: dict[str, Smoke] = {
     "cohort.py": Smoke(("--small",), (r"\| one file, CLI, cold cache \| [\d,]+ \| \d+\.\d+ \|",
                                       r"\| 4 recordings, batch, warm cache \| [\d,]+ \| \d+\.\d+ \|"), json=True),
     "compile_options.py": Smoke(("--minutes", "1", "--repeats", "1", "--programs", "calibrate_window", "--options", "default", "classic"),
-                                (r"\| calibrate_window \| classic \| \d+\.\d\d \| \d+\.\d\d \| \d+\.\d \| yes \|",), json=True),
+                                (r"\| calibrate_window \| classic \| \d+\.\d\d \| \d+\.\d\d \| \d+\.\d \| \d\.\de[+-]\d\d \|",), json=True),
     "corrections.py": Smoke(("--scenarios", "paper_fe", "--seeds", "1", "--trials", "1"),
                             (r"\| `paper_fe` \| paper \| \d+\.\d\d / \d+\.\d\d / \d+\.\d\d \|", r"all criteria met: (yes|NO)")),
     "human.py": Smoke(("--movements", "walking", "--protocols", "cal", "nocal", "--seeds", "1", "--duration", "10", "--straps", "0"),
