@@ -28,7 +28,7 @@ inertial sensor", J NeuroEng Rehabil 11:152) (:func:`gait_events`):
    top of a swing peak, as the qmt recording's, is no contact). The minimum comes once the knee's
    loading-response flexion has turned the shank back, after the contact: on the gaittoolbox
    walking recording (docs/real_data.md) 50-130 ms after the heel marker's contact (Zeni et al.
-   2008), the zero crossing 5-25 ms after it; on :mod:`kneejax.sim_human`'s people, whose shank
+   2008; median 65 ms), the zero crossing 10-100 ms (median 20-25 ms) after it; on :mod:`kneejax.sim_human`'s people, whose shank
    turns back at the heel strike as a real one does, 80-90 ms and 0-10 ms;
 3. toe-off (TO): the last local minimum below ``below`` before each mid-swing, within ``to_window_s``;
 4. a stride runs from one IC to the next IC of the same leg and holds one toe-off; it is kept only
@@ -104,7 +104,7 @@ class GaitParams(NamedTuple):
     smooth_s: float = 0.01
     #: the IC and TO minima lie below this rate (rad/s)
     below: float = 0.0
-    #: IC: the first local minimum at most this long after mid-swing (s)
+    #: IC: the first IC feature (``ic_feature``) at most this long after mid-swing (s)
     ic_window_s: float = 0.4
     #: which feature after mid-swing is the IC: ``"minimum"`` or ``"zero_crossing"`` (module docstring)
     ic_feature: str = "zero_crossing"
@@ -286,8 +286,7 @@ def landing_contacts(shank_acc: Float[np.ndarray, "N 3"], fs: float, params: Lan
     onset = np.where(j >= 0, below[np.maximum(j, 0)] + 1 if len(below) else 0, 0)
     steep = np.diff(a) * fs >= p.onset_jerk  # steep[i]: the norm steps up steeply into sample i + 1
     rises = np.flatnonzero(steep & ~np.concatenate([[False], steep[:-1]])) + 1  # the first sample of each steep rise
-    k = np.searchsorted(rises, peaks, side="right") - 1
-    onset = np.maximum(onset, np.where(k >= 0, rises[np.maximum(k, 0)] if len(rises) else 0, 0))
+    onset = np.maximum(onset, _last_before(rises, peaks + 1, len(a)))  # the last rise up to the peak; -1: none
     ok = (peaks - onset) <= round(p.rise_s * fs)
     return onset[ok].astype(np.int64)
 

@@ -386,6 +386,17 @@ def _hermite_cycles(phase, knots, values, slopes_out, slopes_in):
 HIP_PEAK_PHASE = 0.9
 
 
+def _hip_shape(phase):
+    """The hip's flexion over a gait cycle in units of its amplitude about its mean: a cosine that
+    peaks at :data:`HIP_PEAK_PHASE` (its trough half a cycle away)."""
+    return np.cos(2 * np.pi * (phase - HIP_PEAK_PHASE))
+
+
+def _hip_slope(phase):
+    """:func:`_hip_shape`'s rate, per cycle."""
+    return -2 * np.pi * np.sin(2 * np.pi * (phase - HIP_PEAK_PHASE))
+
+
 def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _D, hip_mean=10 * _D, bob=0.02,
           turn=None, rise=0.0, ramp=1.2, impact=1.0, ie_extra=0.0, to_c=TOE_OFF_PHASE):
     """Gait cycles over [t0, t1] (walking, running, stairs): knee, hip, pelvis and path.
@@ -406,14 +417,14 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
     nc = int(np.ceil(ph.max())) + 1
     env = _window(t, t0, t1, ramp)
     f_hip = 1 + 0.04 * rng.standard_normal(nc + 4)
-    hip = hip_mean + hip_amp * np.cos(2 * np.pi * (ph - HIP_PEAK_PHASE)) * _blend(f_hip, ph)
+    hip = hip_mean + hip_amp * _hip_shape(ph) * _blend(f_hip, ph)
     # the key frames per cycle, from one heel strike to the next; there the knee turns with the thigh
     kph = np.array([0.0] + [p for p, *_ in knee] + [1.0])
     excursion = [(v - fe_ic) * (1 + cv * rng.standard_normal(nc + 3)) for _, v, _, cv in knee]
     vals = fe_ic + np.stack([np.zeros(nc + 3), *excursion, np.zeros(nc + 3)], -1)
     s_out = np.tile([0.0] + [s for _, _, s, _ in knee] + [0.0], (nc + 3, 1))
     s_in = s_out.copy()
-    at_strike = -hip_amp * 2 * np.pi * np.sin(2 * np.pi * (1 - HIP_PEAK_PHASE)) * f_hip  # the thigh's rate at each heel strike, rad/cycle
+    at_strike = hip_amp * _hip_slope(1.0) * f_hip  # the thigh's rate at each heel strike, rad/cycle
     s_out[:, 0], s_in[:, -1] = at_strike[:-1], at_strike[1:]
     fe = _hermite_cycles(ph, kph, vals, s_out, s_in)
     tr.knee[sl, 0] += env * fe
@@ -479,12 +490,9 @@ def _with_hip(at, fe_ic, fe_low, low=HIP_PEAK_PHASE - 0.5, cv=0.05):
     ``fe_low`` at phase ``low`` as the hip does (its cosine from :data:`HIP_PEAK_PHASE` falls to its
     trough at ``HIP_PEAK_PHASE - 0.5``): climbing a stair, the shank keeps its lean while the body
     rises, and turns forward only in the swing."""
-    def shape(p):
-        return np.cos(2 * np.pi * (p - HIP_PEAK_PHASE))
-
-    fall = shape(0.0) - shape(low)
-    share = (shape(0.0) - shape(at)) / fall
-    slope = -2 * np.pi * np.sin(2 * np.pi * (at - HIP_PEAK_PHASE)) / fall
+    fall = _hip_shape(0.0) - _hip_shape(low)
+    share = (_hip_shape(0.0) - _hip_shape(at)) / fall
+    slope = _hip_slope(at) / fall
     return (at, fe_ic - share * (fe_ic - fe_low), slope * (fe_ic - fe_low), cv)
 
 

@@ -173,7 +173,6 @@ def test_programs_to_keep_compile_past_jax_s_cache(monkeypatch):
     assert jax_cache.is_cache_used(backend)
 
 
-
 def test_compiler_options_this_xla_does_not_know_are_left_out():
     """XLA's options are a speed or rounding choice: an XLA without one compiles with its defaults."""
     assert aot.usable({"xla_no_such_option_here": True}) is None
