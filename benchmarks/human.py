@@ -42,6 +42,7 @@ import warnings
 from collections.abc import Callable
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -97,12 +98,13 @@ def with_windows(d: dict) -> tuple[dict, str]:
         return out, f"first bout as hinge_cal (detection failed: {type(e).__name__})"
 
 
-def estimate_padded(s, cal, params) -> np.ndarray:
-    """kneejax.estimate of the whole recording in one window padded to a multiple of BUCKET."""
+def estimate_padded(s, cal, params):
+    """kneejax.estimate of the whole recording in one window padded to a multiple of BUCKET (one
+    program for sessions of similar lengths), its Result cut back to the recording's samples."""
     length = -(-s.n // BUCKET) * BUCKET
     batch, _ = kneejax.batch_windows(s, np.array([[0, s.n]]), length=length)
     r = kneejax.estimate(batch, cal, params)
-    return np.asarray(r.angles, np.float64)[0, : s.n]
+    return jax.tree_util.tree_map(lambda x: x[0, : s.n] if x.ndim == 2 else x[0], r)
 
 
 def calibration_axes(cal) -> dict:
@@ -142,7 +144,11 @@ def kneejax_option(correction: str | None = "paper", calibrate: Callable | None 
 
     def run(d: dict) -> Estimate:
         s, cal, note = calibrated(d, calibrate)
-        ang = estimate_padded(s, cal, kneejax.Params(correction=correction or kneejax.default_correction(cal)))
+        if correction is None:  # what kneejax estimate runs: the paper's where its updates agree as a hinge's
+            r = kneejax.estimate_default(s, cal, run=estimate_padded).result
+        else:
+            r = estimate_padded(s, cal, kneejax.Params(correction=correction))
+        ang = np.asarray(r.angles, np.float64)
         sigma = np.asarray(uncertainty_of(ang, cal, valid=bout_mask(d)))
         return Estimate(ang, note=note, sigma=sigma, **calibration_axes(cal))
 
@@ -153,7 +159,8 @@ def kneejax_option(correction: str | None = "paper", calibrate: Callable | None 
 OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "paper": ("the calibration of the default path (still + hinge_cal where there is one, else the ordinary movement); correction paper",
               kneejax_option("paper")),
-    "default": ("what kneejax estimate runs: the same calibration, correction paper with a hinge_cal, tracked without (kneejax.default_correction)",
+    "default": ("what kneejax estimate runs: the same calibration; with a hinge_cal correction paper where its updates agree as a hinge's, "
+                "else standing (kneejax.estimate_default); tracked without",
                 kneejax_option(None)),
     "robust": ("the same calibration, correction robust", kneejax_option("robust")),
     "standing": ("the same calibration, correction standing (updates only while the person stands still)", kneejax_option("standing")),

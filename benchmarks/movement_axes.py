@@ -36,7 +36,7 @@ def session_errors(d: dict, axes: str, correction: str) -> tuple[np.ndarray, tup
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cal = kneejax.calibrate(s, axes=axes)
-    ang = estimate_padded(s, cal, kneejax.Params(correction=correction))
+    ang = np.asarray(estimate_padded(s, cal, kneejax.Params(correction=correction)).angles, np.float64)
     m = bout_mask(d)
     rms = np.sqrt(np.mean((ang[m] - np.asarray(d["truth_deg"])[m]) ** 2, axis=0))
     return rms, (axis_error_deg(cal.n_thigh, d["true_n_thigh"]), axis_error_deg(cal.n_shank, d["true_n_shank"]))

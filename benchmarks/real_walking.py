@@ -68,6 +68,7 @@ from scipy.spatial.transform import Rotation
 import kneejax
 from kneejax import readers
 from kneejax.angles import knee_signs
+from kneejax.corrections import name_of
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import uncertainty_of
 
@@ -442,12 +443,15 @@ def kneejax_variant(session, variant: str, knee: str, cache: dict):
             warnings.simplefilter("ignore")  # the calibration's warnings are the CLI's summary, not this table's
             cache[axes] = kneejax.calibrate(session, axes=axes)
     cal = cache[axes]
-    correction = correction or kneejax.default_correction(cal)
-    params = dataclasses.replace(kneejax.Params.default(), correction=correction)
+    params = dataclasses.replace(kneejax.Params.default(), correction=correction or kneejax.default_correction(cal))
     if crosstalk:
         cal = kneejax.crosstalk.minimise_crosstalk(session, cal, params).calibration
-    result = kneejax.for_knee(kneejax.estimate(session, cal, params), knee)
-    return np.asarray(result.angles, np.float64), cal, correction
+    if correction is None:  # what kneejax estimate runs unnamed (kneejax.estimate_default)
+        done = kneejax.estimate_default(session, cal, params)
+        result, correction = done.result, name_of(done.params.correction)
+    else:
+        result = kneejax.estimate(session, cal, params)
+    return np.asarray(kneejax.for_knee(result, knee).angles, np.float64), cal, correction
 
 
 def qmt_variant(qmt, d: dict, session, knee: str) -> np.ndarray:

@@ -58,8 +58,7 @@ def _estimate(session, knee: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the calibration's warnings are the CLI's summary, not this table's
         cal = kneejax.calibrate(session)
-    params = dataclasses.replace(kneejax.Params.default(), correction=kneejax.default_correction(cal))
-    angles = np.asarray(kneejax.for_knee(kneejax.estimate(session, cal, params), knee).angles, np.float64)
+    angles = np.asarray(kneejax.for_knee(kneejax.estimate_default(session, cal).result, knee).angles, np.float64)
     return angles, events.sagittal_rate(np.asarray(session.shank_gyr), np.asarray(cal.n_shank))
 
 

@@ -27,6 +27,7 @@ _NAMES = {
     "calibrate": "api",
     "default_correction": "api",
     "estimate": "api",
+    "estimate_default": "api",
     "for_knee": "api",
     "with_orientation": "api",
     "batch_windows": "batching",

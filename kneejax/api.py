@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -13,7 +13,9 @@ import numpy as np
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
 from .calibration import Calibration, calibrate_windows
+from .corrections import from_name, name_of
 from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
+from .hinge_agreement import UpdateAgreement, recording_agreement
 from .long import estimate_long
 from .movement_calibration import MIN_RATE, calibrate_movement
 from .orientation import estimate_pair
@@ -106,6 +108,48 @@ def default_correction(calibration: Calibration) -> str:
     :class:`Params` keeps ``"paper"`` as its default: this choice is made where the calibration is known.
     """
     return MOVEMENT_CORRECTION if float(calibration.movement) > 0 else "paper"
+
+
+#: the correction a paper calibration gets where the paper's updates do not agree as a hinge's
+#: (:func:`estimate_default`): updates only where the person stands still, in the standing pose
+NOT_A_HINGE_CORRECTION = "standing"
+
+
+class DefaultEstimate(NamedTuple):
+    """:func:`estimate_default`'s outcome: ``result`` and the ``params`` it was made with (their
+    correction the one chosen), and ``agreement``, the paper's updates' agreement
+    (:func:`kneejax.hinge_agreement.update_agreement`; ``None`` where the calibration's default is
+    not ``"paper"``, so that nothing was judged)."""
+
+    result: Result
+    params: Params
+    agreement: UpdateAgreement | None
+
+
+def estimate_default(session: Session, calibration: Calibration, params: Params | None = None, run=None) -> DefaultEstimate:
+    """The estimate ``kneejax estimate`` makes where no correction is named.
+
+    ``params``: the thresholds with :func:`default_correction`'s correction (default: the paper's
+    thresholds with it). Where that is ``"paper"`` (the paper's calibration), it stays where the
+    paper's updates in the recording's movement agree as a hinge's do
+    (:mod:`kneejax.hinge_agreement`: updates less than a second apart measure the same correction);
+    where they do not, the knee's IE / AA came with its flexion at those updates, and the recording
+    is estimated again with :data:`NOT_A_HINGE_CORRECTION` (simulated people with a flexion-only
+    movement, consumer sensors: walking IE 6.95 -> 0.72 deg RMS, cutting 6.80 -> 1.29, stairs
+    8.21 -> 1.37; the knee analog's hinge scenarios keep ``"paper"``: docs/corrections.md).
+    ``run(session, calibration, params) -> Result`` of the whole recording (default
+    :func:`estimate`) makes both estimates.
+    """
+    run = estimate if run is None else run
+    params = Params(correction=default_correction(calibration)) if params is None else params
+    result = run(session, calibration, params)
+    if name_of(params.correction) != "paper":
+        return DefaultEstimate(result, params, None)
+    agreement = recording_agreement(session, result)
+    if agreement.agrees:
+        return DefaultEstimate(result, params, agreement)
+    other = dataclasses.replace(params, correction=from_name(NOT_A_HINGE_CORRECTION))
+    return DefaultEstimate(run(session, calibration, other), other, agreement)
 
 
 def stand_referenced_shank(session: Session, calibration: Calibration) -> Calibration:

@@ -10,6 +10,7 @@ lengths padded to one length and estimated in one vmapped call (:mod:`kneejax.ba
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 from collections.abc import Callable, Iterator
@@ -18,7 +19,7 @@ from typing import NamedTuple
 
 import jax
 
-from .api import estimate
+from .api import NOT_A_HINGE_CORRECTION
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -31,16 +32,19 @@ from .batching import (
 )
 from .calibration import Calibration, calibrate_many, unstack
 from .cohort import cohort_row, row_of_record
-from .corrections import name_of
+from .corrections import from_name, name_of
+from .hinge_agreement import recording_agreement
 from .outputs import (
     EstimateOptions,
     OutputError,
     check_outputs,
+    default_estimate,
     file_calibration,
     file_method,
     finish_file,
     load_file,
     method_for,
+    named_correction,
     record_path,
     recording_knee,
     refine,
@@ -210,13 +214,13 @@ def _read(job: Job, options: EstimateOptions, inputs) -> Read:
     return Read(job, session, windows, list(session.problems))
 
 
-def _finish(batch: Batch, member: Calibrated, result) -> FileOutcome:
+def _finish(batch: Batch, member: Calibrated, result, agreement=None) -> FileOutcome:
     """One estimated job's checks, summary and files (:func:`kneejax.outputs.finish_file`), written
-    here where ``batch.write``."""
+    here where ``batch.write`` (``agreement``: the paper's updates', where they were judged)."""
     job = member.job
     try:
         done = finish_file(job.path, job.out, batch.options, member.session, member.windows,
-                           member.calibration, result, member.params, member.problems)
+                           member.calibration, result, member.params, member.problems, agreement)
         lines, problems, files = done.lines, done.problems, done.files
         if batch.write:
             write_files(files)
@@ -291,8 +295,32 @@ def _estimate_bucket(batch: Batch, members: list[Read], length: int) -> Iterator
         except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
             yield from (m.job.failed(e, expected=()) for m in group)
             continue
-        for m, result in zip(group, results):
-            yield _finish(batch, m, result)
+        yield from _judged(batch, group, results, length)
+
+
+def _judged(batch: Batch, group: list[Calibrated], results, length: int) -> Iterator[FileOutcome]:
+    """The outcomes of one vmapped call's members, where their correction is the unnamed
+    ``"paper"`` judged as :func:`kneejax.api.estimate_default` does: those whose updates do not
+    agree as a hinge's are estimated again, together, with
+    :data:`~kneejax.api.NOT_A_HINGE_CORRECTION`."""
+    judge = not named_correction(batch.options) and name_of(group[0].params.correction) == "paper"
+    agreements = [recording_agreement(m.session, r) if judge else None for m, r in zip(group, results)]
+    again = [i for i, a in enumerate(agreements) if a is not None and not a.agrees]
+    for i, (m, result) in enumerate(zip(group, results)):
+        if i not in again:
+            yield _finish(batch, m, result, agreements[i])
+    if not again:
+        return
+    params = dataclasses.replace(group[0].params, correction=from_name(NOT_A_HINGE_CORRECTION))
+    members = [group[i]._replace(params=params) for i in again]
+    try:
+        results = estimate_padded([padded_fields(m.session, length) for m in members], [m.calibration for m in members],
+                                  params, group_size(length, batch.n_devices), [m.session.n for m in members])
+    except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
+        yield from (m.job.failed(e, expected=()) for m in members)
+        return
+    for i, m, result in zip(again, members, results):
+        yield _finish(batch, m, result, agreements[i])
 
 
 def _estimate_long(batch: Batch, member: Read) -> Iterator[FileOutcome]:
@@ -301,11 +329,11 @@ def _estimate_long(batch: Batch, member: Read) -> Iterator[FileOutcome]:
     yield from bad
     for m in good:
         try:
-            result = estimate(m.session, m.calibration, m.params)
+            result, params, agreement = default_estimate(m.session, m.calibration, m.params, batch.options)
         except Exception as e:  # a bug or an input nobody foresaw: this file fails, the others go on
             yield m.job.failed(e, expected=())
             continue
-        yield _finish(batch, m, result)
+        yield _finish(batch, m._replace(params=params), result, agreement)
 
 
 # --------------------------------------------------------------------------- reading ahead

@@ -20,7 +20,7 @@ import numpy as np
 
 from ._version import __version__
 from .angles import knee_signs
-from .api import calibrate, default_correction, estimate, for_knee, with_orientation
+from .api import calibrate, default_correction, estimate, estimate_default, for_knee, with_orientation
 from .calibration import Calibration, with_own_stand
 from .cohort import Movement, cohort_row, movement_of, record_row
 from .corrections import AbstractCorrection, from_name, name_of
@@ -30,6 +30,7 @@ from .estimator import RESULTS
 from .evaluation import trial_mask
 from .files import atomic_write_all
 from .formats import FormatError, output_format
+from .hinge_agreement import AGREEMENT_DEG, WINDOW_S
 from .metrics import agreement
 from .params import Params, adjust_from_json, load_params, names_correction, offsets_for
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
@@ -133,21 +134,18 @@ def check_angles_format(out: str) -> None:
 
 
 def summary_lines(session, calibration, result, variant: AbstractCorrection, options: EstimateOptions, angles,
-                  sigma=None) -> list[str]:
+                  sigma=None, hinge=None) -> list[str]:
     """The summary ``kneejax estimate`` prints: samples, calibration, updates (``variant``: the
-    correction that ran), the IE/AA uncertainty
-    (``sigma``, :func:`kneejax.uncertainty.uncertainty_of`), and the agreement with
-    ``truth_deg`` where the session has it."""
+    correction that ran; ``hinge``: the paper's updates' agreement where :func:`default_estimate` judged
+    it), the IE/AA uncertainty (``sigma``, :func:`kneejax.uncertainty.uncertainty_of`), and the
+    agreement with ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
     source = options.calibration
     correction = name_of(variant)
-    # unnamed, the correction is default_correction's: the paper's unless calibrated from movement
-    why = ("" if named_correction(options) or not float(calibration.movement) > 0
-           else " (the default for a calibration from ordinary movement; --correction paper: the paper's)")
     lines = [
-        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}{why}; "
-        f"{recording_knee(options.knee, session)} knee ({knee_origin(options.knee, session)})",
+        f"  samples      {session.n} ({session.n / session.fs:.1f} s at {session.fs:g} Hz); correction: {correction}"
+        f"{_why(options, calibration, hinge)}; {recording_knee(options.knee, session)} knee ({knee_origin(options.knee, session)})",
         f"  calibration  {'from ' + source if source else 'from the session'}: "
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
@@ -165,6 +163,18 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
         where = "trial windows" if session.trials is not None else "all samples"
         lines.append("  vs truth_deg (" + where + "): RMS " + ", ".join(f"{ax} {m[ax]['rms']:.2f}" for ax in m) + " deg")
     return lines
+
+
+def _why(options: EstimateOptions, calibration, hinge) -> str:
+    """Why an unnamed correction is the one that ran (empty for the paper's, with its updates agreeing)."""
+    if named_correction(options):
+        return ""
+    if float(calibration.movement) > 0:
+        return " (the default for a calibration from ordinary movement; --correction paper: the paper's)"
+    if hinge is not None and not hinge.agrees:
+        return (f" (the paper's updates disagree by {hinge.rms_deg:.1f} deg RMS within {WINDOW_S:g} s, "
+                f"> {AGREEMENT_DEG:g}: the knee's IE/AA come with its flexion, no hinge; --correction paper: the paper's)")
+    return ""
 
 
 def params_lines(path: str, params: Params, knee: str) -> list[str]:
@@ -335,8 +345,8 @@ def estimate_recording(path: str, options: EstimateOptions, calibration=None, ou
     estimated as :func:`estimate_file` does it, with its summary and warnings, nothing written
     (``out``: the angles file whose contents go in ``files``). Errors as :func:`estimate_file`'s."""
     c = calibrate_recording(path, options, calibration)
-    result = estimate(c.session, c.calibration, c.params)
-    done = finish_file(path, out, options, c.session, c.windows, c.calibration, result, c.params, c.problems)
+    result, params, hinge = default_estimate(c.session, c.calibration, c.params, options)
+    done = finish_file(path, out, options, c.session, c.windows, c.calibration, result, params, c.problems, hinge)
     return done._replace(lines=done.lines + c.lines)
 
 
@@ -441,9 +451,20 @@ def method_for(options: EstimateOptions):
     return choose
 
 
+def default_estimate(session, calibration, params: Params, options: EstimateOptions):
+    """``(result, params, agreement)`` of one recording: with a correction named (``--correction``,
+    a ``--params`` file that names one) the estimate with ``params`` (``agreement`` ``None``), else
+    :func:`kneejax.api.estimate_default` (the paper's correction only where its updates agree as a
+    hinge's)."""
+    if named_correction(options):
+        return estimate(session, calibration, params), params, None
+    return estimate_default(session, calibration, params)
+
+
 def finish_file(path: str, out: str | None, options: EstimateOptions, session, windows, calibration, result,
-                params: Params, problems: list[str]):
-    """After the estimate of one recording: the checks, the CSV text (and the run record), the summary.
+                params: Params, problems: list[str], hinge=None):
+    """After the estimate of one recording: the checks, the CSV text (and the run record), the summary
+    (``hinge``: the paper's updates' agreement where :func:`default_estimate` judged it).
 
     Returns an :class:`Estimated` whose ``files`` are ``(path, text or bytes)`` to write together
     (:func:`write_files`). :class:`OutputError` on non-finite angles, or with
@@ -469,7 +490,7 @@ def finish_file(path: str, out: str | None, options: EstimateOptions, session, w
                             f"{', '.join(over)} deg RMS (1 sigma, > {limit:g} deg; --max-ie-aa-sigma)")
     if options.strict and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
-    lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma)
+    lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma, hinge)
     if options.params:
         lines += params_lines(options.params, params, knee)
     lines.append(f"  straps       {strap_line}")

@@ -227,6 +227,14 @@ def test_standing_corrections_keep_gait_ie_that_the_paper_swallows(walk):
 
     ie = {c: ie_rms(c) for c in ("paper", "smoother", "standing", "tracked")}
     assert ie["standing"] < 0.3 and ie["tracked"] < 1.0 and ie["paper"] > 2.0 and ie["smoother"] > 2.0, ie
+    # what kneejax estimate runs: the paper's updates disagree as no hinge's do, so it updates at the stands
+    from kneejax.corrections import name_of
+    from kneejax.hinge_agreement import AGREEMENT_DEG
+
+    done = kneejax.estimate_default(s, cal)
+    assert name_of(done.params.correction) == "standing" and done.agreement.rms_deg > AGREEMENT_DEG, done.agreement
+    ang = np.asarray(done.result.angles)
+    assert float(np.sqrt(np.mean((ang[m, 1] - walk["truth_deg"][m, 1]) ** 2))) == pytest.approx(ie["standing"], abs=1e-6)
 
 
 def test_lab_frames_are_in_the_drawn_ranges_and_differ_between_people(walk):

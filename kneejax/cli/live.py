@@ -13,8 +13,18 @@ import dataclasses
 
 from .. import aot
 from ..angles import knee_signs
+from ..api import estimate_default
+from ..corrections import name_of
 from ..live_calibration import LiveCalibrationOptions, calibrating
-from ..outputs import EstimateOptions, calibrate_recording, check_outputs, check_writable, file_method, method_for
+from ..outputs import (
+    EstimateOptions,
+    calibrate_recording,
+    check_outputs,
+    check_writable,
+    file_method,
+    method_for,
+    named_correction,
+)
 from ..readers import load_with_options
 from ..stream_pairing import calibrated
 from .common import CliError, add_reader_arguments, add_result_arguments
@@ -103,7 +113,10 @@ def run_live(args) -> int:
     if args.calibration:
         with aot.run_once():  # the calibration recording's programs run once in this process
             cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
-        params, correction = method_for(options)(cal.calibration)
+            params, correction = method_for(options)(cal.calibration)
+            if not named_correction(options):  # the paper's only where its updates agree as a hinge's, judged
+                params = estimate_default(cal.session, cal.calibration, params).params  # on that recording
+                correction = name_of(params.correction)
         feeder_for, knee, problems = calibrated(cal.calibration, params), cal.knee, cal.problems
         how = f"calibration {args.calibration}, {correction}"
     else:
