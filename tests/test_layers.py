@@ -59,7 +59,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.orientation",),
     ("kneejax.windows",),
     ("kneejax.session",),
-    ("kneejax.metrics", "kneejax.diagnostics", "kneejax.events", "kneejax.strides"),
+    ("kneejax.metrics", "kneejax.diagnostics", "kneejax.events", "kneejax.strides", "kneejax.hinge_agreement"),
     ("kneejax.formats",),
     ("kneejax.files",),
     ("kneejax.units",),

@@ -126,10 +126,11 @@ def test_cli_reports_long_gap_and_strict_refuses(session_file, tmp_path, capsys)
 
 def test_cli_refuses_a_nonfinite_code_without_looking_at_the_angles(session_file, tmp_path, capsys, monkeypatch):
     """The command line trusts the estimate's code: a result coded non-finite is refused, nothing written."""
-    from kneejax import outputs
+    from kneejax import api, outputs
 
-    real = outputs.estimate
-    monkeypatch.setattr(outputs, "estimate", lambda *a, **k: eqx.tree_at(lambda r: r.result, real(*a, **k), RESULTS.nonfinite))
+    real = api.estimate
+    for module in (api, outputs):  # the default estimate (api.estimate_default) and a named correction's
+        monkeypatch.setattr(module, "estimate", lambda *a, **k: eqx.tree_at(lambda r: r.result, real(*a, **k), RESULTS.nonfinite))
     out = tmp_path / "c.csv"
     assert main(["estimate", str(session_file[0]), "--out", str(out)]) == 2
     err = capsys.readouterr().err
