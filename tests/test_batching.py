@@ -188,6 +188,22 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
     assert "0/3" in tty.getvalue() and "?" in tty.getvalue()  # a tqdm bar was drawn, with a count and its ETA
 
 
+def _batch_as_single_files(paths, tmp_path):
+    """Outcomes of one batch of ``paths`` (default options), each ok and its angles those of the
+    single-file path (time and the last columns equal, angles within TOL_DEG)."""
+    jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in paths]
+    options, inputs = _options(), list(paths)
+    outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
+    assert [outcomes[p].status for p in inputs] == ["ok"] * len(inputs), [outcomes[p].detail for p in inputs]
+    for path, out in jobs:
+        single = tmp_path / "single" / os.path.basename(out)
+        estimate_file(path, str(single), options, None, inputs)
+        a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, single))
+        np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
+        assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9
+    return outcomes
+
+
 def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_path, monkeypatch):
     """No --correction: a paper-calibrated recording whose updates do not agree as a hinge's (made
     so here; kneejax.hinge_agreement) is estimated again with ``standing``, in a batch as in a
@@ -205,18 +221,9 @@ def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_pa
 
     monkeypatch.setattr(batch_mode, "recording_agreement", judged)
     monkeypatch.setattr(api, "recording_agreement", judged)
-    jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in (p0, p1)]
-    options, inputs = _options(), [p for p, _ in jobs]
-    outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
-    assert [outcomes[p].status for p in inputs] == ["ok", "ok"], [outcomes[p].detail for p in inputs]
+    outcomes = _batch_as_single_files((p0, p1), tmp_path)
     assert "correction: standing (the paper's updates disagree by 5.0 deg RMS" in "\n".join(outcomes[p0].lines)
     assert "correction: paper;" in "\n".join(outcomes[p1].lines)
-    for path, out in jobs:
-        single = tmp_path / "single" / os.path.basename(out)
-        estimate_file(path, str(single), options, None, inputs)
-        a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, single))
-        np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
-        assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9
     named = {o.path: o for o in estimate_files(  # a named correction is not judged
         [(p0, str(tmp_path / "named" / "rec0.csv"))], _options(argv=["--correction", "paper"]), None, [p0])}
     assert "correction: paper;" in "\n".join(named[p0].lines)
@@ -235,15 +242,6 @@ def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, mon
     own = {p0: cal0, p1: moved}
     monkeypatch.setattr(outputs, "calibrate", lambda session, *a, **k: own[session.source])
     monkeypatch.setattr(batch_mode, "calibration_group", lambda: 1)  # one by one on an accelerator too
-    jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in (p0, p1)]
-    options, inputs = _options(), [p for p, _ in jobs]
-    outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
-    assert [outcomes[p].status for p in inputs] == ["ok", "ok"], [outcomes[p].detail for p in inputs]
+    outcomes = _batch_as_single_files((p0, p1), tmp_path)
     assert "correction: paper;" in "\n".join(outcomes[p0].lines)
     assert "correction: tracked (the default" in "\n".join(outcomes[p1].lines)
-    for path, out in jobs:
-        single = tmp_path / "single" / os.path.basename(out)
-        estimate_file(path, str(single), options, None, inputs)
-        a, b = (np.loadtxt(f, delimiter=",", skiprows=1) for f in (out, single))
-        np.testing.assert_array_equal(a[:, [0, 4, 5, 6]], b[:, [0, 4, 5, 6]])
-        assert np.max(np.abs(a[:, 1:4] - b[:, 1:4])) <= TOL_DEG + 1e-9
