@@ -264,6 +264,33 @@ def _npz(path, **keys):
     return str(path)
 
 
+def test_training_correction_judges_the_paper_s_updates(human, monkeypatch, capsys):
+    """With the paper's calibrations, tune tunes what estimate's default runs on them: ``paper``
+    where the updates agree on every training session, ``standing`` where they disagree on any;
+    a calibration from movement is not judged. The simulated gait's updates agree (its coupled IE
+    is small); the command line says which sessions turned it."""
+    from kneejax.cli import tune as tune_cli
+    from kneejax.hinge_agreement import MIN_PAIRS, UpdateAgreement
+
+    _, s, cal = human
+    moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
+    agree, disagree = UpdateAgreement(0.3, 10), UpdateAgreement(4.0, 10)
+    assert tuning.training_correction([cal, cal], [agree, agree]) == "paper"
+    assert tuning.training_correction([cal, cal], [agree, disagree]) == "standing"
+    assert tuning.training_correction([cal], [UpdateAgreement(4.0, MIN_PAIRS - 1)]) == "paper"  # too few pairs
+    assert tuning.training_correction([moved], [disagree]) == "tracked"
+    (got,) = tuning.update_agreements([s], [cal])
+    assert got.pairs >= MIN_PAIRS and got.agrees
+    assert tune_cli.auto_correction([s], [cal]) == "paper" and "disagree" not in capsys.readouterr().out
+    monkeypatch.setattr(tune_cli, "update_agreements", lambda sessions, cals: [agree, disagree][:len(sessions)])
+    assert tune_cli.auto_correction([s, s], [cal, cal]) == "standing"
+    assert "correction standing: the paper's updates disagree as no hinge's do on 1 of 2 training sessions (sim:gait:3 4.0 deg" \
+        in capsys.readouterr().out
+    calls = []
+    monkeypatch.setattr(tune_cli, "update_agreements", lambda *a: calls.append(a) or [])
+    assert tune_cli.auto_correction([s], [moved]) == "tracked" and not calls
+
+
 def test_knee_from_the_file_and_its_truth_convention(tmp_path):
     """``knee``: a recording's own side, its truth signed for it (a lab's); ``sim_side``: the
     simulator's, its truth in kneejax's computed convention; ``truth_convention`` overrides."""

@@ -26,6 +26,7 @@ from .loss import (
     training_correction,
     tunable_from_json,
     tunable_to_json,
+    update_agreements,
     windows_whole,
 )
 from .search import SearchResult, grid_search, random_search
@@ -33,5 +34,6 @@ from .search import SearchResult, grid_search, random_search
 __all__ = [
     "SPAN", "BestSoFar", "FitResult", "Knee", "SearchResult", "Stage", "TrainingSet", "Tunable", "adjust_calibration", "calibrate_sessions",
     "fit", "grid_search", "hard_rms", "knee_in_file", "load_tuned", "loss", "prepare", "random_search", "save_tuned",
-    "session_knee", "session_rms", "training_correction", "tunable_from_json", "tunable_to_json", "windows_whole",
+    "session_knee", "session_rms", "training_correction", "tunable_from_json", "tunable_to_json", "update_agreements",
+    "windows_whole",
 ]

@@ -40,12 +40,14 @@ from jaxtyping import Array, Float
 
 import kneejax
 from kneejax import units
+from kneejax.api import NOT_A_HINGE_CORRECTION
 from kneejax.batching import window_index
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.corrections import AbstractCorrection, from_name, name_of
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import bucketed, trial_mask, trial_windows
 from kneejax.files import atomic_write
+from kneejax.hinge_agreement import recording_agreement
 from kneejax.metrics import angle_error
 from kneejax.params import knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
 
@@ -342,16 +344,31 @@ def windows_whole(correction: str) -> bool:
     return not from_name(correction).stationary.rotating_case
 
 
-def training_correction(calibrations) -> str:
-    """The correction to tune where none is named: :func:`kneejax.default_correction` of the
-    training sessions' calibrations (``"paper"`` for the paper's, ``"tracked"`` for calibrations
-    from ordinary movement), which ``kneejax estimate --params`` then runs. A set that mixes both
-    kinds is a ``ValueError``: one correction is tuned for all of them."""
+def update_agreements(sessions, calibrations) -> list:
+    """Each session's :func:`kneejax.hinge_agreement.recording_agreement`: its estimate with the
+    paper's correction and whether those updates agree as a hinge's do (what
+    :func:`kneejax.estimate_default` asks of one recording)."""
+    params = kneejax.Params(correction=from_name("paper"))
+    return [recording_agreement(s, kneejax.estimate(s, c, params)) for s, c in zip(sessions, calibrations)]
+
+
+def training_correction(calibrations, agreements=()) -> str:
+    """The correction to tune where none is named: what ``kneejax estimate`` runs on the training
+    sessions, which ``kneejax estimate --params`` then runs. :func:`kneejax.default_correction` of
+    their calibrations (``"paper"`` for the paper's, ``"tracked"`` for calibrations from ordinary
+    movement); for the paper's, :data:`kneejax.api.NOT_A_HINGE_CORRECTION` where the paper's
+    updates disagree on any of them (``agreements``: :func:`update_agreements`; one correction is
+    tuned for all, and the paper's on a knee that is no hinge costs several degrees of IE where
+    ``standing`` on a hinge costs little: docs/corrections.md). A set that mixes both kinds of
+    calibration is a ``ValueError``."""
     kinds = {kneejax.default_correction(c) for c in calibrations}
     if len(kinds) > 1:
         raise ValueError(f"the training sessions mix calibrations whose default corrections differ ({', '.join(sorted(kinds))}: "
                          "some with a flexion-only hinge_cal, some from ordinary movement); name one with --correction")
-    return kinds.pop()
+    kind = kinds.pop()
+    if kind == "paper" and not all(a.agrees for a in agreements):
+        return NOT_A_HINGE_CORRECTION
+    return kind
 
 
 def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correction: str | None = None) -> Float[Array, "S 3"]:

@@ -18,8 +18,9 @@ class CliError(ValueError):
 def add_result_arguments(p) -> None:
     """The options ``kneejax estimate`` and ``kneejax plot`` share: the method and what is reported (argparse)."""
     p.add_argument("--params", help="PARAMS.json with thresholds (e.g. from kneejax tune)")
-    p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper where the session has a flexion-only hinge_cal, tracked where it is "
-                   "calibrated from its ordinary movement, kneejax.default_correction; a --params file's own; docs/corrections.md)")
+    p.add_argument("--correction", choices=CORRECTIONS, help="correction variant (default: paper where the session has a flexion-only hinge_cal and the paper's "
+                   "updates agree as a hinge's, standing where they do not, kneejax.estimate_default; tracked where it is "
+                   "calibrated from its ordinary movement; a --params file's own; docs/corrections.md)")
     p.add_argument("--no-correction", action="store_true", help="Eq. 5: no world-frame correction")
     p.add_argument("--orientation", choices=("vendor", "recompute"), default="vendor",
                    help="vendor: the session's quaternions (computed by kneejax's filter where absent); "

@@ -23,14 +23,17 @@ from tuning import (
     save_tuned,
     session_knee,
     training_correction,
+    update_agreements,
     windows_whole,
 )
 from tuning.population import simulate_population
 
 from .. import progress, sim
 from ..angles import KNEES
+from ..api import NOT_A_HINGE_CORRECTION
 from ..corrections import names_with_settings
 from ..files import session_files
+from ..hinge_agreement import WINDOW_S
 from ..readers.c3d import with_c3d_truth
 from ..session import load_session
 from .common import CliError
@@ -73,10 +76,11 @@ def add_arguments(p) -> None:
                    help="also run this hard-path search as a baseline, over the parameters the fit moves (grid: thresholds "
                         "and the rate condition's limit; random: all of them)")
     p.add_argument("--search-evals", type=int, default=100, help="candidates of --search random (default 100)")
-    p.add_argument("--correction", choices=("auto", "paper") + names_with_settings(), default="auto",
+    p.add_argument("--correction", choices=("auto", "paper", NOT_A_HINGE_CORRECTION) + names_with_settings(), default="auto",
                    help="correction the fit runs; smoother, tracked: also fit the smoother's noise and weight parameters "
                    "(docs/corrections.md); auto (default): what kneejax estimate runs without one, paper for sessions with "
-                   "a flexion-only hinge_cal, tracked for sessions calibrated from their ordinary movement")
+                   f"a flexion-only hinge_cal ({NOT_A_HINGE_CORRECTION} where the paper's updates disagree as no hinge's do "
+                   "on any of them), tracked for sessions calibrated from their ordinary movement")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 
@@ -192,6 +196,22 @@ def per_session_table(names: list[str], columns: dict[str, np.ndarray]) -> list[
     return [head, axes, *rows]
 
 
+def auto_correction(sessions, calibrations) -> str:
+    """The correction to tune without ``--correction``: :func:`tuning.training_correction`, the
+    paper's updates judged on each training session where the calibrations are the paper's; says
+    which sessions' updates disagree where that turns the correction from ``paper``."""
+    if training_correction(calibrations) != "paper":
+        return training_correction(calibrations)
+    agreements = update_agreements(sessions, calibrations)
+    correction = training_correction(calibrations, agreements)
+    if correction != "paper":
+        off = [f"{os.path.basename(str(s.source))} {a.rms_deg:.1f} deg" for s, a in zip(sessions, agreements) if not a.agrees]
+        print(f"  correction {correction}: the paper's updates disagree as no hinge's do on {len(off)} of {len(sessions)} "
+              f"training sessions ({', '.join(off)} RMS within {WINDOW_S:g} s; docs/corrections.md); --correction paper: the paper's",
+              flush=True)
+    return correction
+
+
 def cli_tune(args) -> int:
     """``kneejax tune``: fit on the training sessions, report before/after, write PARAMS.json."""
     t_start = time.perf_counter()
@@ -211,7 +231,8 @@ def cli_tune(args) -> int:
     train_knees, hold_knees = knees[:len(train_files)], knees[len(train_files):]
     train_cals = calibrate_sessions(train_sessions, method)
     correction = getattr(args, "correction", "auto")
-    correction = training_correction(train_cals) if correction == "auto" else correction
+    if correction == "auto":
+        correction = auto_correction(train_sessions, train_cals)
     whole = windows_whole(correction)
     train = prepare(train_sessions, train_cals, knees=train_knees, whole=whole)
     hold = prepare(hold_sessions, calibrate_sessions(hold_sessions, method), knees=hold_knees, whole=whole) if hold_sessions else None
