@@ -51,7 +51,7 @@ from doc_tables import replace_block  # noqa: E402
 import kneejax
 from kneejax import sim_human
 from kneejax.crosstalk import minimise_crosstalk
-from kneejax.uncertainty import uncertainty_of
+from kneejax.uncertainty import judged, uncertainty_of
 
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
 BEGIN, END = "<!-- table:begin (benchmarks/human.py --write-docs) -->", "<!-- table:end -->"
@@ -144,12 +144,14 @@ def kneejax_option(correction: str | None = "paper", calibrate: Callable | None 
 
     def run(d: dict) -> Estimate:
         s, cal, note = calibrated(d, calibrate)
+        agreement = None
         if correction is None:  # what kneejax estimate runs: the paper's where its updates agree as a hinge's
-            r = kneejax.estimate_default(s, cal, run=estimate_padded).result
+            r, _, agreement = kneejax.estimate_default(s, cal, run=estimate_padded)
         else:
             r = estimate_padded(s, cal, kneejax.Params(correction=correction))
         ang = np.asarray(r.angles, np.float64)
-        sigma = np.asarray(uncertainty_of(ang, cal, valid=bout_mask(d)))
+        sigma_cal, model = judged(cal, agreement)  # as the summary reports it
+        sigma = np.asarray(uncertainty_of(ang, sigma_cal, valid=bout_mask(d), model=model))
         return Estimate(ang, note=note, sigma=sigma, **calibration_axes(cal))
 
     return run

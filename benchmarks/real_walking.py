@@ -70,7 +70,7 @@ from kneejax import readers
 from kneejax.angles import knee_signs
 from kneejax.corrections import name_of
 from kneejax.readers.xsens import read_xsens_file
-from kneejax.uncertainty import uncertainty_of
+from kneejax.uncertainty import judged, uncertainty_of
 
 DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "gaittoolbox")
 TRIAL = "S02-Trial-Walk-1"
@@ -435,8 +435,10 @@ def load_pair(data: str, thigh: str, shank: str):
 
 
 def kneejax_variant(session, variant: str, knee: str, cache: dict):
-    """``(angles (N, 3) deg signed for knee, Calibration, correction)`` of one :data:`VARIANTS` entry
-    through the public API, as the command line maps its options; calibrations shared via ``cache``."""
+    """``(angles (N, 3) deg signed for knee, Calibration, correction, UncertaintyModel)`` of one
+    :data:`VARIANTS` entry through the public API, as the command line maps its options (the
+    calibration and model the summary's uncertainty is of, :func:`kneejax.uncertainty.judged`);
+    calibrations shared via ``cache``."""
     axes, correction, crosstalk = VARIANTS[variant]
     if axes not in cache:
         with warnings.catch_warnings():
@@ -446,12 +448,14 @@ def kneejax_variant(session, variant: str, knee: str, cache: dict):
     params = dataclasses.replace(kneejax.Params.default(), correction=correction or kneejax.default_correction(cal))
     if crosstalk:
         cal = kneejax.crosstalk.minimise_crosstalk(session, cal, params).calibration
+    agreement = None
     if correction is None:  # what kneejax estimate runs unnamed (kneejax.estimate_default)
-        done = kneejax.estimate_default(session, cal, params)
-        result, correction = done.result, name_of(done.params.correction)
+        result, done, agreement = kneejax.estimate_default(session, cal, params)
+        correction = name_of(done.correction)
     else:
         result = kneejax.estimate(session, cal, params)
-    return np.asarray(kneejax.for_knee(result, knee).angles, np.float64), cal, correction
+    sigma_cal, model = judged(cal, agreement)
+    return np.asarray(kneejax.for_knee(result, knee).angles, np.float64), sigma_cal, correction, model
 
 
 def qmt_variant(qmt, d: dict, session, knee: str) -> np.ndarray:
@@ -491,15 +495,15 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
     cache: dict = {}
     runs = [(v, *kneejax_variant(session, v, knee, cache)) for v in variants]
     if qmt is not None:
-        runs.append(("qmt", qmt_variant(qmt, d, session, knee), None, "qmt headingCorrection"))
-    for variant, angles, cal, correction in runs:
+        runs.append(("qmt", qmt_variant(qmt, d, session, knee), None, "qmt headingCorrection", None))
+    for variant, angles, cal, correction, model in runs:
         row = {"correction": correction, "lag_samples": sync_lag(truth[:, 0], angles[:, 0], start),
                "angles": agreement(angles[win], truth, stand),
                "stand_deg": angles[slice(*session.still)].mean(axis=0).tolist()}
         if cal is not None:
             walking = np.zeros(len(angles), bool)
             walking[win] = True
-            row["sigma_deg"] = dict(zip(ANGLES, uncertainty_of(angles, cal, valid=walking)))
+            row["sigma_deg"] = dict(zip(ANGLES, uncertainty_of(angles, cal, valid=walking, model=model)))
         if cal is not None and fl is not None:
             row["axes_to_lab_deg"] = {"thigh": axis_angle_deg(cal.n_thigh, whole.flexion_axis("thigh")),
                                       "shank": axis_angle_deg(cal.n_shank, whole.flexion_axis("shank"))}

@@ -36,7 +36,7 @@ from .params import Params, adjust_from_json, load_params, names_correction, off
 from .plots import figure_format, render_figure  # matplotlib is imported when a figure is made
 from .readers import ReaderOptions, load_with_options
 from .session import Session, SessionError
-from .uncertainty import uncertainty_of
+from .uncertainty import PAPER_MODEL, UncertaintyModel, judged, model_for, uncertainty_of
 from .windows import WindowReport
 
 
@@ -134,11 +134,12 @@ def check_angles_format(out: str) -> None:
 
 
 def summary_lines(session, calibration, result, variant: AbstractCorrection, options: EstimateOptions, angles,
-                  sigma=None, hinge=None) -> list[str]:
+                  sigma=None, hinge=None, model=None) -> list[str]:
     """The summary ``kneejax estimate`` prints: samples, calibration, updates (``variant``: the
     correction that ran; ``hinge``: the paper's updates' agreement where :func:`default_estimate` judged
-    it), the IE/AA uncertainty (``sigma``, :func:`kneejax.uncertainty.uncertainty_of`), and the
-    agreement with ``truth_deg`` where the session has it."""
+    it), the IE/AA uncertainty (``sigma``, :func:`kneejax.uncertainty.uncertainty_of` with ``model``,
+    default :func:`kneejax.uncertainty.model_for` the calibration), and the agreement with
+    ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
     c1b = float(np.mean(np.asarray(result.case1b)))
     source = options.calibration
@@ -150,7 +151,7 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
         f"sign agreement {float(calibration.sign_agreement):.2f}",
-        *_uncertainty_lines(calibration, sigma),
+        *_uncertainty_lines(calibration, sigma, model_for(calibration) if model is None else model),
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
         f"longest gap {float(result.longest_gap_s):.1f} s without a sample the correction used (the output's used column)",
     ]
@@ -189,16 +190,16 @@ def params_lines(path: str, params: Params, knee: str) -> list[str]:
             "               " + (offsets.describe() if offsets is not None else "no calibration offsets")]
 
 
-def _uncertainty_lines(calibration, sigma) -> list[str]:
-    """The calibration method and the axis / angle uncertainty, for :func:`summary_lines`."""
+def _uncertainty_lines(calibration, sigma, model: UncertaintyModel) -> list[str]:
+    """The calibration method and the axis / angle uncertainty (of ``model``), for :func:`summary_lines`."""
     how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used)"
            if float(calibration.movement) > 0 else "the paper's, from the flexion-only hinge_cal window")
     out = [f"  method       {how}"]
     if sigma is not None:
         d = np.diagonal(np.asarray(calibration.axis_cov, np.float64))
         ax = np.degrees(np.sqrt([d[0] + d[1], d[2] + d[3]]))
-        what = ("the axes against anatomical ones, heading, soft tissue, IE/AA coupled with flexion" if float(calibration.movement) > 0
-                else "the flexion-only fit's axes")
+        what = ("the flexion-only fit's axes" if model == PAPER_MODEL
+                else "the axes against anatomical ones, heading, soft tissue, IE/AA coupled with flexion")
         out.append(f"  uncertainty  hinge axes {ax[0]:.1f} (thigh) / {ax[1]:.1f} (shank) deg; FE {sigma.fe:.1f}, IE {sigma.ie:.1f}, "
                    f"AA {sigma.aa:.1f} deg RMS (1 sigma: {what}; kneejax.uncertainty)")
     return out
@@ -481,8 +482,9 @@ def finish_file(path: str, out: str | None, options: EstimateOptions, session, w
     strap_line, strap_warnings = wobble_lines(loose_straps(session.thigh_gyr, session.shank_gyr, session.fs))
     problems += strap_warnings
     sigma = None
+    calibration, model = judged(calibration, hinge)  # a knee shown to be no hinge: a person's uncertainty
     if float(np.max(np.abs(np.asarray(calibration.axis_cov)))) > 0:  # at these angles: no second estimate
-        sigma = uncertainty_of(angles, calibration)
+        sigma = uncertainty_of(angles, calibration, model=model)
         limit = MAX_IE_AA_SIGMA_DEG if options.max_ie_aa_sigma is None else float(options.max_ie_aa_sigma)
         over = [f"{name} {value:.1f}" for name, value in (("IE", sigma.ie), ("AA", sigma.aa)) if value > limit]
         if over:
@@ -490,7 +492,7 @@ def finish_file(path: str, out: str | None, options: EstimateOptions, session, w
                             f"{', '.join(over)} deg RMS (1 sigma, > {limit:g} deg; --max-ie-aa-sigma)")
     if options.strict and problems:
         raise OutputError(f"{path}: --strict: " + "; ".join(problems) + "; nothing written")
-    lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma, hinge)
+    lines = summary_lines(session, calibration, result, params.correction, options, angles, sigma, hinge, model)
     if options.params:
         lines += params_lines(options.params, params, knee)
     lines.append(f"  straps       {strap_line}")

@@ -46,6 +46,7 @@ each figure comes from and what it gives on simulated people and real walking.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -95,9 +96,37 @@ MOVEMENT_MODEL = UncertaintyModel(common_turn_deg=6.0, common_tilt_deg=3.0, segm
 PAPER_MODEL = UncertaintyModel(segment_turn_deg=1.0, segment_tilt_deg=1.0)
 
 
-def model_for(calibration: Any) -> UncertaintyModel:
-    """:data:`MOVEMENT_MODEL` for a calibration from ordinary movement (``calibration.movement``), else :data:`PAPER_MODEL`."""
-    return MOVEMENT_MODEL if float(np.asarray(calibration.movement)) > 0 else PAPER_MODEL
+#: the paper's calibration of a knee that is no hinge, its updates disagreeing
+#: (:mod:`kneejax.hinge_agreement`: a person's knee, whose IE / AA come with its flexion): the
+#: flexion-only fit's own axes (:data:`PAPER_MODEL`'s per-segment terms), and what a person's
+#: recording cannot separate, as for :data:`MOVEMENT_MODEL` (the flexion-only movement's
+#: functional axis against the landmarks' and the stance tilt, the heading between the stands
+#: where its correction updates, skin on bone, the coupling the axis absorbs)
+NOT_A_HINGE_MODEL = MOVEMENT_MODEL._replace(segment_turn_deg=PAPER_MODEL.segment_turn_deg,
+                                            segment_tilt_deg=PAPER_MODEL.segment_tilt_deg)
+
+
+def model_for(calibration: Any, hinge: bool = True) -> UncertaintyModel:
+    """:data:`MOVEMENT_MODEL` for a calibration from ordinary movement (``calibration.movement``),
+    else :data:`PAPER_MODEL`, or :data:`NOT_A_HINGE_MODEL` where ``hinge`` is false (the paper's
+    updates showed the knee is no hinge)."""
+    if float(np.asarray(calibration.movement)) > 0:
+        return MOVEMENT_MODEL
+    return PAPER_MODEL if hinge else NOT_A_HINGE_MODEL
+
+
+def judged(calibration: Any, agreement: Any = None) -> tuple[Any, UncertaintyModel]:
+    """The calibration and model a recording's uncertainty is of, once the paper's updates are
+    judged (``agreement``: :class:`kneejax.hinge_agreement.UpdateAgreement`, ``None`` where they
+    were not). Where they disagree, the paper's calibration gets :data:`NOT_A_HINGE_MODEL`'s axis
+    terms as its ``axis_cov`` (the flexion-only fit has no scatter term: its ``axis_cov`` is
+    :data:`PAPER_MODEL`'s prior alone; an all-zero ``axis_cov``, not estimated, stays so); otherwise
+    both are as they were."""
+    model = model_for(calibration, hinge=agreement is None or agreement.agrees)
+    cov = np.asarray(calibration.axis_cov)
+    if model is not NOT_A_HINGE_MODEL or not cov.any():
+        return calibration, model
+    return dataclasses.replace(calibration, axis_cov=prior_cov(model).astype(cov.dtype)), model
 
 
 def prior_cov(model: UncertaintyModel) -> np.ndarray:

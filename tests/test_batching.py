@@ -208,11 +208,15 @@ def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_pa
     """No --correction: a paper-calibrated recording whose updates do not agree as a hinge's (made
     so here; kneejax.hinge_agreement) is estimated again with ``standing``, in a batch as in a
     single file; the one whose updates agree keeps the paper's."""
+    import equinox as eqx
+
     from kneejax import api, batch_mode, outputs
     from kneejax.hinge_agreement import UpdateAgreement
+    from kneejax.uncertainty import PAPER_MODEL, prior_cov
 
     (p0, _, cal0), (p1, _, cal1) = cohort[0], cohort[2]
-    own = {p0: cal0, p1: cal1}
+    paper_cov = jnp.asarray(prior_cov(PAPER_MODEL), jnp.float32)  # as kneejax.calibrate's paper calibration
+    own = {p: eqx.tree_at(lambda c: c.axis_cov, c, paper_cov) for p, c in ((p0, cal0), (p1, cal1))}
     monkeypatch.setattr(outputs, "calibrate", lambda session, *a, **k: own[session.source])
     monkeypatch.setattr(batch_mode, "calibration_group", lambda: 1)
 
@@ -224,6 +228,9 @@ def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_pa
     outcomes = _batch_as_single_files((p0, p1), tmp_path)
     assert "correction: standing (the paper's updates disagree by 5.0 deg RMS" in "\n".join(outcomes[p0].lines)
     assert "correction: paper;" in "\n".join(outcomes[p1].lines)
+    # the knee shown to be no hinge reports a person's uncertainty (kneejax.uncertainty.NOT_A_HINGE_MODEL)
+    assert "1 sigma: the axes against anatomical ones" in "\n".join(outcomes[p0].lines)
+    assert "1 sigma: the flexion-only fit's axes" in "\n".join(outcomes[p1].lines)
     named = {o.path: o for o in estimate_files(  # a named correction is not judged
         [(p0, str(tmp_path / "named" / "rec0.csv"))], _options(argv=["--correction", "paper"]), None, [p0])}
     assert "correction: paper;" in "\n".join(named[p0].lines)

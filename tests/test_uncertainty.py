@@ -119,3 +119,31 @@ def test_the_paper_path_keeps_a_small_uncertainty(fe_session):
     movement = angle_uncertainty(run, eqx.tree_at(lambda c: c.axis_cov, cal, jnp.asarray(prior_cov(MOVEMENT_MODEL), jnp.float32)),
                                  model=MOVEMENT_MODEL)
     assert movement.ie > 3 * paper.ie and movement.aa > 3 * paper.aa
+
+
+def test_a_paper_calibration_whose_updates_disagree_gets_a_person_s_uncertainty(fe_session):
+    """Where the paper's updates show the knee is no hinge (kneejax.hinge_agreement), the paper's
+    calibration gets NOT_A_HINGE_MODEL: its axis terms as axis_cov, its per-sample terms; the
+    flexion-only fit's own axes as the paper's (per segment), what a person's recording cannot
+    separate as the movement model's. Agreeing or unjudged updates, and a calibration from movement,
+    are left as they were."""
+    from kneejax.hinge_agreement import MIN_PAIRS, UpdateAgreement
+    from kneejax.uncertainty import NOT_A_HINGE_MODEL, judged
+
+    _, s, cal = fe_session
+    off, on = UpdateAgreement(5.0, MIN_PAIRS), UpdateAgreement(0.2, MIN_PAIRS)
+    for agreement in (None, on, UpdateAgreement(5.0, MIN_PAIRS - 1)):
+        same, model = judged(cal, agreement)
+        assert same is cal and model is PAPER_MODEL
+    person, model = judged(cal, off)
+    assert model is NOT_A_HINGE_MODEL and model_for(cal, hinge=False) is NOT_A_HINGE_MODEL
+    assert (model.segment_turn_deg, model.segment_tilt_deg) == (PAPER_MODEL.segment_turn_deg, PAPER_MODEL.segment_tilt_deg)
+    assert model._replace(segment_turn_deg=0.0, segment_tilt_deg=0.0) == MOVEMENT_MODEL._replace(segment_turn_deg=0.0, segment_tilt_deg=0.0)
+    np.testing.assert_allclose(np.asarray(person.axis_cov), prior_cov(NOT_A_HINGE_MODEL), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(person.n_thigh), np.asarray(cal.n_thigh))  # the axes themselves unchanged
+    run = lambda c: kneejax.estimate(kneejax.Signals.from_session(s), c)  # noqa: E731
+    paper, no_hinge = angle_uncertainty(run, cal), angle_uncertainty(run, person, model=model)
+    assert no_hinge.ie > 3 * paper.ie and no_hinge.aa > 2 * paper.aa and no_hinge.ie > MAX_IE_AA_SIGMA_DEG
+    moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
+    kept, model = judged(moved, off)
+    assert kept is moved and model is MOVEMENT_MODEL
