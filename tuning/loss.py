@@ -47,7 +47,7 @@ from kneejax.corrections import AbstractCorrection, from_name, name_of
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import bucketed, trial_mask, trial_windows
 from kneejax.files import atomic_write
-from kneejax.hinge_agreement import recording_agreement
+from kneejax.hinge_agreement import UpdateAgreement, recording_agreement
 from kneejax.metrics import angle_error
 from kneejax.params import knee_sign, offsets_from_json, offsets_mirrored, offsets_to_json
 
@@ -344,7 +344,7 @@ def windows_whole(correction: str) -> bool:
     return not from_name(correction).stationary.rotating_case
 
 
-def update_agreements(sessions, calibrations) -> list:
+def update_agreements(sessions, calibrations) -> list[UpdateAgreement]:
     """Each session's :func:`kneejax.hinge_agreement.recording_agreement`: its estimate with the
     paper's correction and whether those updates agree as a hinge's do (what
     :func:`kneejax.estimate_default` asks of one recording)."""

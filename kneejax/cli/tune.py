@@ -200,8 +200,8 @@ def auto_correction(sessions, calibrations) -> str:
     """The correction to tune without ``--correction``: :func:`tuning.training_correction`, the
     paper's updates judged on each training session where the calibrations are the paper's; says
     which sessions' updates disagree where that turns the correction from ``paper``."""
-    if training_correction(calibrations) != "paper":
-        return training_correction(calibrations)
+    if (correction := training_correction(calibrations)) != "paper":
+        return correction
     agreements = update_agreements(sessions, calibrations)
     correction = training_correction(calibrations, agreements)
     if correction != "paper":
