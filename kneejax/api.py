@@ -126,6 +126,20 @@ class DefaultEstimate(NamedTuple):
     agreement: UpdateAgreement | None
 
 
+def judge(session: Session, result, params: Params) -> tuple[Params, UpdateAgreement | None]:
+    """The thresholds a recording is to be estimated with, given its estimate ``result`` with
+    ``params``: where their correction is ``"paper"``, the paper's updates judged
+    (:func:`kneejax.hinge_agreement.recording_agreement`) and, where they do not agree as a
+    hinge's, ``params`` with :data:`NOT_A_HINGE_CORRECTION`; otherwise ``params`` itself (the same
+    object: nothing to estimate again) and no agreement."""
+    if name_of(params.correction) != "paper":
+        return params, None
+    agreement = recording_agreement(session, result)
+    if agreement.agrees:
+        return params, agreement
+    return dataclasses.replace(params, correction=from_name(NOT_A_HINGE_CORRECTION)), agreement
+
+
 def estimate_default(session: Session, calibration: Calibration, params: Params | None = None, run=None) -> DefaultEstimate:
     """The estimate ``kneejax estimate`` makes where no correction is named.
 
@@ -134,22 +148,19 @@ def estimate_default(session: Session, calibration: Calibration, params: Params 
     paper's updates in the recording's movement agree as a hinge's do
     (:mod:`kneejax.hinge_agreement`: updates less than a second apart measure the same correction);
     where they do not, the knee's IE / AA came with its flexion at those updates, and the recording
-    is estimated again with :data:`NOT_A_HINGE_CORRECTION` (simulated people with a flexion-only
-    movement, consumer sensors: walking IE 6.95 -> 0.72 deg RMS, cutting 6.80 -> 1.29, stairs
-    8.21 -> 1.37; the knee analog's hinge scenarios keep ``"paper"``: docs/corrections.md).
-    ``run(session, calibration, params) -> Result`` of the whole recording (default
-    :func:`estimate`) makes both estimates.
+    is estimated again with :data:`NOT_A_HINGE_CORRECTION` (:func:`judge`; simulated people with
+    a flexion-only movement, consumer sensors: walking IE 6.95 -> 0.72 deg RMS, cutting 6.80 ->
+    1.29, stairs 8.21 -> 1.37; the knee analog's hinge scenarios keep ``"paper"``:
+    docs/corrections.md). ``run(session, calibration, params) -> Result`` of the whole recording
+    (default :func:`estimate`) makes both estimates.
     """
     run = estimate if run is None else run
     params = Params(correction=default_correction(calibration)) if params is None else params
     result = run(session, calibration, params)
-    if name_of(params.correction) != "paper":
-        return DefaultEstimate(result, params, None)
-    agreement = recording_agreement(session, result)
-    if agreement.agrees:
+    chosen, agreement = judge(session, result, params)
+    if chosen is params:
         return DefaultEstimate(result, params, agreement)
-    other = dataclasses.replace(params, correction=from_name(NOT_A_HINGE_CORRECTION))
-    return DefaultEstimate(run(session, calibration, other), other, agreement)
+    return DefaultEstimate(run(session, calibration, chosen), chosen, agreement)
 
 
 def stand_referenced_shank(session: Session, calibration: Calibration) -> Calibration:

@@ -10,7 +10,6 @@ lengths padded to one length and estimated in one vmapped call (:mod:`kneejax.ba
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 from collections.abc import Callable, Iterator
@@ -19,7 +18,7 @@ from typing import NamedTuple
 
 import jax
 
-from .api import NOT_A_HINGE_CORRECTION
+from .api import judge
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -32,8 +31,7 @@ from .batching import (
 )
 from .calibration import Calibration, calibrate_many, unstack
 from .cohort import cohort_row, row_of_record
-from .corrections import from_name, name_of
-from .hinge_agreement import recording_agreement
+from .corrections import name_of
 from .outputs import (
     EstimateOptions,
     OutputError,
@@ -299,28 +297,27 @@ def _estimate_bucket(batch: Batch, members: list[Read], length: int) -> Iterator
 
 
 def _judged(batch: Batch, group: list[Calibrated], results, length: int) -> Iterator[FileOutcome]:
-    """The outcomes of one vmapped call's members, where their correction is the unnamed
-    ``"paper"`` judged as :func:`kneejax.api.estimate_default` does: those whose updates do not
-    agree as a hinge's are estimated again, together, with
+    """The outcomes of one vmapped call's members, where their correction is unnamed judged as
+    :func:`kneejax.api.estimate_default` does (:func:`kneejax.api.judge`): those whose updates do
+    not agree as a hinge's are estimated again, together, with
     :data:`~kneejax.api.NOT_A_HINGE_CORRECTION`."""
-    judge = not named_correction(batch.options) and name_of(group[0].params.correction) == "paper"
-    agreements = [recording_agreement(m.session, r) if judge else None for m, r in zip(group, results)]
-    again = [i for i, a in enumerate(agreements) if a is not None and not a.agrees]
+    judged = [(m.params, None) if named_correction(batch.options) else judge(m.session, r, m.params)
+              for m, r in zip(group, results)]
+    again = [i for i, (params, _) in enumerate(judged) if params is not group[i].params]
     for i, (m, result) in enumerate(zip(group, results)):
         if i not in again:
-            yield _finish(batch, m, result, agreements[i])
+            yield _finish(batch, m, result, judged[i][1])
     if not again:
         return
-    params = dataclasses.replace(group[0].params, correction=from_name(NOT_A_HINGE_CORRECTION))
-    members = [group[i]._replace(params=params) for i in again]
+    members = [group[i]._replace(params=judged[i][0]) for i in again]
     try:
         results = estimate_padded([padded_fields(m.session, length) for m in members], [m.calibration for m in members],
-                                  params, group_size(length, batch.n_devices), [m.session.n for m in members])
+                                  members[0].params, group_size(length, batch.n_devices), [m.session.n for m in members])
     except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
         yield from (m.job.failed(e, expected=()) for m in members)
         return
     for i, m, result in zip(again, members, results):
-        yield _finish(batch, m, result, agreements[i])
+        yield _finish(batch, m, result, judged[i][1])
 
 
 def _estimate_long(batch: Batch, member: Read) -> Iterator[FileOutcome]:

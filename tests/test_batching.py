@@ -223,8 +223,7 @@ def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_pa
     def judged(session, result):
         return UpdateAgreement(5.0, 10) if session.source == p0 else UpdateAgreement(0.1, 10)
 
-    monkeypatch.setattr(batch_mode, "recording_agreement", judged)
-    monkeypatch.setattr(api, "recording_agreement", judged)
+    monkeypatch.setattr(api, "recording_agreement", judged)  # kneejax.api.judge's, in batch mode and single files
     outcomes = _batch_as_single_files((p0, p1), tmp_path)
     assert "correction: standing (the paper's updates disagree by 5.0 deg RMS" in "\n".join(outcomes[p0].lines)
     assert "correction: paper;" in "\n".join(outcomes[p1].lines)

@@ -40,8 +40,8 @@ from jaxtyping import Array, Float
 
 import kneejax
 from kneejax import units
-from kneejax.api import NOT_A_HINGE_CORRECTION
-from kneejax.batching import window_index
+from kneejax.api import NOT_A_HINGE_CORRECTION, with_orientation
+from kneejax.batching import estimate_cohort, window_index
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.corrections import AbstractCorrection, from_name, name_of
 from kneejax.estimator import Signals, estimate_signals
@@ -347,9 +347,11 @@ def windows_whole(correction: str) -> bool:
 def update_agreements(sessions, calibrations) -> list[UpdateAgreement]:
     """Each session's :func:`kneejax.hinge_agreement.recording_agreement`: its estimate with the
     paper's correction and whether those updates agree as a hinge's do (what
-    :func:`kneejax.estimate_default` asks of one recording)."""
-    params = kneejax.Params(correction=from_name("paper"))
-    return [recording_agreement(s, kneejax.estimate(s, c, params)) for s, c in zip(sessions, calibrations)]
+    :func:`kneejax.estimate_default` asks of one recording). The sessions are estimated as a cohort
+    (:func:`kneejax.batching.estimate_cohort`: one program per length bucket, not per session)."""
+    sessions = [with_orientation(s) for s in sessions]
+    results = estimate_cohort(sessions, list(calibrations), kneejax.Params(correction=from_name("paper")))
+    return [recording_agreement(s, r) for s, r in zip(sessions, results)]
 
 
 def training_correction(calibrations, agreements=()) -> str:

@@ -13,7 +13,7 @@ import dataclasses
 
 from .. import aot
 from ..angles import knee_signs
-from ..api import estimate_default
+from ..api import estimate, judge
 from ..corrections import name_of
 from ..live_calibration import LiveCalibrationOptions, calibrating
 from ..outputs import (
@@ -114,8 +114,8 @@ def run_live(args) -> int:
         with aot.run_once():  # the calibration recording's programs run once in this process
             cal = calibrate_recording(args.calibration, dataclasses.replace(options, calibration=None))
             params, correction = method_for(options)(cal.calibration)
-            if not named_correction(options):  # the paper's only where its updates agree as a hinge's, judged
-                params = estimate_default(cal.session, cal.calibration, params).params  # on that recording
+            if not named_correction(options) and correction == "paper":  # kept where its updates agree as a
+                params, _ = judge(cal.session, estimate(cal.session, cal.calibration, params), params)  # hinge's there
                 correction = name_of(params.correction)
         feeder_for, knee, problems = calibrated(cal.calibration, params), cal.knee, cal.problems
         how = f"calibration {args.calibration}, {correction}"
