@@ -49,6 +49,11 @@ between kneejax's hinge axes (``Calibration.n_thigh`` / ``n_shank``) and the lab
 in those best frames (fitted on the whole window), per segment. **Uncertainty**: the IE / AA
 1 sigma kneejax reports (:func:`kneejax.uncertainty.uncertainty_of` over the walking window) and
 its ratio to the RMS, raw and demeaned (the criterion of docs/human.md: between 0.5 and 2).
+**The stand against the walk** (:func:`stand_against_walk`, with the raw ``.mat``): how far each
+lab segment frame is turned against its IMU at the stand and after the walk, compared with the
+walk's constant relation; the vendor heading against its own gyroscope over the walk; the IE level
+those turns predict for a stand-referenced estimate beside the measured one, and the IE RMS with
+that level removed.
 """
 
 from __future__ import annotations
@@ -249,8 +254,9 @@ def stand_pose(frames: np.ndarray) -> tuple[float, float]:
     return float(np.degrees(np.arccos(np.clip(r[2, 2], -1.0, 1.0)))), float(np.degrees(np.arcsin(r[2, 1])))
 
 
-def raw_truth(mat: dict, window: tuple[int, int], lab: list[np.ndarray], knee: str, still: slice):
-    """The raw .mat's truth beside the CSV's: ``(stand, check, pose)``.
+def raw_truth(mat: dict, raw: tuple[np.ndarray, np.ndarray], window: tuple[int, int], lab: list[np.ndarray], knee: str, still: slice):
+    """The raw .mat's truth beside the CSV's: ``(stand, check, pose)``; ``raw``: its
+    :func:`raw_segments` for ``knee``.
 
     ``stand``: the lab's mean FE, IE, AA over the ``still`` samples (deg, ``(3,)``, signed for
     ``knee``); ``check``: how the raw frames over the CSV's ``window`` (``[start, stop)`` frames)
@@ -259,7 +265,6 @@ def raw_truth(mat: dict, window: tuple[int, int], lab: list[np.ndarray], knee: s
     how far the skeleton's knee (:func:`skeleton_knee`) is from a hinge;
     ``pose``: the lab's angles and each segment's :func:`stand_pose` at the stand.
     """
-    raw = raw_segments(mat, knee)
     first, last = window
     stand = truth_angles(*(r[still] for r in raw), knee).mean(axis=0)
     offsets = [frames_offset(r[first:last], c) for r, c in zip(raw, lab)]
@@ -417,6 +422,96 @@ def floor(r_thigh: np.ndarray, r_shank: np.ndarray, lab_thigh: np.ndarray, lab_s
     }
 
 
+# --------------------------------------------------------------------------- stand against walk
+def heading_deg(r: np.ndarray) -> np.ndarray:
+    """``(N,)`` heading (deg, in (-180, 180]) of ``(N, 3, 3)`` rotations of a z-up world: the
+    turn about ``z`` of their nearest heading-only rotation (exact for a pure turn about ``z``)."""
+    return np.degrees(np.arctan2(r[:, 1, 0] - r[:, 0, 1], r[:, 0, 0] + r[:, 1, 1]))
+
+
+def wrap_deg(a: np.ndarray) -> np.ndarray:
+    """Angles (deg) wrapped into (-180, 180]."""
+    return -((180.0 - np.asarray(a, np.float64)) % 360.0 - 180.0)
+
+
+def relation_turn(r_imu: np.ndarray, lab: np.ndarray, fit_on: np.ndarray, still: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How one segment's IMU turns against its lab frame over time: ``(turn, x_fit, x_stand)``.
+
+    ``r_imu``: ``(N, 3, 3)`` sensor -> the IMU's world (z up); ``lab``: ``(N, 3, 3)`` lab segment
+    (kneejax's axes) -> lab world (z up); ``fit_on``: ``(N,)`` bool, the samples the constant
+    relation is fitted on (:func:`segment_start`: a sensor -> segment rotation ``A`` and a heading
+    ``h`` between the worlds, ``L = Rz(h) R A^T``). ``turn``: ``(N,)`` deg, the heading of ``L A
+    R^T`` (the IMU's world -> lab world that sample implies) minus ``h``: about 0 where the fitted
+    relation holds; on a segment near the vertical (a stand) a non-zero value is a turn of the
+    lab's frame against the IMU about the segment's long axis, or a turn of the IMU's own world
+    (which :func:`strapdown_heading_drift` tells apart). ``x_fit``, ``x_stand``: ``(3,)`` the lab's
+    flexion axis (kneejax's ``X``) in the sensor frame, ``A``'s first row, and the same over the
+    ``still`` samples with the worlds' heading ``h`` (the first row of the mean ``L^T Rz(h) R``,
+    made a rotation).
+    """
+    a, h = segment_start(r_imu[fit_on], lab[fit_on])
+    turn = wrap_deg(heading_deg(lab @ a @ np.swapaxes(r_imu, 1, 2)) - np.degrees(h))
+    a_stand = nearest_rotation(np.mean(np.swapaxes(lab[still], 1, 2) @ rot_z(h) @ r_imu[still], axis=0))
+    return turn, a[0], a_stand[0]
+
+
+def strapdown_heading_drift(quat: np.ndarray, gyr: np.ndarray, fs: float, start: int, stop: int, still: slice) -> np.ndarray:
+    """The vendor's heading against the gyroscope's over ``[start, stop)``: ``(stop - start,)`` deg.
+
+    The orientation is integrated from the vendor's at ``start`` with the body rates ``gyr``
+    (``(N, 3)`` rad/s, sensor frame) less their mean over ``still`` (the stand's bias): ``R_{k+1}
+    = R_k exp(w_k / fs)``; the result is the heading of ``R_vendor R_integrated^T``. A 9D filter
+    whose heading follows a disturbed magnetic field turns away from it; a consumer gyroscope
+    drifts by about a degree over ten seconds of walking (its scale error at the swing's rates
+    adds a few). ``quat``: ``(N, 4)`` sensor -> world, scalar first.
+    """
+    r_vendor = quat_matrix(quat[start:stop])
+    steps = Rotation.from_rotvec((gyr[start:stop - 1] - gyr[still].mean(axis=0)) / fs)
+    r, integrated = Rotation.from_matrix(r_vendor[0]), [r_vendor[0]]
+    for step in steps:
+        r = r * step
+        integrated.append(r.as_matrix())
+    return heading_deg(r_vendor @ np.swapaxes(np.asarray(integrated), 1, 2))
+
+
+def stand_against_walk(session, raw: tuple[np.ndarray, np.ndarray], window: tuple[int, int], knee: str, lab_stand_ie: float) -> dict:
+    """Whether each IMU keeps its relation to its lab segment from the stand to the walk.
+
+    ``raw``: the raw .mat's thigh and shank frames over the whole trial (segment -> lab world;
+    frame ``i`` is the recording's sample ``i``), ``window``: the walking window's ``[start,
+    stop)``, ``lab_stand_ie``: the lab's IE at the stand (deg, signed for ``knee``). Per segment
+    (:func:`relation_turn`, fitted on the walk): the turn over the stand (``session.still``, before
+    the walk) and after the walk (from 1 s after the window to the end; ``None`` where nothing is
+    left), medians, deg; and the vendor heading
+    against its gyroscope (:func:`strapdown_heading_drift`, integrated from the stand's end), its
+    median over the walk (a turn of the IMU's world between the stand and the walk shows there,
+    with the turn's sign) and its largest value up to the walk's end; ``x_walk``, ``x_stand``, the
+    lab's flexion axis in the sensor frame from the walk's fit and at the stand
+    (:func:`relation_turn`), and the angle between them. ``ie_offset_deg``: the mean IE
+    difference over the walk that the stand's turns alone predict for a stand-referenced estimate, ``knee sign x (turn_shank
+    - turn_thigh) - lab_stand_ie`` (a turn about the near-vertical long axes at the stand is IE).
+    """
+    first, last = window
+    walk = np.zeros(len(raw[0]), bool)
+    walk[first:last] = True
+    still = slice(*(int(v) for v in session.still))
+    if still.stop > first:
+        raise ValueError(f"the stand {still} must end before the walk {window} starts")
+    after = slice(last + int(session.fs), len(walk))
+    out = {}
+    for seg, lab in zip(("thigh", "shank"), raw):
+        quat, gyr = getattr(session, f"{seg}_quat"), getattr(session, f"{seg}_gyr")
+        turn, x_fit, x_stand = relation_turn(quat_matrix(quat), lab @ LAB_TO_KNEEJAX.T, walk, still)
+        drift = strapdown_heading_drift(np.asarray(quat), np.asarray(gyr), session.fs, still.stop, last, still)
+        out[seg] = {"stand_deg": float(np.median(turn[still])), "after_deg": float(np.median(turn[after])) if len(turn[after]) else None,
+                    "walk_spread_deg": float(np.std(turn[walk])), "x_walk": x_fit.tolist(), "x_stand": x_stand.tolist(),
+                    "x_walk_to_stand_deg": axis_angle_deg(x_fit, x_stand),
+                    "vendor_heading_walk_deg": float(np.median(drift[first - still.stop:])),
+                    "vendor_heading_max_deg": float(np.abs(drift).max())}
+    out["ie_offset_deg"] = float(knee_signs(knee)[1] * (out["shank"]["stand_deg"] - out["thigh"]["stand_deg"]) - lab_stand_ie)
+    return out
+
+
 # --------------------------------------------------------------------------- one pair
 def imu_path(data: str, sensor: str) -> str:
     """The MT Manager export of one sensor."""
@@ -483,7 +578,11 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
            "still_s": [float(v / session.fs) for v in session.still], "variants": {}}
     stand = None
     if mat is not None:
-        stand, out["raw_vs_csv"], out["lab_stand"] = raw_truth(mat, csv_window(header), lab, knee, slice(*session.still))
+        if csv_window(header)[0] != start:  # the raw frames are indexed as the recording's samples below
+            raise ValueError(f"{TRIAL}: the Vicon CSV's first frame {csv_window(header)[0]} is not the IMU sample {start}")
+        raw = raw_segments(mat, knee)
+        stand, out["raw_vs_csv"], out["lab_stand"] = raw_truth(mat, raw, csv_window(header), lab, knee, slice(*session.still))
+        out["stand_vs_walk"] = stand_against_walk(session, raw, csv_window(header), knee, float(stand[1]))
     r_imu = [quat_matrix(session.thigh_quat[win]), quat_matrix(session.shank_quat[win])]
     lab_k = [r @ LAB_TO_KNEEJAX.T for r in lab]
     out["imu_lag_samples"] = {seg: sync_lag(rate_norm(r, session.fs), np.linalg.norm(g, axis=1), start)
@@ -492,6 +591,9 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
     if fl is not None:
         whole = fl.pop("whole")
         out["floor"] = {**fl, "heading_whole_deg": float(np.degrees(whole.heading)), "fit_cost_deg": whole.cost}
+        if "stand_vs_walk" in out:  # two fits of the same walk: the knee's rotation, or each segment's orientation
+            for seg in ("thigh", "shank"):
+                out["stand_vs_walk"][seg]["x_knee_fit_to_segment_fit_deg"] = axis_angle_deg(whole.flexion_axis(seg), out["stand_vs_walk"][seg]["x_walk"])
     cache: dict = {}
     runs = [(v, *kneejax_variant(session, v, knee, cache)) for v in variants]
     if qmt is not None:
@@ -507,6 +609,11 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
         if cal is not None and fl is not None:
             row["axes_to_lab_deg"] = {"thigh": axis_angle_deg(cal.n_thigh, whole.flexion_axis("thigh")),
                                       "shank": axis_angle_deg(cal.n_shank, whole.flexion_axis("shank"))}
+        if "stand_vs_walk" in out:  # the IE error with the level the stand's turns predict taken out
+            row["ie_rms_turns_removed"] = float(np.sqrt(np.mean((angles[win, 1] - truth[:, 1] - out["stand_vs_walk"]["ie_offset_deg"]) ** 2)))
+        if cal is not None and "stand_vs_walk" in out:
+            row["axes_to_lab_stand_deg"] = {seg: axis_angle_deg(n, out["stand_vs_walk"][seg]["x_stand"])
+                                            for seg, n in (("thigh", cal.n_thigh), ("shank", cal.n_shank))}
         out["variants"][variant] = row
     return out
 
@@ -529,16 +636,17 @@ def _sigma_cells(row: dict) -> str:
 def table(rows: list[dict]) -> str:
     """The Markdown tables of :func:`main`: agreement per pair and variant, then the floor and the lab's stand."""
     lines = ["| pair | variant | lag (samples) | FE RMS / demeaned / r / slope | IE | AA | RMS vs stand-referenced truth FE / IE / AA | "
-             "hinge axes to the lab's, thigh / shank (deg) | reported 1 sigma IE / AA | sigma / RMS IE / AA | sigma / demeaned RMS IE / AA |",
-             "|---|---|---:|---|---|---|---|---|---|---|---|"]
+             "hinge axes to the lab's, thigh / shank (deg) | the same, the lab's frames at the stand | reported 1 sigma IE / AA | "
+             "sigma / RMS IE / AA | sigma / demeaned RMS IE / AA |",
+             "|---|---|---:|---|---|---|---|---|---|---|---|---|"]
     for p in rows:
         for v, row in p["variants"].items():
             a = row["angles"]
             stand = " / ".join(f"{a[k]['rms_stand']:.1f}" for k in ANGLES) if "rms_stand" in a["fe"] else ""
-            ax = row.get("axes_to_lab_deg")
-            axes = f"{ax['thigh']:.1f} / {ax['shank']:.1f}" if ax else ""
+            axes, axes_stand = (f"{ax['thigh']:.1f} / {ax['shank']:.1f}" if ax else ""
+                                for ax in (row.get("axes_to_lab_deg"), row.get("axes_to_lab_stand_deg")))
             lines.append(f"| {p['pair']} | {v} | {row['lag_samples']:+.1f} | {_cell(a['fe'])} | {_cell(a['ie'])} | {_cell(a['aa'])} | "
-                         f"{stand} | {axes} | {_sigma_cells(row)} |")
+                         f"{stand} | {axes} | {axes_stand} | {_sigma_cells(row)} |")
     if any("floor" in p for p in rows):
         lines += ["", "| pair | IMU lag behind Vicon, thigh / shank (samples) | floor RMS FE / IE / AA (held-out half) | "
                   "the same, demeaned | heading between the IMUs' worlds (deg, halves) | "
@@ -561,6 +669,25 @@ def table(rows: list[dict]) -> str:
                              f"{s['thigh']['z_tilt_deg']:.1f} / {s['thigh']['flexion_axis_elevation_deg']:+.1f} | "
                              f"{s['shank']['z_tilt_deg']:.1f} / {s['shank']['flexion_axis_elevation_deg']:+.1f} | "
                              f"{c['knee_angles_max_deg']:.1g}, {c['world_offset_deg'][0]:.2f} / {c['world_offset_deg'][1]:.2f} |")
+    if any("stand_vs_walk" in p for p in rows):
+        lines += ["", "| pair | the lab's frame turned against the IMU at the stand, thigh / shank (deg) | after the walk | "
+                  "spread over the walk | vendor heading against its gyroscope over the walk, median (largest) | "
+                  "IE offset the stand's turns predict | measured IE mean difference, first variant | "
+                  "the lab's flexion axis, walk to stand | the knee's fit (the floor's) to each segment's | "
+                  "first variant: IE RMS, that offset removed | its reported IE sigma / that RMS |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for p in rows:
+            if "stand_vs_walk" in p:
+                w = p["stand_vs_walk"]
+                lead = next(iter(p["variants"].values()))
+                first = lead["angles"]["ie"]["mean_diff"]
+                ratio = f"{lead['sigma_deg']['ie'] / lead['ie_rms_turns_removed']:.2f}" if "sigma_deg" in lead else ""
+                cells = [" / ".join(f"{w[seg][k]:{fmt}}" if w[seg][k] is not None else "" for seg in ("thigh", "shank"))
+                         for k, fmt in (("stand_deg", "+.1f"), ("after_deg", "+.1f"), ("walk_spread_deg", ".1f"))]
+                drift = " / ".join(f"{w[seg]['vendor_heading_walk_deg']:+.1f} ({w[seg]['vendor_heading_max_deg']:.1f})" for seg in ("thigh", "shank"))
+                axes = [" / ".join(f"{w[seg][k]:.1f}" if k in w[seg] else "" for seg in ("thigh", "shank"))
+                        for k in ("x_walk_to_stand_deg", "x_knee_fit_to_segment_fit_deg")]
+                lines.append(f"| {p['pair']} | {' | '.join(cells)} | {drift} | {w['ie_offset_deg']:+.1f} | {first:+.1f} | {' | '.join(axes)} | "
+                             f"{lead['ie_rms_turns_removed']:.1f} | {ratio} |")
     return "\n".join(lines)
 
 

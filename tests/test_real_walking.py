@@ -7,6 +7,7 @@ import importlib.util
 import json
 import os
 import sys
+import types
 
 import jax.numpy as jnp
 import numpy as np
@@ -145,6 +146,77 @@ def test_agreement_of_a_scaled_offset_copy():
     assert abs(a["fe"]["rms_stand"] - np.sqrt(np.mean((truth[:, 0] + 6.0) ** 2))) < 1e-9
 
 
+def _walk_and_stand(turn_deg, n_walk=400, n_stand=200, seed=2, stand_turn_deg=0.0):
+    """One segment: IMU orientations over a stand (still, the segment's long
+    axis 8 deg from the vertical, turned by ``stand_turn_deg`` about it), and lab frames that
+    follow a constant relation on the walk and are turned by ``turn_deg`` about the segment's own
+    long axis at the stand."""
+    rng = np.random.default_rng(seed)
+    walk = Rotation.from_euler("zyx", rng.uniform(-40, 40, size=(n_walk, 3)), degrees=True)
+    a = Rotation.from_rotvec([0.4, -0.2, 1.3])  # sensor -> segment
+    seg_stand = Rotation.from_euler("xz", [8.0, stand_turn_deg], degrees=True)  # segment -> world at the stand
+    stand = seg_stand * a * Rotation.identity(n_stand)  # sensor -> world
+    heading = Rotation.from_euler("z", 30.0, degrees=True)  # IMU world -> lab world
+    lab_walk = heading * walk * a.inv()
+    lab_stand = heading * stand * a.inv() * Rotation.from_euler("z", turn_deg, degrees=True)
+    r_imu = np.concatenate([stand.as_matrix(), walk.as_matrix()])
+    lab = np.concatenate([lab_stand.as_matrix(), lab_walk.as_matrix()])
+    fit_on = np.arange(n_walk + n_stand) >= n_stand
+    return r_imu, lab, fit_on, slice(0, n_stand), a
+
+
+def test_relation_turn_finds_the_lab_frame_turned_at_the_stand():
+    r_imu, lab, fit_on, stand, a = _walk_and_stand(12.0)
+    turn, x_walk, x_stand = rw.relation_turn(r_imu, lab, fit_on, stand)
+    np.testing.assert_allclose(turn[fit_on], 0.0, atol=1e-6)
+    # a turn about a long axis 8 deg off the vertical is nearly a turn of heading
+    assert abs(np.median(turn[stand]) - 12.0) < 0.2
+    np.testing.assert_allclose(x_walk, a.as_matrix()[0], atol=1e-6)
+    assert abs(rw.axis_angle_deg(x_walk, x_stand) - 12.0) < 1e-6
+
+
+def test_strapdown_heading_drift_sees_only_the_vendor_s_own_turn():
+    # body rates that integrate exactly to the orientations: no drift; a world heading added to
+    # the vendor's orientation over the second half comes back with its sign
+    fs, n = 100.0, 400
+    t = np.arange(n) / fs
+    rates = np.stack([2.0 * np.sin(3 * t), 1.0 + 0 * t, -1.5 * np.cos(2 * t)], axis=1)
+    r = [Rotation.from_euler("x", 10.0, degrees=True)]
+    for w in rates[:-1]:
+        r.append(r[-1] * Rotation.from_rotvec(w / fs))
+    r = Rotation.concatenate(r)
+    gyr = np.concatenate([np.zeros((50, 3)), rates])  # a still first: the bias is zero
+    quat = np.concatenate([np.repeat(r[:1].as_quat(scalar_first=True), 50, axis=0), r.as_quat(scalar_first=True)])
+    still = slice(0, 50)
+    assert np.abs(rw.strapdown_heading_drift(quat, gyr, fs, 50, 50 + n, still)).max() < 1e-6
+    world = Rotation.from_euler("z", np.where(t >= t[n // 2], 7.0, 0.0)[:, None], degrees=True)
+    turned = np.concatenate([quat[:50], (world * r).as_quat(scalar_first=True)])
+    drift = rw.strapdown_heading_drift(turned, gyr, fs, 50, 50 + n, still)
+    assert abs(np.median(drift[n // 2 + 10:]) - 7.0) < 1e-6 and np.abs(drift[: n // 2]).max() < 1e-6
+
+
+@pytest.mark.parametrize("knee", ["right", "left"])
+def test_stand_against_walk_predicts_a_stand_referenced_estimate_s_offset(knee):
+    # the shank's lab frame turned by 9 deg at the stand, where the IMUs see a knee of 5 deg IE: a
+    # stand-referenced estimate (zero at the stand, the IMUs' view otherwise) is off over the walk
+    # by the predicted offset
+    r_t, lab_t, walk, stand, _ = _walk_and_stand(0.0, seed=3)
+    r_s, lab_s, *_ = _walk_and_stand(9.0, seed=4, stand_turn_deg=5.0)
+    lab_s_implied = _walk_and_stand(0.0, seed=4, stand_turn_deg=5.0)[1]
+    session = types.SimpleNamespace(still=(stand.start, stand.stop), fs=100.0,
+                                    thigh_quat=Rotation.from_matrix(r_t).as_quat(scalar_first=True), thigh_gyr=np.zeros((len(r_t), 3)),
+                                    shank_quat=Rotation.from_matrix(r_s).as_quat(scalar_first=True), shank_gyr=np.zeros((len(r_s), 3)))
+    m = rw.LAB_TO_KNEEJAX  # kneejax's axes -> the lab's: its segment frames' columns x anterior, y left, z up
+    truth = rw.truth_angles(lab_t @ m, lab_s @ m, knee)
+    implied = rw.truth_angles(lab_t @ m, lab_s_implied @ m, knee)
+    estimate = implied - implied[stand].mean(axis=0)
+    w = rw.stand_against_walk(session, (lab_t @ m, lab_s @ m), (stand.stop, len(walk)), knee, float(truth[stand, 1].mean()))
+    measured = np.mean(estimate[walk, 1] - truth[walk, 1])
+    assert abs(measured) > 4.0  # the IMUs' standing IE, 5 deg
+    assert abs(w["ie_offset_deg"] - measured) < 0.3
+    assert abs(w["shank"]["stand_deg"] - 9.0) < 0.2 and abs(w["thigh"]["stand_deg"]) < 1e-6
+
+
 @pytest.fixture(scope="module")
 def one_pair(tmp_path_factory):
     """The first pair, kneejax's default, with the floor, written by the script's command line."""
@@ -174,3 +246,11 @@ def test_one_pair_truth_and_floor(one_pair):
     assert 0.0 < one_pair["floor"]["rms"]["fe"] < 10.0
     axes = one_pair["variants"]["default"]["axes_to_lab_deg"]
     assert max(axes.values()) < 30.0
+
+
+def test_one_pair_stand_against_walk(one_pair):
+    # the IMU's world keeps its heading from the stand to the walk; the lab's frames turned
+    # against the IMUs at the stand predict the level of the default's IE error over the walk
+    w = one_pair["stand_vs_walk"]
+    assert max(abs(w[seg]["vendor_heading_walk_deg"]) for seg in ("thigh", "shank")) < 2.0
+    assert abs(w["ie_offset_deg"] - one_pair["variants"]["default"]["angles"]["ie"]["mean_diff"]) < 3.0
