@@ -140,6 +140,33 @@ def judge(session: Session, result, params: Params) -> tuple[Params, UpdateAgree
     return dataclasses.replace(params, correction=from_name(NOT_A_HINGE_CORRECTION)), agreement
 
 
+def hinge_test_params(calibration: Calibration, params: Params) -> Params | None:
+    """The thresholds of the estimate whose paper's updates tell whether a recording's knee acts as a
+    hinge (:func:`kneejax.hinge_agreement.recording_agreement`), for an estimate with ``params``.
+
+    The uncertainty of a flexion-only calibration depends on it whatever correction runs
+    (:func:`kneejax.uncertainty.judged`: the axes of a knee whose IE / AA come with its flexion are
+    a person's, not a hinge's). ``None`` for a calibration from ordinary movement (its model does
+    not depend on it); ``params`` itself where its correction is the paper's (its own estimate
+    tells); else ``params`` with the paper's correction (one more estimate)."""
+    if float(np.asarray(calibration.movement)) > 0:
+        return None
+    if name_of(params.correction) == "paper":
+        return params
+    return dataclasses.replace(params, correction=from_name("paper"))
+
+
+def hinge_test(session: Session, calibration: Calibration, result, params: Params, run=None) -> UpdateAgreement | None:
+    """The paper's updates' agreement of a recording estimated with a *named* correction
+    (``result`` with ``params``), for its uncertainty (:func:`hinge_test_params`); the correction is
+    not changed. ``run(session, calibration, params) -> Result`` (default :func:`estimate`) makes
+    the paper's estimate where ``params``' correction is another."""
+    test = hinge_test_params(calibration, params)
+    if test is None:
+        return None
+    return recording_agreement(session, result if test is params else (estimate if run is None else run)(session, calibration, test))
+
+
 def estimate_default(session: Session, calibration: Calibration, params: Params | None = None, run=None) -> DefaultEstimate:
     """The estimate ``kneejax estimate`` makes where no correction is named.
 

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import jax
 
-from .api import judge
+from .api import hinge_test, hinge_test_params, judge
 from .batching import (
     BUCKET_BASE,
     BUCKET_FACTOR,
@@ -300,9 +300,12 @@ def _judged(batch: Batch, group: list[Calibrated], results, length: int) -> Iter
     """The outcomes of one vmapped call's members, where their correction is unnamed judged as
     :func:`kneejax.api.estimate_default` does (:func:`kneejax.api.judge`): those whose updates do
     not agree as a hinge's are estimated again, together, with
-    :data:`~kneejax.api.NOT_A_HINGE_CORRECTION`."""
-    judged = [(m.params, None) if named_correction(batch.options) else judge(m.session, r, m.params)
-              for m, r in zip(group, results)]
+    :data:`~kneejax.api.NOT_A_HINGE_CORRECTION`. A named correction is kept, its knees tested for
+    the uncertainty alone (:func:`kneejax.api.hinge_test`, the paper's estimates together)."""
+    if named_correction(batch.options):
+        yield from _tested(batch, group, results, length)
+        return
+    judged = [judge(m.session, r, m.params) for m, r in zip(group, results)]
     again = [i for i, (params, _) in enumerate(judged) if params is not group[i].params]
     for i, (m, result) in enumerate(zip(group, results)):
         if i not in again:
@@ -318,6 +321,26 @@ def _judged(batch: Batch, group: list[Calibrated], results, length: int) -> Iter
         return
     for i, m, result in zip(again, members, results):
         yield _finish(batch, m, result, judged[i][1])
+
+
+def _tested(batch: Batch, group: list[Calibrated], results, length: int) -> Iterator[FileOutcome]:
+    """:func:`_judged` with a named correction: each member's :func:`kneejax.api.hinge_test`, the
+    paper's estimates it needs made in one vmapped call (the members share their thresholds)."""
+    tests = [hinge_test_params(m.calibration, m.params) for m in group]
+    paper = [i for i, t in enumerate(tests) if t is not None and t is not group[i].params]
+    made = {}
+    if paper:
+        try:
+            made = dict(zip(paper, estimate_padded([padded_fields(group[i].session, length) for i in paper],
+                                                   [group[i].calibration for i in paper], tests[paper[0]],
+                                                   group_size(length, batch.n_devices), [group[i].session.n for i in paper])))
+        except Exception as e:  # the whole call failed: each of its files fails, the batch goes on
+            yield from (group[i].job.failed(e, expected=()) for i in paper)
+    for i, (m, result) in enumerate(zip(group, results)):
+        if i in paper and i not in made:
+            continue
+        paper_result = made.get(i)
+        yield _finish(batch, m, result, hinge_test(m.session, m.calibration, result, m.params, run=lambda *_: paper_result))
 
 
 def _estimate_long(batch: Batch, member: Read) -> Iterator[FileOutcome]:

@@ -20,7 +20,7 @@ import numpy as np
 
 from ._version import __version__
 from .angles import knee_signs
-from .api import calibrate, default_correction, estimate, estimate_default, for_knee, with_orientation
+from .api import calibrate, default_correction, estimate, estimate_default, for_knee, hinge_test, with_orientation
 from .calibration import Calibration, with_own_stand
 from .cohort import Movement, cohort_row, movement_of, record_row
 from .corrections import AbstractCorrection, from_name, name_of
@@ -137,7 +137,7 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
                   sigma=None, hinge=None, model=None) -> list[str]:
     """The summary ``kneejax estimate`` prints: samples, calibration, updates (``variant``: the
     correction that ran; ``hinge``: the paper's updates' agreement where :func:`default_estimate` judged
-    it), the IE/AA uncertainty (``sigma``, :func:`kneejax.uncertainty.uncertainty_of` with ``model``,
+    or tested it), the IE/AA uncertainty (``sigma``, :func:`kneejax.uncertainty.uncertainty_of` with ``model``,
     default :func:`kneejax.uncertainty.model_for` the calibration), and the agreement with
     ``truth_deg`` where the session has it."""
     c1a = float(np.mean(np.asarray(result.case1a)))
@@ -167,15 +167,16 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
 
 
 def _why(options: EstimateOptions, calibration, hinge) -> str:
-    """Why an unnamed correction is the one that ran (empty for the paper's, with its updates agreeing)."""
+    """Why an unnamed correction is the one that ran (empty for the paper's, with its updates
+    agreeing); for a named one, what its knee's test said where the knee is no hinge."""
+    disagree = hinge is not None and not hinge.agrees
+    evidence = (f"the paper's updates disagree by {hinge.rms_deg:.1f} deg RMS within {WINDOW_S:g} s, "
+                f"> {AGREEMENT_DEG:g}: the knee's IE/AA come with its flexion, no hinge" if disagree else "")
     if named_correction(options):
-        return ""
+        return f" (named; {evidence}: the uncertainty is a person's)" if disagree else ""
     if float(calibration.movement) > 0:
         return " (the default for a calibration from ordinary movement; --correction paper: the paper's)"
-    if hinge is not None and not hinge.agrees:
-        return (f" (the paper's updates disagree by {hinge.rms_deg:.1f} deg RMS within {WINDOW_S:g} s, "
-                f"> {AGREEMENT_DEG:g}: the knee's IE/AA come with its flexion, no hinge; --correction paper: the paper's)")
-    return ""
+    return f" ({evidence}; --correction paper: the paper's)" if disagree else ""
 
 
 def params_lines(path: str, params: Params, knee: str) -> list[str]:
@@ -454,18 +455,19 @@ def method_for(options: EstimateOptions):
 
 def default_estimate(session, calibration, params: Params, options: EstimateOptions):
     """``(result, params, agreement)`` of one recording: with a correction named (``--correction``,
-    a ``--params`` file that names one) the estimate with ``params`` (``agreement`` ``None``), else
-    :func:`kneejax.api.estimate_default` (the paper's correction only where its updates agree as a
-    hinge's)."""
+    a ``--params`` file that names one) the estimate with ``params``, its knee tested for the
+    uncertainty alone (:func:`kneejax.api.hinge_test`), else :func:`kneejax.api.estimate_default`
+    (the paper's correction only where its updates agree as a hinge's)."""
     if named_correction(options):
-        return estimate(session, calibration, params), params, None
+        result = estimate(session, calibration, params)
+        return result, params, hinge_test(session, calibration, result, params)
     return estimate_default(session, calibration, params)
 
 
 def finish_file(path: str, out: str | None, options: EstimateOptions, session, windows, calibration, result,
                 params: Params, problems: list[str], hinge=None):
     """After the estimate of one recording: the checks, the CSV text (and the run record), the summary
-    (``hinge``: the paper's updates' agreement where :func:`default_estimate` judged it).
+    (``hinge``: the paper's updates' agreement where :func:`default_estimate` judged or tested it).
 
     Returns an :class:`Estimated` whose ``files`` are ``(path, text or bytes)`` to write together
     (:func:`write_files`). :class:`OutputError` on non-finite angles, or with

@@ -188,11 +188,11 @@ def test_progress_bars_only_on_a_terminal_and_not_quiet(monkeypatch):
     assert "0/3" in tty.getvalue() and "?" in tty.getvalue()  # a tqdm bar was drawn, with a count and its ETA
 
 
-def _batch_as_single_files(paths, tmp_path):
-    """Outcomes of one batch of ``paths`` (default options), each ok and its angles those of the
-    single-file path (time and the last columns equal, angles within TOL_DEG)."""
+def _batch_as_single_files(paths, tmp_path, argv=()):
+    """Outcomes of one batch of ``paths`` (default options, or ``argv``'s), each ok and its angles
+    those of the single-file path (time and the last columns equal, angles within TOL_DEG)."""
     jobs = [(p, str(tmp_path / "batch" / (os.path.basename(p)[:-4] + ".csv"))) for p in paths]
-    options, inputs = _options(), list(paths)
+    options, inputs = _options(argv=list(argv)), list(paths)
     outcomes = {o.path: o for o in estimate_files(jobs, options, None, inputs)}
     assert [outcomes[p].status for p in inputs] == ["ok"] * len(inputs), [outcomes[p].detail for p in inputs]
     for path, out in jobs:
@@ -230,9 +230,14 @@ def test_batch_estimates_again_where_the_paper_s_updates_disagree(cohort, tmp_pa
     # the knee shown to be no hinge reports a person's uncertainty (kneejax.uncertainty.NOT_A_HINGE_MODEL)
     assert "1 sigma: the axes against anatomical ones" in "\n".join(outcomes[p0].lines)
     assert "1 sigma: the flexion-only fit's axes" in "\n".join(outcomes[p1].lines)
-    named = {o.path: o for o in estimate_files(  # a named correction is not judged
-        [(p0, str(tmp_path / "named" / "rec0.csv"))], _options(argv=["--correction", "paper"]), None, [p0])}
-    assert "correction: paper;" in "\n".join(named[p0].lines)
+    # a named correction is kept; its knee is tested for the uncertainty alone (kneejax.api.hinge_test),
+    # from its own estimate (paper) or from a paper estimate made beside it (standing)
+    for name in ("paper", "standing"):
+        named = _batch_as_single_files((p0, p1), tmp_path / name, argv=["--correction", name])
+        text0, text1 = ("\n".join(named[p].lines) for p in (p0, p1))
+        assert f"correction: {name} (named; the paper's updates disagree by 5.0 deg RMS" in text0
+        assert "1 sigma: the axes against anatomical ones" in text0
+        assert f"correction: {name};" in text1 and "1 sigma: the flexion-only fit's axes" in text1
 
 
 def test_batch_gives_each_recording_its_default_correction(cohort, tmp_path, monkeypatch):

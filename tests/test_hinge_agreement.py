@@ -97,3 +97,35 @@ def test_a_calibration_from_movement_is_not_judged():
     done = kneejax.estimate_default(s, moved, run=lambda *a: calls.append(a[2]) or "result")
     assert done.agreement is None and done.result == "result" and name_of(done.params.correction) == "tracked"
     assert len(calls) == 1
+
+
+@pytest.mark.parametrize("named, runs", [("paper", 0), ("standing", 1), ("tracked", 1)])
+def test_a_named_correction_s_knee_is_tested_from_a_paper_estimate(named, runs, monkeypatch):
+    """kneejax.api.hinge_test: the estimate with a named correction is kept; the paper's updates
+    that test its knee come from it where it is the paper's, else from one more estimate with the
+    paper's correction and the same thresholds; a calibration from movement is not tested."""
+    import dataclasses
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from kneejax import api
+
+    s = kneejax.load_session("data/pure_fe.npz")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = kneejax.calibrate(s)
+    tested = {"named's": UpdateAgreement(1.0, 5), "paper's": UpdateAgreement(2.0, 5)}  # which estimate was judged
+    monkeypatch.setattr(api, "recording_agreement", lambda session, result: tested[result])
+    params = dataclasses.replace(kneejax.Params.default(), correction=kneejax.corrections.from_name(named), acc_tol=0.05)
+    calls = []
+
+    def run(session, calibration, p):
+        calls.append(p)
+        return "paper's"
+
+    got = api.hinge_test(s, cal, "named's", params, run=run)
+    assert got == tested["named's" if runs == 0 else "paper's"] and len(calls) == runs
+    assert all(name_of(p.correction) == "paper" and p.acc_tol == 0.05 for p in calls)
+    moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
+    assert api.hinge_test(s, moved, "named's", params, run=run) is None and len(calls) == runs
