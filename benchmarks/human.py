@@ -50,6 +50,7 @@ from doc_tables import replace_block  # noqa: E402
 
 import kneejax
 from kneejax import sim_human
+from kneejax.api import hinge_test
 from kneejax.crosstalk import minimise_crosstalk
 from kneejax.uncertainty import judged, uncertainty_of
 
@@ -144,11 +145,12 @@ def kneejax_option(correction: str | None = "paper", calibrate: Callable | None 
 
     def run(d: dict) -> Estimate:
         s, cal, note = calibrated(d, calibrate)
-        agreement = None
         if correction is None:  # what kneejax estimate runs: the paper's where its updates agree as a hinge's
             r, _, agreement = kneejax.estimate_default(s, cal, run=estimate_padded)
-        else:
-            r = estimate_padded(s, cal, kneejax.Params(correction=correction))
+        else:  # a named correction, its knee tested for the uncertainty as the summary's is
+            params = kneejax.Params(correction=correction)
+            r = estimate_padded(s, cal, params)
+            agreement = hinge_test(s, cal, r, params, run=estimate_padded)
         ang = np.asarray(r.angles, np.float64)
         sigma_cal, model = judged(cal, agreement)  # as the summary reports it
         sigma = np.asarray(uncertainty_of(ang, sigma_cal, valid=bout_mask(d), model=model))

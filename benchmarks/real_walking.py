@@ -73,6 +73,7 @@ from scipy.spatial.transform import Rotation
 import kneejax
 from kneejax import readers
 from kneejax.angles import knee_signs
+from kneejax.api import hinge_test
 from kneejax.corrections import name_of
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
@@ -543,12 +544,12 @@ def kneejax_variant(session, variant: str, knee: str, cache: dict):
     params = dataclasses.replace(kneejax.Params.default(), correction=correction or kneejax.default_correction(cal))
     if crosstalk:
         cal = kneejax.crosstalk.minimise_crosstalk(session, cal, params).calibration
-    agreement = None
     if correction is None:  # what kneejax estimate runs unnamed (kneejax.estimate_default)
         result, done, agreement = kneejax.estimate_default(session, cal, params)
         correction = name_of(done.correction)
-    else:
+    else:  # named: its knee tested for the uncertainty alone, as the summary's
         result = kneejax.estimate(session, cal, params)
+        agreement = hinge_test(session, cal, result, params)
     sigma_cal, model = judged(cal, agreement)
     return np.asarray(kneejax.for_knee(result, knee).angles, np.float64), sigma_cal, correction, model
 
