@@ -6,9 +6,16 @@
 * Signs: the fit fixes each axis only up to sign. The *relative* sign comes from the shared
   vertical: the two world frames differ by a heading (plus drift), so the vertical components of
   ``R_WT/T n_T`` and ``R_WS/S n_S`` agree during the calibration movement when the signs match and
-  are opposite when they do not -- true for any heading offset, 180 deg included. The *overall*
-  sign makes flexion positive: FE during the calibration movement (which flexes away from the
-  still pose) must be positive on average; flipping both axes flips FE and AA and leaves IE.
+  are opposite when they do not -- true for any heading offset, 180 deg included. That needs the
+  hinge to leave the horizontal: where its RMS elevation stays under :data:`VERTICAL_MIN_DEG` (a
+  squat, a landing: a movement in the sagittal plane), the vertical components are the axes' own
+  errors and their agreement says nothing. There the wrong relative sign is a turn of the shank's
+  frame by half a turn about the vertical, which changes FE from the sum of the two segments'
+  inclinations to their difference (:func:`flexion_contrast`): the sign with the larger mean
+  flexion is taken, as :mod:`kneejax.movement_calibration` does for a hinge near the horizontal
+  (a person's thigh and shank incline in the knee-flexing sense together). The *overall* sign
+  makes flexion positive: FE during the calibration movement (which flexes away from the still
+  pose) must be positive on average; flipping both axes flips FE and AA and leaves IE.
 * Eqs. 1-4: ``Y = Z x X`` (normalised), ``Z = X x Y``; the DCM ``R_A/S`` has rows ``X, Y, Z``.
 """
 
@@ -42,6 +49,12 @@ from .uncertainty import PAPER_MODEL, prior_cov
 #: estimate's result code ``ill_conditioned`` (:class:`kneejax.estimator.RESULTS`)
 MIN_IDENTIFIABILITY = 0.02
 MIN_SIGN_AGREEMENT = 0.5
+#: the hinge axes' RMS elevation (deg) during the calibration movement under which their vertical
+#: components do not tell the relative sign (the fitted axes' own errors are tenths of a degree to
+#: a degree: 0.04-1.5 deg in a simulated drop landing of a hinge knee, whose vertical agreement
+#: then came out +0.96 to +1.00 for either sign); the flexion contrast tells it instead
+#: (:func:`flexion_contrast`). The knee analog's calibration movements: 5.5-6.5 deg.
+VERTICAL_MIN_DEG = 2.0
 
 
 class Calibration(eqx.Module):
@@ -54,9 +67,11 @@ class Calibration(eqx.Module):
         residual_rms: Seel fit residual, rad/s.
         identifiability: conditioning of the fit in [0, 1]; near 0 the movement did not identify
             the axes.
-        sign_agreement: correlation in [-1, 1] of the two hinge axes' vertical components in their
-            world frames after the sign fix (near 1: the relative sign is certain; near 0: the
-            hinge stayed horizontal and the relative sign could not be observed).
+        sign_agreement: the evidence in [0, 1] for the relative sign of the hinge axes: the
+            correlation of their vertical components in their world frames after the sign fix, or,
+            where the hinge stayed within :data:`VERTICAL_MIN_DEG` of the horizontal, the
+            magnitude of :func:`flexion_contrast` (near 1: the relative sign is certain; near 0: it
+            could not be observed).
         hinge_aided: 1 where the gravity-aided robust fit was used (the gyro-only fit left a
             residual above :data:`GYRO_ONLY_MAX_RELATIVE_RESIDUAL` of the rate), else 0.
         vertical_rms: RMS mismatch of the hinge axis' vertical component seen from the two
@@ -121,8 +136,9 @@ class Calibration(eqx.Module):
             )
         if abs(float(self.sign_agreement)) < MIN_SIGN_AGREEMENT:
             out.append(
-                f"relative sign of the hinge axes uncertain (vertical agreement {float(self.sign_agreement):.2f}): "
-                "the hinge axis stayed nearly horizontal during the calibration movement"
+                f"relative sign of the hinge axes uncertain (evidence {float(self.sign_agreement):.2f}): the hinge "
+                "axis stayed nearly horizontal during the calibration movement, and the thigh and shank did not "
+                "incline together enough for the flexion to tell"
             )
         return out
 
@@ -146,29 +162,81 @@ def relative_sign(
     return jnp.sum(z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(z_t * z_t) * jnp.sum(z_s * z_s)), 1e-12)
 
 
+def hinge_elevation_rms(
+    n_thigh: Float[ArrayLike, "3"],
+    n_shank: Float[ArrayLike, "3"],
+    thigh_quat: Float[ArrayLike, "N 4"],
+    shank_quat: Float[ArrayLike, "N 4"],
+    mask: Float[ArrayLike, " N"] | None = None,
+) -> Float[Array, ""]:
+    """RMS over a movement and both segments of the hinge axes' elevation above the horizontal of
+    their world frames, rad: how far the hinge left the horizontal (:func:`relative_sign` needs it)."""
+    m = jnp.ones(jnp.shape(thigh_quat)[0]) if mask is None else mask
+    z_t = quat_rotate(thigh_quat, n_thigh)[:, 2]
+    z_s = quat_rotate(shank_quat, n_shank)[:, 2]
+    mean_square = jnp.sum(m * (z_t * z_t + z_s * z_s)) / jnp.maximum(2.0 * jnp.sum(m), 1.0)
+    return jnp.arcsin(jnp.sqrt(jnp.clip(mean_square, 0.0, 1.0)))
+
+
+def mean_flexion(
+    calibration: Calibration,
+    thigh_quat: Float[ArrayLike, "N 4"],
+    shank_quat: Float[ArrayLike, "N 4"],
+    mask: Float[ArrayLike, " N"] | None = None,
+) -> Float[Array, ""]:
+    """Mean FE (rad) over a flexion-only movement with these axes.
+
+    Uses a per-sample correction (the knee is a hinge throughout that movement;
+    :func:`~kneejax.corrections.aligned_correction`, well-conditioned at any heading offset) and
+    Eq. 9.
+    """
+    m = jnp.ones(jnp.shape(thigh_quat)[0]) if mask is None else mask
+    c = aligned_correction(*hinge_axes_in_world(thigh_quat, shank_quat, calibration.n_thigh, calibration.n_shank))
+    fe, _, _ = decompose_xzy(knee_rotation(thigh_quat, shank_quat, calibration.q_at_t, calibration.q_as_s, c))
+    return jnp.sum(fe * m) / jnp.maximum(jnp.sum(m), 1.0)
+
+
 def mean_flexion_sign(
     calibration: Calibration,
     thigh_quat: Float[ArrayLike, "N 4"],
     shank_quat: Float[ArrayLike, "N 4"],
     mask: Float[ArrayLike, " N"] | None = None,
 ) -> Float[Array, ""]:
-    """+1 if the mean FE over a flexion-only movement is >= 0 with these axes, else -1.
+    """+1 if the mean FE over a flexion-only movement is >= 0 with these axes, else -1 (:func:`mean_flexion`)."""
+    return jnp.where(mean_flexion(calibration, thigh_quat, shank_quat, mask) >= 0, 1.0, -1.0)
 
-    Uses a per-sample correction (the knee is a hinge throughout that movement;
-    :func:`~kneejax.corrections.aligned_correction`, well-conditioned at any heading offset) and
-    Eq. 9.
+
+def flexion_contrast(
+    calibration: Calibration,
+    thigh_quat: Float[ArrayLike, "N 4"],
+    shank_quat: Float[ArrayLike, "N 4"],
+    mask: Float[ArrayLike, " N"] | None = None,
+) -> Float[Array, ""]:
+    """``(|FE+| - |FE-|) / (|FE+| + |FE-|)`` in [-1, 1]: the mean flexion (:func:`mean_flexion`)
+    with these axes (``FE+``) against that with the shank's axis negated (``FE-``).
+
+    For a hinge that stays horizontal the two relative signs differ by half a turn of the shank's
+    frame about the vertical, which a heading offset absorbs; what is left is that FE is the sum of
+    the segments' inclinations (in the sagittal plane, each in the knee-flexing sense) with the
+    right sign and their difference with the wrong one. Positive: these axes' relative sign gives
+    the larger flexion, the right one where thigh and shank incline together, as a person's do in a
+    squat, a landing or a swing (not a rig that holds one segment still: about 0 then).
     """
-    m = 1.0 if mask is None else mask
-    c = aligned_correction(*hinge_axes_in_world(thigh_quat, shank_quat, calibration.n_thigh, calibration.n_shank))
-    fe, _, _ = decompose_xzy(knee_rotation(thigh_quat, shank_quat, calibration.q_at_t, calibration.q_as_s, c))
-    return jnp.where(jnp.sum(fe * m) >= 0, 1.0, -1.0)
+    fe_pos = jnp.abs(mean_flexion(calibration, thigh_quat, shank_quat, mask))
+    flipped = eqx.tree_at(lambda c: c.n_shank, calibration, -calibration.n_shank)
+    fe_neg = jnp.abs(mean_flexion(flipped, thigh_quat, shank_quat, mask))
+    return (fe_pos - fe_neg) / jnp.maximum(fe_pos + fe_neg, 1e-9)
 
 
 def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode) -> Calibration:
     """The calibration from fixed-length inputs (:func:`kneejax.hinge_fit._fit_inputs`); traceable."""
     fit = _fit_window(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode)
-    agree = relative_sign(fit.n_thigh, fit.n_shank, q_t, q_s, mask)
-    rel = jnp.where(agree >= 0, 1.0, -1.0)
+    unsigned = Calibration(a0_thigh=a0_t, a0_shank=a0_s, n_thigh=fit.n_thigh, n_shank=fit.n_shank)
+    # the relative sign from the shared vertical where the hinge left the horizontal, else from the flexion
+    vertical = hinge_elevation_rms(fit.n_thigh, fit.n_shank, q_t, q_s, mask) >= jnp.radians(VERTICAL_MIN_DEG)
+    evidence = jnp.where(vertical, relative_sign(fit.n_thigh, fit.n_shank, q_t, q_s, mask),
+                         flexion_contrast(unsigned, q_t, q_s, mask))
+    rel = jnp.where(evidence >= 0, 1.0, -1.0)
     cal = Calibration(
         a0_thigh=a0_t,
         a0_shank=a0_s,
@@ -176,7 +244,7 @@ def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, ma
         n_shank=rel * fit.n_shank,
         residual_rms=fit.residual_rms,
         identifiability=fit.identifiability,
-        sign_agreement=jnp.abs(agree),
+        sign_agreement=jnp.abs(evidence),
         hinge_aided=fit.aided,
         vertical_rms=fit.vertical_rms,
         gyro_only_relative_residual=fit.gyro_only_relative_residual,

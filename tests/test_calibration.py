@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from kneejax import rotations as R
-from kneejax.calibration import calibrate_windows, relative_sign, with_own_stand
+from kneejax.calibration import (
+    VERTICAL_MIN_DEG,
+    Calibration,
+    calibrate_windows,
+    flexion_contrast,
+    hinge_elevation_rms,
+    mean_flexion,
+    relative_sign,
+    with_own_stand,
+)
 from kneejax.frames import anatomical_frame
 from kneejax.hinge_fit import GYRO_ONLY_MAX_VERTICAL_RMS, fit_hinge_axes, rate_from_quaternions
 
@@ -197,3 +206,65 @@ def test_a_given_calibration_takes_the_recordings_own_stand(fe_session):
     np.testing.assert_allclose(np.asarray(got.w0_shank), np.asarray(cal.w0_shank), atol=1e-7)
     for field in ("a0_thigh", "a0_shank", "n_thigh", "n_shank"):
         np.testing.assert_array_equal(np.asarray(getattr(got, field)), np.asarray(getattr(cal, field)))
+
+
+def _sagittal_chain(theta_deg=30.0, phi_deg=45.0, heading_deg=70.0, n=400):
+    """A thigh inclining by up to ``theta_deg`` and a shank by up to ``phi_deg`` about one
+    horizontal hinge (world x), in the knee-flexing sense, the shank's world turned by
+    ``heading_deg``; sensor frames are the segments' (scalar-first quaternions, sensor -> world)."""
+    from scipy.spatial.transform import Rotation
+
+    bump = np.sin(np.linspace(0.0, np.pi, n))[:, None] ** 2
+    theta, phi = np.radians(theta_deg) * bump, np.radians(phi_deg) * bump
+    q_t = Rotation.from_rotvec(theta * [1.0, 0.0, 0.0]).as_quat(scalar_first=True)
+    q_s = (Rotation.from_euler("z", heading_deg, degrees=True) * Rotation.from_rotvec(-phi * [1.0, 0.0, 0.0])).as_quat(scalar_first=True)
+    x, up = jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 9.81])
+    cal = Calibration(a0_thigh=up, a0_shank=up, n_thigh=x, n_shank=x)
+    return cal, jnp.asarray(q_t, jnp.float32), jnp.asarray(q_s, jnp.float32), np.mean(theta), np.mean(phi)
+
+
+def test_flexion_contrast_of_a_horizontal_hinge_by_hand():
+    """FE is the sum of the two inclinations with the right relative sign, their difference with
+    the wrong one (a heading offset absorbs the half turn); the hinge never leaves the horizontal."""
+    cal, q_t, q_s, theta, phi = _sagittal_chain()
+    assert abs(abs(float(mean_flexion(cal, q_t, q_s))) - (theta + phi)) < 1e-5
+    expected = (abs(theta + phi) - abs(theta - phi)) / (abs(theta + phi) + abs(theta - phi))
+    assert abs(float(flexion_contrast(cal, q_t, q_s)) - expected) < 1e-5
+    flipped = Calibration(a0_thigh=cal.a0_thigh, a0_shank=cal.a0_shank, n_thigh=cal.n_thigh, n_shank=-cal.n_shank)
+    assert abs(float(flexion_contrast(flipped, q_t, q_s)) + expected) < 1e-5
+    assert float(hinge_elevation_rms(cal.n_thigh, cal.n_shank, q_t, q_s)) < 1e-5
+    # each world tilted by 10 deg about its horizontal axis across the hinge: the hinge rises by 10 deg
+    from scipy.spatial.transform import Rotation
+
+    def raised(q, across):
+        return jnp.asarray((Rotation.from_rotvec(np.radians(-10.0) * np.asarray(across)) * Rotation.from_quat(np.asarray(q), scalar_first=True))
+                           .as_quat(scalar_first=True), jnp.float32)
+
+    across_s = Rotation.from_euler("z", 70.0, degrees=True).apply([0.0, 1.0, 0.0])  # the shank's world is turned by 70 deg
+    rms = float(hinge_elevation_rms(cal.n_thigh, cal.n_shank, raised(q_t, [0.0, 1.0, 0.0]), raised(q_s, across_s)))
+    assert abs(np.degrees(rms) - 10.0) < 1e-3
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_hinge_that_stays_horizontal_gets_its_sign_from_the_flexion(seed):
+    """A simulated hinge knee's landings taken as the flexion-only movement (detected): the hinge
+    stays within a degree of the horizontal, where the vertical agreement of the fitted axes came
+    out +1.00 / +0.99 for the wrong relative sign (FE 18.9 deg RMS); the flexion contrast gives
+    the right one, and the evidence reported is that contrast."""
+    import kneejax
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("drop_landing", seed=seed, duration_s=30, sensors="ideal", tissue=False, knee3d=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dd, rep = kneejax.fill_windows(d, source="test")
+        s = kneejax.validate_session(dd, source="test")
+        cal = kneejax.calibrate(s)
+    assert rep.hinge_cal is not None
+    w = s.window("hinge_cal")
+    q_t, q_s = jnp.asarray(s.thigh_quat[w]), jnp.asarray(s.shank_quat[w])
+    assert np.degrees(float(hinge_elevation_rms(cal.n_thigh, cal.n_shank, q_t, q_s))) < VERTICAL_MIN_DEG
+    assert np.dot(cal.n_thigh, d["true_n_thigh"]) > 0 and np.dot(cal.n_shank, d["true_n_shank"]) > 0
+    assert abs(float(cal.sign_agreement) - float(flexion_contrast(cal, q_t, q_s))) < 0.01  # the fit's resampled window
+    fe = np.asarray(kneejax.estimate(s, cal).angles)[:, 0]
+    assert np.sqrt(np.mean((fe - d["truth_deg"][:, 0]) ** 2)) < 0.5
