@@ -220,7 +220,9 @@ def flexion_contrast(
     the segments' inclinations (in the sagittal plane, each in the knee-flexing sense) with the
     right sign and their difference with the wrong one. Positive: these axes' relative sign gives
     the larger flexion, the right one where thigh and shank incline together, as a person's do in a
-    squat, a landing or a swing (not a rig that holds one segment still: about 0 then).
+    squat, a landing or a swing. Where one segment is held (a seated knee extension, a rig) it can
+    point the wrong way; such a movement does not identify that segment's axis, which
+    :attr:`Calibration.identifiability` flags.
     """
     fe_pos = jnp.abs(mean_flexion(calibration, thigh_quat, shank_quat, mask))
     flipped = eqx.tree_at(lambda c: c.n_shank, calibration, -calibration.n_shank)
