@@ -49,11 +49,9 @@ from .uncertainty import PAPER_MODEL, prior_cov
 #: estimate's result code ``ill_conditioned`` (:class:`kneejax.estimator.RESULTS`)
 MIN_IDENTIFIABILITY = 0.02
 MIN_SIGN_AGREEMENT = 0.5
-#: the hinge axes' RMS elevation (deg) during the calibration movement under which their vertical
-#: components do not tell the relative sign (the fitted axes' own errors are tenths of a degree to
-#: a degree: 0.04-1.5 deg in a simulated drop landing of a hinge knee, whose vertical agreement
-#: then came out +0.96 to +1.00 for either sign); the flexion contrast tells it instead
-#: (:func:`flexion_contrast`). The knee analog's calibration movements: 5.5-6.5 deg.
+#: the hinge axes' RMS elevation (deg) over the calibration movement under which their vertical
+#: components are the fitted axes' own errors and do not tell the relative sign; the flexion
+#: contrast tells it instead (:func:`flexion_contrast`; docs/calibration.md has the figures)
 VERTICAL_MIN_DEG = 2.0
 
 
