@@ -141,6 +141,13 @@ class Calibration(eqx.Module):
         return out
 
 
+def _vertical_components(n_thigh, n_shank, thigh_quat, shank_quat, mask) -> tuple[Float[Array, " N"], Float[Array, " N"], Float[Array, " N"]]:
+    """``(z_T, z_S, m)``: the vertical components of ``R_WT/T n_T`` and ``R_WS/S n_S`` per sample
+    (unitless: the sines of the axes' elevations) and the sample weights (``mask``, default ones)."""
+    m = jnp.ones(jnp.shape(thigh_quat)[0]) if mask is None else mask
+    return quat_rotate(thigh_quat, n_thigh)[:, 2], quat_rotate(shank_quat, n_shank)[:, 2], m
+
+
 def relative_sign(
     n_thigh: Float[ArrayLike, "3"],
     n_shank: Float[ArrayLike, "3"],
@@ -152,11 +159,11 @@ def relative_sign(
 
     Both world frames share the vertical, so for the right relative sign the two vertical
     components are equal at every sample (correlation +1) whatever the heading offset; for the
-    wrong one they are opposite (-1). Near 0 the axes stayed horizontal and the sign is unobservable.
+    wrong one they are opposite (-1). Near 0 the axes stayed horizontal and the sign is unobservable;
+    so it is where they stay within the axes' own errors of it (:func:`hinge_elevation_rms`).
     """
-    m = 1.0 if mask is None else mask
-    z_t = quat_rotate(thigh_quat, n_thigh)[:, 2] * m
-    z_s = quat_rotate(shank_quat, n_shank)[:, 2] * m
+    z_t, z_s, m = _vertical_components(n_thigh, n_shank, thigh_quat, shank_quat, mask)
+    z_t, z_s = z_t * m, z_s * m
     return jnp.sum(z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(z_t * z_t) * jnp.sum(z_s * z_s)), 1e-12)
 
 
@@ -169,9 +176,7 @@ def hinge_elevation_rms(
 ) -> Float[Array, ""]:
     """RMS over a movement and both segments of the hinge axes' elevation above the horizontal of
     their world frames, rad: how far the hinge left the horizontal (:func:`relative_sign` needs it)."""
-    m = jnp.ones(jnp.shape(thigh_quat)[0]) if mask is None else mask
-    z_t = quat_rotate(thigh_quat, n_thigh)[:, 2]
-    z_s = quat_rotate(shank_quat, n_shank)[:, 2]
+    z_t, z_s, m = _vertical_components(n_thigh, n_shank, thigh_quat, shank_quat, mask)
     mean_square = jnp.sum(m * (z_t * z_t + z_s * z_s)) / jnp.maximum(2.0 * jnp.sum(m), 1.0)
     return jnp.arcsin(jnp.sqrt(jnp.clip(mean_square, 0.0, 1.0)))
 
