@@ -483,14 +483,14 @@ def stand_against_walk(session, raw: tuple[np.ndarray, np.ndarray], window: tupl
     stop)``, ``lab_stand_ie``: the lab's IE at the stand (deg, signed for ``knee``). Per segment
     (:func:`relation_turn`, fitted on the walk): the turn over the stand (``session.still``, before
     the walk) and after the walk (from 1 s after the window to the end; ``None`` where nothing is
-    left), medians, deg; and the vendor heading
-    against its gyroscope (:func:`strapdown_heading_drift`, integrated from the stand's end), its
-    median over the walk (a turn of the IMU's world between the stand and the walk shows there,
-    with the turn's sign) and its largest value up to the walk's end; ``x_walk``, ``x_stand``, the
-    lab's flexion axis in the sensor frame from the walk's fit and at the stand
-    (:func:`relation_turn`), and the angle between them. ``ie_offset_deg``: the mean IE
-    difference over the walk that the stand's turns alone predict for a stand-referenced estimate, ``knee sign x (turn_shank
-    - turn_thigh) - lab_stand_ie`` (a turn about the near-vertical long axes at the stand is IE).
+    left), medians, deg; the vendor heading against its gyroscope (:func:`strapdown_heading_drift`,
+    integrated from the stand's end), its median over the walk (a turn of the IMU's world between
+    the stand and the walk shows there, with the turn's sign) and its largest value up to the
+    walk's end; ``x_walk``, ``x_stand``, the lab's flexion axis in the sensor frame from the walk's
+    fit and at the stand (:func:`relation_turn`), and the angle between them. ``ie_offset_deg``:
+    the mean IE difference over the walk that the stand's turns alone predict for a
+    stand-referenced estimate, ``knee sign x (turn_shank - turn_thigh) - lab_stand_ie`` (a turn
+    about the near-vertical long axes at the stand is IE).
     """
     first, last = window
     walk = np.zeros(len(raw[0]), bool)
@@ -610,11 +610,11 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
         if cal is not None and fl is not None:
             row["axes_to_lab_deg"] = {"thigh": axis_angle_deg(cal.n_thigh, whole.flexion_axis("thigh")),
                                       "shank": axis_angle_deg(cal.n_shank, whole.flexion_axis("shank"))}
-        if "stand_vs_walk" in out:  # the IE error with the level the stand's turns predict taken out
-            row["ie_rms_turns_removed"] = float(np.sqrt(np.mean((angles[win, 1] - truth[:, 1] - out["stand_vs_walk"]["ie_offset_deg"]) ** 2)))
-        if cal is not None and "stand_vs_walk" in out:
-            row["axes_to_lab_stand_deg"] = {seg: axis_angle_deg(n, out["stand_vs_walk"][seg]["x_stand"])
-                                            for seg, n in (("thigh", cal.n_thigh), ("shank", cal.n_shank))}
+        if "stand_vs_walk" in out:  # the IE error with the level the stand's turns predict taken out; the axes at the stand
+            w = out["stand_vs_walk"]
+            row["ie_rms_turns_removed"] = float(np.sqrt(np.mean((angles[win, 1] - truth[:, 1] - w["ie_offset_deg"]) ** 2)))
+            if cal is not None:
+                row["axes_to_lab_stand_deg"] = {seg: axis_angle_deg(n, w[seg]["x_stand"]) for seg, n in (("thigh", cal.n_thigh), ("shank", cal.n_shank))}
         out["variants"][variant] = row
     return out
 
