@@ -75,6 +75,7 @@ from kneejax import readers
 from kneejax.angles import knee_signs
 from kneejax.api import hinge_test
 from kneejax.corrections import name_of
+from kneejax.metrics import angle_error
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
 
@@ -430,11 +431,6 @@ def heading_deg(r: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(r[:, 1, 0] - r[:, 0, 1], r[:, 0, 0] + r[:, 1, 1]))
 
 
-def wrap_deg(a: np.ndarray) -> np.ndarray:
-    """Angles (deg) wrapped into (-180, 180]."""
-    return -((180.0 - np.asarray(a, np.float64)) % 360.0 - 180.0)
-
-
 def relation_turn(r_imu: np.ndarray, lab: np.ndarray, fit_on: np.ndarray, still: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """How one segment's IMU turns against its lab frame over time: ``(turn, x_fit, x_stand)``.
 
@@ -451,7 +447,7 @@ def relation_turn(r_imu: np.ndarray, lab: np.ndarray, fit_on: np.ndarray, still:
     made a rotation).
     """
     a, h = segment_start(r_imu[fit_on], lab[fit_on])
-    turn = wrap_deg(heading_deg(lab @ a @ np.swapaxes(r_imu, 1, 2)) - np.degrees(h))
+    turn = angle_error(heading_deg(lab @ a @ np.swapaxes(r_imu, 1, 2)), np.degrees(h))
     a_stand = nearest_rotation(np.mean(np.swapaxes(lab[still], 1, 2) @ rot_z(h) @ r_imu[still], axis=0))
     return turn, a[0], a_stand[0]
 
