@@ -2,6 +2,7 @@
 
     python benchmarks/human.py [--small] [--movements walking squats ...] [--seeds 1 2 3]
                                [--straps 0 3] [--truth functional|lab|mocap] [--axes functional|truth]
+                               [--lab-turn person|medial-posterior|medial-anterior]
                                [--sensors consumer|opal|ideal]
                                [--no-tissue] [--knee 3d|hinge]
                                [--options paper robust ...] [--no-qmt] [--analog] [--json OUT]
@@ -275,7 +276,7 @@ def run(args) -> tuple[dict, dict]:
                     _CALIBRATIONS.clear()
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
-                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d")
+                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn])
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -350,6 +351,8 @@ def main(argv=None) -> int:
                    help="the angles scored against: functional frames, a lab's landmark frames, or the older marker model")
     p.add_argument("--axes", default="functional", choices=["functional", "truth"],
                    help="axis errors against the functional axes or against the frames of --truth (the lab's)")
+    p.add_argument("--lab-turn", default="person", choices=list(sim_human.LAB_TURNS),
+                   help="--truth lab: the landmark frames turned each person's own way, or one way for everyone (one lab; sim_human.LAB_TURNS)")
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")

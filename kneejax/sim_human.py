@@ -72,8 +72,11 @@ mirrored for a left knee as ``M O M``), and its knee angles are those of
   inclination of the mechanical axis in stance), ``Z`` 2.8-4.5 deg from gravity there
   (:data:`LAB_Z_TILT_DEG`: that coronal tilt and a sagittal lean). The misplacement turns both
   segments' ``X`` the same way about the vertical, and both ``Z`` lean alike (the same knee
-  landmarks; a knee the lab sees straight at the stand). Not zeroed at the stand: a lab reports its
-  static trial's angles as they come.
+  landmarks; a knee the lab sees straight at the stand). By default that way is each person's
+  own, drawn at random (people from many labs); ``lab_turn=+1`` or ``-1`` makes it one lab's,
+  the same for all its people (:data:`LAB_TURNS`; mirrored on a left knee), so that a convention
+  learned on some of them carries to the rest, as it does on real recordings. Not zeroed at the
+  stand: a lab reports its static trial's angles as they come.
 * ``truth="mocap"``: the earlier, smaller marker-model convention: ``O = exp(r)`` (thigh),
   ``exp(r + d)`` (shank), ``r`` a population offset (``mocap_offset_deg``, right knee) plus
   per-subject scatter (``mocap_scatter_deg`` per axis), ``d`` a small per-segment difference,
@@ -114,6 +117,11 @@ MOCAP_OFFSET_DEG = (0.5, 2.5, 4.0)
 LAB_X_OFFSET_DEG = (6.0, 17.0)
 #: at most this far apart between a person's thigh and shank (the same knee's landmarks serve both),
 LAB_X_OFFSET_SPREAD_DEG = 5.0
+#: turned about the vertical each person's own way (``lab_turn=None``) or, for every person of one
+#: lab, one way (``lab_turn``, right knee, +1: counter-clockwise seen from above, the medial end
+#: posterior; -1 the medial end anterior): one protocol, palpated the same way by the same
+#: examiners, misplaces the landmarks alike; by name, for command lines,
+LAB_TURNS = {"person": None, "medial-posterior": 1.0, "medial-anterior": -1.0}
 #: the lab's X above the horizontal at the stand (the coronal tilt its Z gives it),
 LAB_X_ELEVATION_DEG = (2.8, 4.0)
 #: and the lab's Z from gravity at the stand: its coronal tilt (the X's elevation) and a sagittal
@@ -170,8 +178,9 @@ class Subject(NamedTuple):
     landing_valgus: float  # valgus per flexion since contact in landings, rad/rad
 
 
-def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5) -> Subject:
-    """A subject from ``seed`` (the same person whichever ``side`` is simulated)."""
+def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5, lab_turn: float | None = None) -> Subject:
+    """A subject from ``seed`` (the same person whichever ``side`` is simulated), measured by a lab
+    whose landmark frames turn ``lab_turn`` about the vertical (:data:`LAB_TURNS`)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
     height = rng.uniform(1.55, 1.95)
     r = rng.uniform
@@ -201,22 +210,28 @@ def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg
         wobble_shank=(r(0.25, 1.0) * _D, r(12, 20), r(0.15, 0.3)),
         mocap_rotvec=np.stack([off, off + diff]),
     )
-    lab = _draw_lab_frames(rng, base["hinge_tilt"])
+    lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn)
     return Subject(**base, lab_frames=lab, landing_valgus=r(0.06, 0.14))
 
 
-def _draw_lab_frames(rng, hinge_tilt: float) -> np.ndarray:
+def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> np.ndarray:
     """A person's thigh and shank landmark frames, (2, 3, 3), right knee (:func:`landmark_frame`).
 
     The offset of ``X`` from the flexion axis uniform in :data:`LAB_X_OFFSET_DEG` for the thigh, the
     shank's uniform within :data:`LAB_X_OFFSET_SPREAD_DEG` of it (and in the range), both turned the
     same way about the vertical: the same knee's landmarks serve both, so the lab's standing knee
-    has a few degrees of IE, not tens. ``X``'s elevation at the stand uniform in
+    has a few degrees of IE, not tens. That way is the person's own, drawn +-1 at random (``None``:
+    people measured by many labs), or one lab's, ``lab_turn`` (+1 or -1, the sense of
+    :func:`landmark_frame`'s ``turn``). The person's draw is made either way, so that a seed keeps
+    its person. ``X``'s elevation at the stand uniform in
     :data:`LAB_X_ELEVATION_DEG` per segment; one sagittal lean of both ``Z`` (uniform within
     +-``_LAB_LEAN_MAX``): the lab sees the standing knee straight, as the functional frames do, so
     that its FE differs from theirs by cross-talk only.
     """
-    turn = rng.choice([-1.0, 1.0])
+    own_turn = rng.choice([-1.0, 1.0])
+    if lab_turn not in (None, 1.0, -1.0):
+        raise ValueError(f"lab_turn must be +1, -1 or None, got {lab_turn!r}")
+    turn = own_turn if lab_turn is None else float(lab_turn)
     lean = rng.uniform(-_LAB_LEAN_MAX, _LAB_LEAN_MAX)
     lo, hi = LAB_X_OFFSET_DEG
     x_thigh = rng.uniform(lo, hi)
@@ -859,6 +874,7 @@ def simulate_human(
     mount: str = "lateral",
     mocap_offset_deg=MOCAP_OFFSET_DEG,
     mocap_scatter_deg: Number = 1.5,
+    lab_turn: float | None = None,
     sway: bool = True,
     acc_range: Number | None = None,
 ) -> dict:
@@ -893,6 +909,9 @@ def simulate_human(
         mount: ``"lateral"`` (on the skin, random turn about its normal) or ``"random"``.
         mocap_offset_deg: the population's marker-model offset (right knee, rotation vector, deg).
         mocap_scatter_deg: per-subject scatter of it, deg per axis.
+        lab_turn: the way the lab's landmark ``X`` turns from the flexion axis about the vertical:
+            ``None``, each person's own (:func:`draw_subject`), or +1 / -1 (right-knee sense,
+            :data:`LAB_TURNS`) for everyone: one lab's convention.
         sway: postural sway in the still stand.
         acc_range: accelerometer full scale, m/s^2 per axis; ``None``: 16 g, unlimited for
             ``sensors="ideal"``; ``inf``: unlimited.
@@ -928,7 +947,7 @@ def simulate_human(
     duration_s = DEFAULT_DURATION_S[movement] if duration_s is None else float(duration_s)
     if not duration_s >= MIN_DURATION_S[movement]:
         raise ValueError(f"duration_s={duration_s:g} is too short for {movement!r}: one bout needs at least {MIN_DURATION_S[movement]:g} s")
-    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg)
+    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(8)]
     r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
     sgn = 1.0 if side == "right" else -1.0

@@ -271,6 +271,27 @@ def test_lab_frames_are_in_the_drawn_ranges_and_differ_between_people(walk):
         assert 6.0 - 1e-6 <= _deg_between(walk[f"true_lab_n_{seg}"], walk[f"true_n_{seg}"]) <= 17.0 + 1e-6
 
 
+@pytest.mark.parametrize("name", ["medial-posterior", "medial-anterior"])
+def test_one_lab_s_turn_keeps_the_person(name):
+    """``lab_turn=+-1``: every person's landmark X turned that way, the frames of the person's own
+    turn where it is that way and their mirror image about the vertical where not; every other
+    drawn value is the person's."""
+    lab_turn = sh.LAB_TURNS[name]
+    for seed in range(40):
+        own, lab = sh.draw_subject(seed), sh.draw_subject(seed, lab_turn=lab_turn)
+        for f in sh.Subject._fields:
+            if f != "lab_frames":
+                np.testing.assert_array_equal(getattr(own, f), getattr(lab, f), err_msg=f)
+        assert np.all(np.sign(lab.lab_frames[:, 1, 0]) == lab_turn)  # X's posterior component: its turn
+        same = np.sign(own.lab_frames[0, 1, 0]) == lab_turn
+        flip = np.diag([1.0, 1.0 if same else -1.0, 1.0])  # y -> -y in the functional frame
+        np.testing.assert_allclose(lab.lab_frames[:, :, 0], (flip @ own.lab_frames)[:, :, 0], atol=1e-12)
+        if same:
+            np.testing.assert_array_equal(lab.lab_frames, own.lab_frames)
+    with pytest.raises(ValueError, match="lab_turn"):
+        sh.draw_subject(1, lab_turn=0.5)
+
+
 def test_screw_home_turns_the_tibia_externally_over_the_last_20_deg_of_extension(squats):
     """A few degrees (4.4-8.4 by the drawn ranges; about 5 in the literature) of external rotation
     from 20 deg of flexion to full extension, most of the coupling's rotation per degree there."""
@@ -313,3 +334,16 @@ def test_lab_truth_is_the_functional_knee_with_the_expected_cross_talk(walk):
     size = np.sqrt(np.mean(dynamic**2))
     assert 0.5 < size < 10.0  # degrees of IE/AA that a hinge would not have
     assert np.sqrt(np.mean((diff[:, 1:] - predicted[:, 1:]) ** 2)) < 0.25 * size
+
+
+def test_simulate_command_writes_one_lab_s_people(tmp_path):
+    """``kneejax simulate --human ... --truth lab --lab-turn NAME``: the lab's truth, its X turned
+    that way on the recording's knee."""
+    from kneejax import cli
+
+    assert cli.main(["simulate", "--human", "squats", "--seed", "2", "--duration", "3", "--side", "left", "--truth", "lab",
+                     "--lab-turn", "medial-anterior", "--out-dir", str(tmp_path)]) == 0
+    with np.load(tmp_path / "human_squats_2.npz") as d:
+        np.testing.assert_array_equal(d["truth_deg"], d["sim_truth_lab_deg"])
+        frames = sh.mirror_matrix(d["sim_lab_frames"])  # stored as this (left) side's: back to the right-knee form
+    assert np.all(np.sign(frames[:, 1, 0]) == sh.LAB_TURNS["medial-anterior"])

@@ -50,7 +50,8 @@ def _simulate_human(args) -> int:
     fs = 100.0 if args.fs is None else args.fs
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
-                                     side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth)
+                                     side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn])
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -84,6 +85,8 @@ def add_command(sub) -> None:
     s.add_argument("--loose-strap", type=float, default=0.0, metavar="DEG", help="--human: loose-strap oscillation of the thigh IMU, deg (10 Hz)")
     s.add_argument("--truth", choices=sim_human.TRUTHS, default="functional",
                    help="--human: truth_deg in the functional frames, a marker model's, or a lab's landmark frames (kneejax.sim_human.TRUTHS)")
+    s.add_argument("--lab-turn", choices=list(sim_human.LAB_TURNS), default="person",
+                   help="--human --truth lab: the landmark X turned from the flexion axis each person's own way, or one way for all (one lab's convention)")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
