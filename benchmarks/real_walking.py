@@ -46,7 +46,9 @@ frame (and one constant heading between the two IMUs' worlds) fitted by least sq
 knee rotation on one half of the window, scored on the other half (both ways, pooled): what
 any constant frames can reach with these orientations and no correction. **Axes**: the angle
 between kneejax's hinge axes (``Calibration.n_thigh`` / ``n_shank``) and the lab's flexion axis
-in those best frames (fitted on the whole window), per segment. **Uncertainty**: the IE / AA
+in those best frames (fitted on the whole window), per segment, and where it points
+(:func:`axis_direction_deg`: its turn about kneejax's superior axis and its elevation, right-knee
+sense), from the walk's fit and at the stand. **Uncertainty**: the IE / AA
 1 sigma kneejax reports (:func:`kneejax.uncertainty.uncertainty_of` over the walking window) and
 its ratio to the RMS, raw and demeaned (the criterion of docs/human.md: between 0.5 and 2).
 **The stand against the walk** (:func:`stand_against_walk`, with the raw ``.mat``): how far each
@@ -65,6 +67,7 @@ import os
 import sys
 import warnings
 
+import jax.numpy as jnp
 import numpy as np
 from scipy.io import loadmat
 from scipy.optimize import least_squares
@@ -75,6 +78,7 @@ from kneejax import readers
 from kneejax.angles import knee_signs
 from kneejax.api import hinge_test
 from kneejax.corrections import name_of
+from kneejax.frames import anatomical_frame
 from kneejax.metrics import angle_error
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
@@ -327,6 +331,20 @@ def axis_angle_deg(u: np.ndarray, v: np.ndarray) -> float:
     """Angle (deg) between two directions, signs kept (180: opposite)."""
     u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
     return float(np.degrees(np.arccos(np.clip(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)), -1.0, 1.0))))
+
+
+def axis_direction_deg(calibration, segment: str, axis: np.ndarray, knee: str) -> dict[str, float]:
+    """Where a direction ``axis`` (``(3,)``, the ``segment`` IMU's sensor frame, e.g. the lab's
+    flexion axis) points in kneejax's anatomical frame of that segment (Eqs. 1-4 of
+    ``calibration``: ``X`` its hinge, ``Z`` its superior axis), deg, in the right knee's sense
+    (both negated on a left knee, its mirror image): ``turn``, about ``Z`` from ``X`` towards ``Y``
+    (positive: the medial end posterior, :func:`kneejax.sim_human.landmark_frame`'s ``turn=+1``;
+    to first order it moves flexion into AA), and ``elevation`` above the ``X``-``Y`` plane
+    (positive: the medial end up; it moves flexion into IE)."""
+    a0, n = (getattr(calibration, f"{k}_{segment}") for k in ("a0", "n"))
+    c = np.asarray(anatomical_frame(jnp.asarray(a0), jnp.asarray(n)), np.float64) @ (axis / np.linalg.norm(axis))
+    sign = 1.0 if knee == "right" else -1.0
+    return {"turn": sign * float(np.degrees(np.arctan2(c[1], c[0]))), "elevation": sign * float(np.degrees(np.arcsin(np.clip(c[2], -1.0, 1.0))))}
 
 
 # --------------------------------------------------------------------------- the floor
@@ -606,11 +624,13 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
         if cal is not None and fl is not None:
             row["axes_to_lab_deg"] = {"thigh": axis_angle_deg(cal.n_thigh, whole.flexion_axis("thigh")),
                                       "shank": axis_angle_deg(cal.n_shank, whole.flexion_axis("shank"))}
+            row["lab_axis_direction_deg"] = {seg: axis_direction_deg(cal, seg, whole.flexion_axis(seg), knee) for seg in ("thigh", "shank")}
         if "stand_vs_walk" in out:  # the IE error with the level the stand's turns predict taken out; the axes at the stand
             w = out["stand_vs_walk"]
             row["ie_rms_turns_removed"] = float(np.sqrt(np.mean((angles[win, 1] - truth[:, 1] - w["ie_offset_deg"]) ** 2)))
             if cal is not None:
                 row["axes_to_lab_stand_deg"] = {seg: axis_angle_deg(n, w[seg]["x_stand"]) for seg, n in (("thigh", cal.n_thigh), ("shank", cal.n_shank))}
+                row["lab_axis_direction_stand_deg"] = {seg: axis_direction_deg(cal, seg, np.asarray(w[seg]["x_stand"]), knee) for seg in ("thigh", "shank")}
         out["variants"][variant] = row
     return out
 
@@ -644,6 +664,15 @@ def table(rows: list[dict]) -> str:
                                 for ax in (row.get("axes_to_lab_deg"), row.get("axes_to_lab_stand_deg")))
             lines.append(f"| {p['pair']} | {v} | {row['lag_samples']:+.1f} | {_cell(a['fe'])} | {_cell(a['ie'])} | {_cell(a['aa'])} | "
                          f"{stand} | {axes} | {axes_stand} | {_sigma_cells(row)} |")
+    if any("lab_axis_direction_deg" in row for p in rows for row in p["variants"].values()):
+        lines += ["", "| pair | variant | the lab's flexion axis from kneejax's, turn / elevation (deg, right-knee sense): thigh | shank | "
+                  "the same, the lab's frames at the stand: thigh | shank |", "|---|---|---|---|---|---|"]
+        for p in rows:
+            for v, row in p["variants"].items():
+                if "lab_axis_direction_deg" in row:
+                    cells = [f"{d[seg]['turn']:+.1f} / {d[seg]['elevation']:+.1f}" if d else ""
+                             for d in (row["lab_axis_direction_deg"], row.get("lab_axis_direction_stand_deg")) for seg in ("thigh", "shank")]
+                    lines.append(f"| {p['pair']} | {v} | {' | '.join(cells)} |")
     if any("floor" in p for p in rows):
         lines += ["", "| pair | IMU lag behind Vicon, thigh / shank (samples) | floor RMS FE / IE / AA (held-out half) | "
                   "the same, demeaned | heading between the IMUs' worlds (deg, halves) | "

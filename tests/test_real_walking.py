@@ -195,6 +195,32 @@ def test_strapdown_heading_drift_sees_only_the_vendor_s_own_turn():
     assert abs(np.median(drift[n // 2 + 10:]) - 7.0) < 1e-6 and np.abs(drift[: n // 2]).max() < 1e-6
 
 
+def test_axis_direction_of_a_known_turn_and_elevation():
+    # kneejax's thigh frame with X = sensor x, Z = sensor z: a direction turned 10 deg from X towards
+    # Y (posterior) and 4 deg up reads +10 / +4 on a right knee, the mirror's -10 / -4 on a left one
+    cal = types.SimpleNamespace(a0_thigh=np.array([0.0, 0.0, 9.81]), n_thigh=np.array([1.0, 0.0, 0.0]))
+    t, e = np.radians(10.0), np.radians(4.0)
+    axis = np.array([np.cos(e) * np.cos(t), np.cos(e) * np.sin(t), np.sin(e)])
+    for knee, sign in (("right", 1.0), ("left", -1.0)):
+        d = rw.axis_direction_deg(cal, "thigh", 3.0 * axis, knee)
+        assert d["turn"] == pytest.approx(sign * 10.0, abs=1e-9) and d["elevation"] == pytest.approx(sign * 4.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_axis_direction_reads_the_simulated_lab_s_turn_on_either_knee(side):
+    # the simulator's landmark X turned its medial end posterior (lab_turn=+1) from the functional
+    # axis reads a positive turn in the benchmark's right-knee sense on both legs: one sign convention
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("squats", 2, duration_s=3.0, truth="lab", side=side, sensors="ideal", tissue=False,
+                                 lab_turn=sim_human.LAB_TURNS["medial-posterior"])
+    for seg in ("thigh", "shank"):
+        cal = types.SimpleNamespace(**{f"a0_{seg}": d[f"true_z_{seg}"], f"n_{seg}": d[f"true_n_{seg}"]})
+        got = rw.axis_direction_deg(cal, seg, d[f"true_lab_n_{seg}"], side)
+        lo, hi = sim_human.LAB_X_OFFSET_DEG
+        assert lo - 4.5 < got["turn"] < hi + 0.5, got
+
+
 @pytest.mark.parametrize("knee", ["right", "left"])
 def test_stand_against_walk_predicts_a_stand_referenced_estimate_s_offset(knee):
     # the shank's lab frame turned by 9 deg at the stand, where the IMUs see a knee of 5 deg IE: a
