@@ -282,6 +282,8 @@ def cli_tune(args) -> int:
         "knees": {f: {"side": k.side, "truth": k.truth, "from": k.origin} for f, k in zip(train_files + hold_files, knees)},
         "truth_files": {f: truths[os.path.realpath(f)] for f in train_files + hold_files if os.path.realpath(f) in truths},
         "hard_rms_deg": {name: {col: float(np.mean(per)) for col, per in v.items()} for name, v in rows.items()},
+        "session_rms_deg": {name: {col: {str(src): [float(x) for x in rms] for src, rms in zip(sets[name].names, np.asarray(per))}
+                                   for col, per in v.items()} for name, v in rows.items()},
         "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start,
     }
     save_tuned(args.out, res.tunable, meta)
