@@ -1,8 +1,10 @@
 """A lab's convention learned once, used for everyone: leave-one-person-out ``kneejax tune`` on
-simulated people scored against a lab's landmark truth (issue 26, part 5).
+simulated people scored against a lab's landmark truth, and one knee of a real walking recording
+held out from the other (issue 26, part 5).
 
-    python benchmarks/lab_convention.py [--seeds 1 2 3 4 5 6] [--duration 30] [--lab-turn medial-posterior medial-anterior person]
-                                        [--steps 12] [--patience 5] [--superior] [--json OUT]
+    python benchmarks/lab_convention.py [--seeds 1 2 3 4 5 6] [--duration 30] [--lab-turn [medial-posterior medial-anterior person]]
+                                        [--steps 12] [--patience 5] [--superior] [--real-walking DIR | --no-real-walking]
+                                        [--json OUT]
 
 **People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors, no
 flexion-only movement (the IMU-only recordings a lab wants angles from for the rest of its people):
@@ -21,6 +23,13 @@ PARAMS.json: the held-out person's RMS error over the bouts (FE / IE / AA, deg) 
 P.json``), the change of their mean, and the fitted hinge-axis offsets (deg about the anatomical
 ``Y`` / ``Z``, thigh and shank, right-knee form, mirrored on a left knee). Pooled per mode: the
 mean over the held-out people.
+
+**Real walking** (``../shared/data/gaittoolbox``, benchmarks/real_walking.py; left out with a note
+where it is missing, or with ``--no-real-walking``): the left knee (thigh ``00B40C45``, shank
+``00B40BA5``) and the right (``00B40C3C``, ``00B40C35``), each as ``kneejax estimate --thigh --shank``
+reads it, stored as a lab would (:func:`walking_session`): ``truth_deg`` the Vicon knee angles
+signed for the knee, minus their mean over the stand, ``trials`` the walking window with truth,
+``knee`` the side. Trained on one knee, the other held out, both ways.
 """
 
 from __future__ import annotations
@@ -36,6 +45,9 @@ import time
 import numpy as np
 
 from kneejax import sim, sim_human
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import real_walking  # noqa: E402 - a sibling script
 
 #: seed parity -> (movement, knee): the issue's two sports recordings
 KINDS = {1: ("cutting", "right"), 0: ("drop_landing", "left")}
@@ -55,6 +67,32 @@ def write_people(folder: str, seeds, duration_s: float, lab_turn) -> dict[int, s
         sim.save_session(paths[seed], sim_human.simulate_human(movement, seed, side=knee, truth="lab",
                                                                duration_s=duration_s, lab_turn=lab_turn))
     return paths
+
+
+def walking_session(data: str, knee: str, folder: str) -> str:
+    """One knee of the real walking as a labelled session NPZ in ``folder`` (module docstring); its path."""
+    from scipy.io import loadmat
+
+    _, cols = real_walking.read_vicon_csv(os.path.join(data, "vicon", f"{real_walking.TRIAL}.csv"))
+    mat = loadmat(os.path.join(data, "rawvicon", f"{real_walking.TRIAL}.mat"), simplify_cells=True)
+    _, _, thigh, shank = next(p for p in real_walking.PAIRS if p[1] == knee)
+    d, session, start = real_walking.load_pair(data, thigh, shank)
+    truth = real_walking.truth_angles(*(real_walking.quat_matrix(cols[c]) for c in real_walking.CSV_SEGMENTS[knee]), knee)
+    stand = real_walking.truth_angles(*(r[slice(*session.still)] for r in real_walking.raw_segments(mat, knee)), knee).mean(axis=0)
+    full = np.zeros((len(d["thigh_gyr"]), 3))
+    full[start:start + len(truth)] = truth - stand
+    keep = {k: v for k, v in d.items() if isinstance(v, np.ndarray) or np.isscalar(v)}
+    path = os.path.join(folder, f"walking_{knee}.npz")
+    np.savez(path, **keep, truth_deg=full, trials=np.array([[start, start + len(truth)]]), still=np.asarray(session.still), knee=knee)
+    return path
+
+
+def real_walking_folds(data: str, args) -> dict:
+    """Trained on one knee of the real walking, the other held out, both ways: ``{held-out knee: fold}``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = {knee: walking_session(data, knee, tmp) for knee in ("left", "right")}
+        return {held: tune_fold([paths[train]], paths[held], os.path.join(tmp, f"P_{held}.json"), args)
+                for held, train in (("right", "left"), ("left", "right"))}
 
 
 def tune_fold(train: list[str], held: str, out: str, args) -> dict:
@@ -89,6 +127,8 @@ def run(args) -> dict:
                 folds[seed] = tune_fold(train, paths[seed], os.path.join(tmp, f"P_{seed}.json"), args)
                 print(f"  {mode}: held out {seed}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         out[mode] = folds
+    if args.real_walking is not None:
+        out["real walking"] = real_walking_folds(args.real_walking, args)
     return out
 
 
@@ -102,9 +142,10 @@ def table(res: dict) -> str:
              "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|"]
     for mode, folds in res.items():
         for seed, f in folds.items():
-            movement, knee = person(seed)
+            movement, knee = ("walking", seed) if mode == "real walking" else person(seed)
             off = "; ".join(" / ".join(f"{x:+.1f}" for x in f["hinge_offsets_deg"][seg]) for seg in ("thigh", "shank"))
-            lines.append(f"| {mode} | {seed} ({movement}, {knee}) | {_three(f['defaults'])} | {_three(f['tuned'])} | "
+            who = f"{knee} knee (trained on the other)" if mode == "real walking" else f"{seed} ({movement}, {knee})"
+            lines.append(f"| {mode} | {who} | {_three(f['defaults'])} | {_three(f['tuned'])} | "
                          f"{f['change_pct']:+.0f}% | {off} |")
         before = np.mean([f["defaults"] for f in folds.values()], axis=0)
         after = np.mean([f["tuned"] for f in folds.values()], axis=0)
@@ -117,20 +158,26 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6], help="the people (at least 2; odd: cutting, right knee)")
     p.add_argument("--duration", type=float, default=30.0, help="movement seconds per person (cutting needs 14)")
-    p.add_argument("--lab-turn", nargs="+", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
-                   help="the landmark frames turned one way for everyone (one lab), or each person's own way")
+    p.add_argument("--lab-turn", nargs="*", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
+                   help="the landmark frames turned one way for everyone (one lab), or each person's own way; none: no simulated people")
     p.add_argument("--steps", type=int, default=12, help="kneejax tune --steps")
     p.add_argument("--patience", type=int, default=5, help="kneejax tune --patience")
     p.add_argument("--superior", action="store_true", help="kneejax tune --superior")
+    p.add_argument("--real-walking", default=real_walking.DATA, metavar="DIR", help="the gaittoolbox folder (default ../shared/data/gaittoolbox)")
+    p.add_argument("--no-real-walking", dest="real_walking", action="store_const", const=None, help="leave the real walking out")
     p.add_argument("--json", help="write the figures here")
     a = p.parse_args(argv)
+    if a.real_walking is not None and not os.path.isdir(a.real_walking):
+        print(f"{a.real_walking}: not found (the gaittoolbox recording, ../shared/data/README.md): no real-walking rows", file=sys.stderr)
+        a.real_walking = None
     a.seeds = list(dict.fromkeys(a.seeds))  # one file per person
-    if len(a.seeds) < 2:
+    if a.lab_turn and len(a.seeds) < 2:
         p.error("--seeds: at least two people (one held out, the others trained on)")
     res = run(a)
     cmd = "python benchmarks/lab_convention.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    print(f"{table(res)}\n\nRMS error over the bouts against the lab's truth, deg; consumer sensors, {a.duration:g} s, "
-          f"no flexion-only movement. Made by `{cmd.strip()}`.")
+    what = ([f"simulated: consumer sensors, {a.duration:g} s, no flexion-only movement"] if a.lab_turn else []) + \
+           (["real walking: Xsens MTx, over its walking window with Vicon truth"] if "real walking" in res else [])
+    print(f"{table(res)}\n\nRMS error over the bouts against the lab's truth, deg; {'; '.join(what)}. Made by `{cmd.strip()}`.")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({mode: {str(k): v for k, v in folds.items()} for mode, folds in res.items()}, f, indent=1)
