@@ -49,6 +49,8 @@ from kneejax import sim, sim_human
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import real_walking  # noqa: E402 - a sibling script
 
+#: the mode name of the real walking's folds
+REAL = "real walking"
 #: seed parity -> (movement, knee): the issue's two sports recordings
 KINDS = {1: ("cutting", "right"), 0: ("drop_landing", "left")}
 
@@ -128,7 +130,7 @@ def run(args) -> dict:
                 print(f"  {mode}: held out {seed}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         out[mode] = folds
     if args.real_walking is not None:
-        out["real walking"] = real_walking_folds(args.real_walking, args)
+        out[REAL] = real_walking_folds(args.real_walking, args)
     return out
 
 
@@ -142,9 +144,8 @@ def table(res: dict) -> str:
              "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|"]
     for mode, folds in res.items():
         for seed, f in folds.items():
-            movement, knee = ("walking", seed) if mode == "real walking" else person(seed)
             off = "; ".join(" / ".join(f"{x:+.1f}" for x in f["hinge_offsets_deg"][seg]) for seg in ("thigh", "shank"))
-            who = f"{knee} knee (trained on the other)" if mode == "real walking" else f"{seed} ({movement}, {knee})"
+            who = f"{seed} knee (trained on the other)" if mode == REAL else f"{seed} ({', '.join(person(seed))})"
             lines.append(f"| {mode} | {who} | {_three(f['defaults'])} | {_three(f['tuned'])} | "
                          f"{f['change_pct']:+.0f}% | {off} |")
         before = np.mean([f["defaults"] for f in folds.values()], axis=0)
@@ -173,10 +174,12 @@ def main(argv=None) -> int:
     a.seeds = list(dict.fromkeys(a.seeds))  # one file per person
     if a.lab_turn and len(a.seeds) < 2:
         p.error("--seeds: at least two people (one held out, the others trained on)")
+    if not a.lab_turn and a.real_walking is None:
+        p.error("nothing to run: no --lab-turn and no real walking")
     res = run(a)
     cmd = "python benchmarks/lab_convention.py " + " ".join(argv if argv is not None else sys.argv[1:])
     what = ([f"simulated: consumer sensors, {a.duration:g} s, no flexion-only movement"] if a.lab_turn else []) + \
-           (["real walking: Xsens MTx, over its walking window with Vicon truth"] if "real walking" in res else [])
+           (["real walking: Xsens MTx, over its walking window with Vicon truth"] if REAL in res else [])
     print(f"{table(res)}\n\nRMS error over the bouts against the lab's truth, deg; {'; '.join(what)}. Made by `{cmd.strip()}`.")
     if a.json:
         with open(a.json, "w") as f:
