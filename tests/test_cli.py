@@ -278,6 +278,17 @@ def test_folder_without_npz_names_its_other_recordings(tmp_path, capsys):
     assert "no session files (*.npz)" in err and "2 other recording(s)" in err and "rec.csv" in err and "as files" in err
 
 
+def test_tune_names_the_sessions_a_fit_made_worse():
+    from kneejax.cli.tune import WORSE_MIN_DEG, worse_sessions
+
+    before = np.array([[1.0, 4.0, 3.0], [1.0, 2.0, 3.0], [0.2, 0.3, 0.4]])
+    after = np.array([[1.0, 9.0, 5.0], [0.5, 1.0, 1.0], [0.4, 0.6, 0.8]])  # worse, better, worse by under WORSE_MIN_DEG
+    assert np.mean(after[2]) - np.mean(before[2]) < WORSE_MIN_DEG
+    (line,) = worse_sessions(["cut.npz", "drop.npz", "tiny.npz"], before, after)
+    assert line == "cut.npz: 2.67 -> 5.00 deg (FE / IE / AA 1.00 / 4.00 / 3.00 -> 1.00 / 9.00 / 5.00)"
+    assert worse_sessions(["cut.npz"], before[:1], before[:1] * 1.2) == []  # 20%: within the share
+
+
 def test_tune_per_session_table_names_every_column_and_angle():
     from kneejax.cli.tune import per_session_table
 

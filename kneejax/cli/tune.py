@@ -38,6 +38,11 @@ from ..readers.c3d import with_c3d_truth
 from ..session import load_session
 from .common import CliError
 
+#: a session whose RMS (mean of FE, IE, AA) the fit raised by more than this share of it, and by
+#: more than WORSE_MIN_DEG, is named in a warning
+WORSE_SHARE = 0.25
+WORSE_MIN_DEG = 0.5
+
 
 def add_command(sub) -> None:
     t = sub.add_parser("tune", help="fit thresholds and hinge-axis offsets to labelled sessions (docs/tuning.md)")
@@ -196,6 +201,19 @@ def per_session_table(names: list[str], columns: dict[str, np.ndarray]) -> list[
     return [head, axes, *rows]
 
 
+def worse_sessions(names: list[str], before: np.ndarray, after: np.ndarray, share: float = WORSE_SHARE,
+                   min_deg: float = WORSE_MIN_DEG) -> list[str]:
+    """The sessions the fit made worse: those whose RMS over FE, IE and AA (``before``, ``after``:
+    (S, 3), deg) rose by more than ``share`` of it and by more than ``min_deg``, one line each.
+
+    A fit lowers the mean over sessions; where the sessions differ (movements, people), it can buy
+    that with one of them, and the mean does not show it."""
+    b, a = np.mean(before, axis=1), np.mean(after, axis=1)
+    return [f"{n}: {b[k]:.2f} -> {a[k]:.2f} deg (FE / IE / AA {' / '.join(f'{x:.2f}' for x in before[k])} -> "
+            f"{' / '.join(f'{x:.2f}' for x in after[k])})"
+            for k, n in enumerate(names) if a[k] - b[k] > max(share * b[k], min_deg)]
+
+
 def auto_correction(sessions, calibrations) -> str:
     """The correction to tune without ``--correction``: :func:`tuning.training_correction`, the
     paper's updates judged on each training session where the calibrations are the paper's; says
@@ -263,6 +281,11 @@ def cli_tune(args) -> int:
             print(_axes_line(f"{name}, {col}", per))
         if args.per_session:
             print("\n".join(per_session_table([os.path.basename(str(src)) for src in sets[name].names], vals)))
+    for name, vals in rows.items():
+        worse = worse_sessions([os.path.basename(str(src)) for src in sets[name].names], vals["paper's defaults"], vals["gradient fit"])
+        if worse:
+            print(f"  warning: the fit made {len(worse)} {name} session(s) worse by more than {100 * WORSE_SHARE:.0f}%: "
+                  + "; ".join(worse), flush=True)
     key = "held-out" if hold is not None else "training"
     before = float(np.mean(rows[key]["paper's defaults"]))
     for col in columns:
