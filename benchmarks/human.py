@@ -44,6 +44,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -53,6 +54,7 @@ import kneejax
 from kneejax import sim_human
 from kneejax.api import hinge_test
 from kneejax.crosstalk import minimise_crosstalk
+from kneejax.frames import axis_direction
 from kneejax.uncertainty import judged, uncertainty_of
 
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
@@ -241,6 +243,12 @@ def score(est: Estimate, d: dict, axes: str = "functional") -> dict:
     ref = truth_axes_prefix(d, axes)
     for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
         out[k] = axis_error_deg(getattr(est, k), d[f"{ref}{k}"])
+    # where the truth's X points from the estimate's hinge (right-knee sense: negated on a left knee)
+    sign = 1.0 if str(d.get("sim_side", "right")) == "right" else -1.0
+    for seg in ("thigh", "shank"):
+        n, z = getattr(est, f"n_{seg}"), getattr(est, f"z_{seg}")
+        out[f"dir_{seg}"] = (np.full(2, np.nan) if n is None else
+                             sign * np.degrees(np.asarray(axis_direction(jnp.asarray(z), jnp.asarray(n), jnp.asarray(d[f"{ref}n_{seg}"])), np.float64)))
     return out
 
 
@@ -253,6 +261,8 @@ def pooled(rows: list[dict]) -> dict:
     out["r"] = np.mean([r["r"] for r in rows], axis=0)
     for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
         out[k] = float(np.mean([r[k] for r in rows]))
+    for k in ("dir_thigh", "dir_shank"):
+        out[k] = np.array([r[k] for r in rows])  # (subjects, 2): turn, elevation, deg
     out["notes"] = sorted({r["note"] for r in rows if r["note"]})
     return out
 
@@ -284,7 +294,8 @@ def run(args) -> tuple[dict, dict]:
                             sc = score(fn(d), d, args.axes)
                         except Exception as e:  # noqa: BLE001 - a failing method is a result
                             sc = {**{k: np.full(3, np.nan) for k in ("rms", "mean", "sd", "r", "sigma")}, "note": f"failed: {type(e).__name__}: {e}"[:120],
-                                  **{k: float("nan") for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")}}
+                                  **{k: float("nan") for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")},
+                                  **{k: np.full(2, np.nan) for k in ("dir_thigh", "dir_shank")}}
                         res.setdefault(key + (name,), []).append(sc)
                     print(f"  {mv} {proto} strap {strap:g} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return {k: pooled(v) for k, v in res.items()}, {k: np.mean(v, axis=0) for k, v in ranges.items()}
@@ -315,6 +326,20 @@ def table(res: dict, ranges: dict, methods: list[str]) -> str:
                 f"{_f(v['z_thigh'], 1)} / {_f(v['z_shank'], 1)} | {' / '.join(_f(x) for x in v['rms'])} | "
                 f"{_f(v['mean'][1])} / {_f(v['sd'][1])} | {_f(v['mean'][2])} / {_f(v['sd'][2])} | {' / '.join(_f(x) for x in v['r'])} | {rr} | "
                 f"{_f(v['sigma'][1], 1)} / {_f(v['sigma'][2], 1)} | {_ratios(v)} |")
+    return "\n".join(lines)
+
+
+def directions(res: dict, methods: list[str], ref: str) -> str:
+    """Where the truth's X points from each method's hinge axes: turn / elevation (deg, right-knee
+    sense, :func:`kneejax.frames.axis_direction`), the mean over the subjects, and the turns' range."""
+    lines = [f"| movement | protocol | strap | method | X of {ref} from the method's hinge, turn / elevation (deg, right-knee sense; "
+             "mean, turn's range): thigh | shank |", "|---|---|---|---|---|---|"]
+    for (mv, proto, strap, meth), v in res.items():
+        if meth not in methods or not np.isfinite(v["dir_thigh"]).all():
+            continue
+        cells = [f"{_f(d[:, 0].mean(), 1)} / {_f(d[:, 1].mean(), 1)} ({_f(d[:, 0].min(), 1)} to {_f(d[:, 0].max(), 1)})"
+                 for d in (v["dir_thigh"], v["dir_shank"])]
+        lines.append(f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
 
 
@@ -369,7 +394,7 @@ def main(argv=None) -> int:
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
     extra = ("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
-    block = (f"{table(res, ranges, methods)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
+    block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "
              f"Made by `{cmd.strip()}`.")
     notes = sorted({n for v in res.values() for n in v["notes"] if n != "given" and not n.startswith("detected")})

@@ -78,7 +78,7 @@ from kneejax import readers
 from kneejax.angles import knee_signs
 from kneejax.api import hinge_test
 from kneejax.corrections import name_of
-from kneejax.frames import anatomical_frame
+from kneejax.frames import axis_direction
 from kneejax.metrics import angle_error
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
@@ -335,16 +335,14 @@ def axis_angle_deg(u: np.ndarray, v: np.ndarray) -> float:
 
 def axis_direction_deg(calibration, segment: str, axis: np.ndarray, knee: str) -> dict[str, float]:
     """Where a direction ``axis`` (``(3,)``, the ``segment`` IMU's sensor frame, e.g. the lab's
-    flexion axis) points in kneejax's anatomical frame of that segment (Eqs. 1-4 of
-    ``calibration``: ``X`` its hinge, ``Z`` its superior axis), deg, in the right knee's sense
-    (both negated on a left knee, its mirror image): ``turn``, about ``Z`` from ``X`` towards ``Y``
-    (positive: the medial end posterior, :func:`kneejax.sim_human.landmark_frame`'s ``turn=+1``;
-    to first order it moves flexion into AA), and ``elevation`` above the ``X``-``Y`` plane
-    (positive: the medial end up; it moves flexion into IE)."""
-    a0, n = (getattr(calibration, f"{k}_{segment}") for k in ("a0", "n"))
-    c = np.asarray(anatomical_frame(jnp.asarray(a0), jnp.asarray(n)), np.float64) @ (axis / np.linalg.norm(axis))
-    sign = 1.0 if knee == "right" else -1.0
-    return {"turn": sign * float(np.degrees(np.arctan2(c[1], c[0]))), "elevation": sign * float(np.degrees(np.arcsin(np.clip(c[2], -1.0, 1.0))))}
+    flexion axis) points in kneejax's anatomical frame of that segment: :func:`kneejax.frames.axis_direction`
+    of ``calibration``'s superior and hinge axes, deg, in the right knee's sense (negated on a left
+    knee). ``turn`` positive: the medial end posterior (:func:`kneejax.sim_human.landmark_frame`'s
+    ``turn=+1``; to first order it moves flexion into AA); ``elevation`` positive: the medial end up
+    (it moves flexion into IE)."""
+    a0, n = (jnp.asarray(getattr(calibration, f"{k}_{segment}")) for k in ("a0", "n"))
+    turn, elevation = (1.0 if knee == "right" else -1.0) * np.degrees(np.asarray(axis_direction(a0, n, jnp.asarray(axis)), np.float64))
+    return {"turn": float(turn), "elevation": float(elevation)}
 
 
 # --------------------------------------------------------------------------- the floor

@@ -29,3 +29,17 @@ def anatomical_frame(superior: Float[Array, "3"], hinge: Float[Array, "3"]) -> F
     y = normalize(cross(normalize(superior), x))
     z = cross(x, y)
     return jnp.stack([x, y, z], axis=0)
+
+
+def axis_direction(superior: Float[Array, "3"], hinge: Float[Array, "3"], axis: Float[Array, "3"]) -> Float[Array, "2"]:
+    """Where ``axis`` points in the anatomical frame of Eqs. 1-4 (:func:`anatomical_frame`), rad.
+
+    All three vectors are in one sensor frame and need not be unit. Returns ``(turn, elevation)``:
+    ``turn`` about ``Z`` from ``X`` towards ``Y`` (``atan2``, in ``(-pi, pi]``), ``elevation``
+    above the ``X``-``Y`` plane (in ``[-pi/2, pi/2]``). With ``X`` the body's left and ``Y``
+    posterior, a positive turn has the right knee's medial end of ``axis`` posterior, a positive
+    elevation its medial end up. A left knee is the mirror image (``x -> -x``), which negates
+    both: multiply by -1 there to read a mirrored convention the same on both knees.
+    """
+    c = anatomical_frame(superior, hinge) @ normalize(axis)
+    return jnp.stack([jnp.arctan2(c[1], c[0]), jnp.arcsin(jnp.clip(c[2], -1.0, 1.0))])

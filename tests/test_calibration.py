@@ -5,6 +5,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from kneejax import rotations as R
 from kneejax.calibration import (
@@ -17,7 +18,7 @@ from kneejax.calibration import (
     relative_sign,
     with_own_stand,
 )
-from kneejax.frames import anatomical_frame
+from kneejax.frames import anatomical_frame, axis_direction
 from kneejax.hinge_fit import GYRO_ONLY_MAX_VERTICAL_RMS, fit_hinge_axes, rate_from_quaternions
 
 
@@ -31,6 +32,19 @@ def test_anatomical_frame_hand_case():
     assert np.linalg.det(M) > 0
     np.testing.assert_allclose(M[0], np.array([1.0, 0, 0.05]) / np.linalg.norm([1.0, 0, 0.05]), atol=1e-6)  # X = hinge
     np.testing.assert_allclose(M[1], [0, 1, 0], atol=1e-6)  # Y = Z x X
+
+
+def test_axis_direction_in_a_turned_sensor_frame():
+    # an anatomical frame turned arbitrarily in its sensor: a direction given by its anatomical
+    # coordinates at a known turn and elevation reads them back, whatever its length
+    turned = Rotation.from_euler("xyz", [20.0, -35.0, 110.0], degrees=True).as_matrix()  # anatomical -> sensor
+    superior, hinge = (jnp.asarray(turned @ v, jnp.float32) for v in (np.array([0.0, 0.03, 9.8]), np.array([2.0, 0.0, 0.0])))
+    frame = np.asarray(anatomical_frame(superior, hinge), np.float64)  # rows X, Y, Z in sensor coordinates
+    for turn, elevation in [(12.0, 3.0), (-170.0, -40.0), (0.0, 89.9)]:
+        t, e = np.radians(turn), np.radians(elevation)
+        a = 5.0 * np.array([np.cos(e) * np.cos(t), np.cos(e) * np.sin(t), np.sin(e)])
+        got = np.degrees(np.asarray(axis_direction(superior, hinge, jnp.asarray(frame.T @ a, jnp.float32))))
+        np.testing.assert_allclose(got, [turn, elevation], atol=2e-3)
 
 
 def test_hinge_axes_and_signs_from_simulated_session(fe_session):

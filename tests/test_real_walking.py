@@ -203,7 +203,7 @@ def test_axis_direction_of_a_known_turn_and_elevation():
     axis = np.array([np.cos(e) * np.cos(t), np.cos(e) * np.sin(t), np.sin(e)])
     for knee, sign in (("right", 1.0), ("left", -1.0)):
         d = rw.axis_direction_deg(cal, "thigh", 3.0 * axis, knee)
-        assert d["turn"] == pytest.approx(sign * 10.0, abs=1e-9) and d["elevation"] == pytest.approx(sign * 4.0, abs=1e-9)
+        assert d["turn"] == pytest.approx(sign * 10.0, abs=1e-4) and d["elevation"] == pytest.approx(sign * 4.0, abs=1e-4)  # float32
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
