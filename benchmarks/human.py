@@ -28,7 +28,10 @@ square over the subjects), the IE and AA error split into its mean over the bout
 (mean over the subjects), the true range (p2-p98) of IE and AA, and the IE / AA uncertainty kneejax
 reports (:func:`kneejax.uncertainty.uncertainty_of` over the bouts, root mean square over the
 subjects) with its ratio to the RMS error (pooled, and the subjects' smallest and largest: the
-criterion of docs/human.md is each between 0.5 and 2). ``--analog`` adds the knee
+criterion of docs/human.md is each between 0.5 and 2). A second table: where the same axes' ``X``
+points from each method's hinge axes (:func:`kneejax.frames.axis_direction`, turn about the
+superior axis and elevation, right-knee sense, the mean over the subjects and the turns' range;
+benchmarks/real_walking.py has the same measure for the real walking). ``--analog`` adds the knee
 analog's ``vertical_aa`` scenario (AA moved with the leg vertical): AA slope and r per method.
 """
 
