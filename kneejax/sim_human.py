@@ -229,8 +229,8 @@ def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> n
     that its FE differs from theirs by cross-talk only.
     """
     own_turn = rng.choice([-1.0, 1.0])
-    if lab_turn not in (None, 1.0, -1.0):
-        raise ValueError(f"lab_turn must be +1, -1 or None, got {lab_turn!r}")
+    if lab_turn not in LAB_TURNS.values():
+        raise ValueError(f"lab_turn must be one of {sorted(LAB_TURNS.values(), key=str)} (sim_human.LAB_TURNS), got {lab_turn!r}")
     turn = own_turn if lab_turn is None else float(lab_turn)
     lean = rng.uniform(-_LAB_LEAN_MAX, _LAB_LEAN_MAX)
     lo, hi = LAB_X_OFFSET_DEG
