@@ -179,6 +179,9 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
                 kneejax_option("tracked")),
     "swing": ("the calibration with axes='swing' (--movement-axes swing: each segment's hinge across the plane it swings in) where "
               "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="swing"))),
+    "fit": ("the calibration with axes='fit' (--movement-axes fit: both hinges as the movement fit gives them, no swing-plane thigh and "
+            "no shank turned by the mean IE) where there is no hinge_cal, else the default's; the default correction",
+            kneejax_option(None, lambda s: kneejax.calibrate(s, axes="fit"))),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),

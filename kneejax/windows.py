@@ -323,18 +323,33 @@ def _trim_rest(gyr_thigh, gyr_shank, fs, lo, hi, min_rate):
 
 
 class NoMovementError(ValueError):
-    """Neither segment turns enough anywhere: nothing to calibrate the hinge axes from."""
+    """The two segments never turn enough together: nothing to calibrate the hinge axes from."""
 
 
-def _moves(gyr_thigh, gyr_shank, fs: float, win_s: float, rate: float) -> bool:
-    """Some ``win_s`` window where both segments turn at ``rate`` RMS (rad/s) or more."""
-    n = len(gyr_thigh)
-    w = min(int(round(win_s * fs)), n)
-    ok = np.ones(n - w + 1, bool)
-    for g in (gyr_thigh, gyr_shank):
-        c = np.concatenate([[0.0], np.cumsum(np.sum(np.asarray(g, np.float64) ** 2, axis=1))])
-        ok &= np.sqrt((c[w:] - c[:-w]) / w) >= rate
-    return bool(ok.any())
+def _window_rms(gyr, w: int) -> np.ndarray:
+    """RMS rate (rad/s) of every ``w``-sample window of ``gyr`` ``(N, 3)``, ``(N - w + 1,)``."""
+    c = np.concatenate([[0.0], np.cumsum(np.sum(np.asarray(gyr, np.float64) ** 2, axis=1))])
+    return np.sqrt(np.maximum(c[w:] - c[:-w], 0.0) / w)
+
+
+def _no_movement(rms_thigh: np.ndarray, rms_shank: np.ndarray, win_s: float, rate: float) -> str | None:
+    """``None`` where some window has both segments turning at ``rate`` RMS (rad/s) or more, else
+    what :class:`NoMovementError` says: each segment's most over any ``win_s`` window, and which
+    segment stays still where only one does (a sit-to-stand's shank): its axis cannot come from
+    its own rates, so that recording needs a flexion-only movement or another's calibration."""
+    if np.any((rms_thigh >= rate) & (rms_shank >= rate)):
+        return None
+    most = {"thigh": float(rms_thigh.max()), "shank": float(rms_shank.max())}
+    msg = (f"no {win_s:g} s stretch where both segments turn at {rate:g} rad/s RMS or more (the most over any {win_s:g} s: "
+           f"thigh {most['thigh']:.3g}, shank {most['shank']:.3g} rad/s): the recording has no movement to calibrate the "
+           "hinge axes from (all still, or movement too small)")
+    slow = [seg for seg, r in most.items() if r < rate]
+    if len(slow) == 1:
+        other = "shank" if slow[0] == "thigh" else "thigh"
+        msg += (f"; only the {other} moves, the {slow[0]} stays nearly still (as a shank does in a sit-to-stand), so the "
+                f"{slow[0]}'s hinge axis cannot be found from this movement: it needs a flexion-only movement (hinge_cal) or "
+                "a calibration from another recording")
+    return msg
 
 
 def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s: float = 2.0, min_rate: float = HINGE_MIN_RATE,
@@ -387,14 +402,14 @@ def detect_hinge(
     as a hinge (walking, landings, cutting), and the calibration must come from that movement.
 
     Raises :class:`NoMovementError` when no window has both segments turning at ``usable_rate``
-    RMS, the still window's limit (:data:`kneejax.session.STILL_GYR_MAX`): a recording at rest, or
-    movement too small to calibrate from.
+    RMS, the still window's limit (:data:`kneejax.session.STILL_GYR_MAX`): a recording at rest,
+    movement too small to calibrate from, or one segment that stays still throughout (its message
+    names it).
     """
-    if not _moves(gyr_thigh, gyr_shank, fs, win_s, usable_rate):
-        raise NoMovementError(
-            f"no {win_s:g} s stretch where both segments turn at {usable_rate:g} rad/s RMS or more: the recording has "
-            "no movement to calibrate the hinge axes from (all still, or movement too small)"
-        )
+    w = min(int(round(win_s * fs)), len(gyr_thigh))
+    problem = _no_movement(_window_rms(gyr_thigh, w), _window_rms(gyr_shank, w), win_s, usable_rate)
+    if problem is not None:
+        raise NoMovementError(problem)
     starts, stops, res = window_residuals(gyr_thigh, gyr_shank, fs, win_s, hop_s, min_rate, refine_below=2 * max_residual)
     if not np.isfinite(res).any():
         note = (f"no flexion-only movement: no {win_s:g} s stretch where both segments turn at {min_rate:g} rad/s RMS or more "

@@ -1,5 +1,6 @@
 """Automatic calibration windows (kneejax.windows) on a simulated session with known truth."""
 
+import re
 import warnings
 
 import numpy as np
@@ -227,6 +228,27 @@ def test_no_usable_movement_names_hinge_cal(rate):
         msg = str(e.value)
         assert msg.startswith("rest.npz: field 'hinge_cal': no 8 s stretch where both segments turn"), msg
         assert "no movement to calibrate the hinge axes from" in msg
+
+
+def test_one_still_segment_is_named():
+    """The thigh flexes, the shank hardly turns (a sit-to-stand's shank): the error names the shank
+    and each segment's largest rate, and says what the recording needs instead."""
+    n = int(30 * FS)
+    rng = np.random.default_rng(3)
+    t = np.arange(n) / FS
+    flex = 1.2 * np.sin(2 * np.pi * 0.25 * t)[:, None] * np.array([1.0, 0.0, 0.0])
+    d = {"fs": FS, "thigh_acc": np.tile([0, 0, 9.81], (n, 1)) + 0.01 * rng.standard_normal((n, 3)),
+         "shank_acc": np.tile([0, 0, 9.81], (n, 1)) + 0.01 * rng.standard_normal((n, 3)),
+         "thigh_gyr": flex + 0.005 * rng.standard_normal((n, 3)), "shank_gyr": 0.05 * flex + 0.005 * rng.standard_normal((n, 3))}
+    with pytest.raises(kneejax.SessionError) as e:
+        windows.fill_windows(d, source="sts.npz", still=(0, 500))
+    msg = str(e.value)
+    assert msg.startswith("sts.npz: field 'hinge_cal': no 8 s stretch where both segments turn at 0.1 rad/s"), msg
+    most = re.search(r"the most over any 8 s: thigh ([0-9.]+), shank ([0-9.]+) rad/s", msg)
+    assert most, msg
+    # RMS of 1.2 sin(.) over whole periods: 1.2 / sqrt(2) = 0.85 rad/s, the shank's 5% of it
+    assert abs(float(most[1]) - 0.85) < 0.03 and abs(float(most[2]) - 0.0425) < 0.005, msg
+    assert "only the thigh moves, the shank stays nearly still" in msg and "hinge_cal" in msg, msg
 
 
 def test_moving_throughout_names_still(stand_walk):
