@@ -12,7 +12,7 @@ import numpy as np
 
 from .angles import knee_signs
 from .batching import PIECE, estimate_groups
-from .calibration import Calibration, calibrate_windows
+from .calibration import Calibration, calibrate_windows, undetermined
 from .corrections import from_name, name_of
 from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
 from .hinge_agreement import UpdateAgreement, recording_agreement
@@ -60,7 +60,9 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
     (:func:`kneejax.movement_calibration.calibrate_movement`, ``options`` passed on: ``tilt``,
     ``vertical_weight``, ``axes``; where only the thigh's axis is the sagittal one the shank's then
     from :func:`stand_referenced_shank`); ``"auto"`` (default): ``"paper"`` where the session has a
-    ``hinge_cal`` window, else ``"movement"``. The session may be the recording itself or a
+    ``hinge_cal`` window, else ``"movement"``, and ``"movement"`` too where that window leaves the
+    axes undetermined (:func:`kneejax.calibration.undetermined`: a squat taken for a flexion-only
+    movement). The session may be the recording itself or a
     separate calibration recording; orientations from kneejax's filter where it has none
     (:func:`with_orientation`).
     """
@@ -68,23 +70,32 @@ def calibrate(session: Session, method: str = "auto", **options) -> Calibration:
         raise ValueError(f"calibration method must be one of {CALIBRATION_METHODS}, got {method!r}")
     session = with_orientation(session)
     if method == "movement" or (method == "auto" and getattr(session, "hinge_cal", None) is None):
-        cal, fit = calibrate_movement(session, with_fit=True, **options)
-        return stand_referenced_shank(session, cal) if float(fit.sagittal) == 1 else cal
+        return _from_movement(session, options)
     if session.hinge_cal is None:  # "paper" asked for, and the recording has no flexion-only movement
         raise no_flexion_error(session.source)
     still = session.window("still")
-    cal = session.window("hinge_cal")
-    return calibrate_windows(
+    window = session.window("hinge_cal")
+    cal = calibrate_windows(
         session.thigh_acc[still],
         session.shank_acc[still],
-        session.thigh_gyr[cal],
-        session.shank_gyr[cal],
-        session.thigh_quat[cal],
-        session.shank_quat[cal],
+        session.thigh_gyr[window],
+        session.shank_gyr[window],
+        session.thigh_quat[window],
+        session.shank_quat[window],
         fs=session.fs,
         thigh_gyr_still=session.thigh_gyr[still],
         shank_gyr_still=session.shank_gyr[still],
     )
+    if method == "auto" and undetermined(cal, session.thigh_gyr[window], session.shank_gyr[window]):
+        return _from_movement(session, options)
+    return cal
+
+
+def _from_movement(session: Session, options: dict) -> Calibration:
+    """The movement calibration of :func:`calibrate` (the shank's axis stand-referenced where only
+    the thigh's is the sagittal one)."""
+    cal, fit = calibrate_movement(session, with_fit=True, **options)
+    return stand_referenced_shank(session, cal) if float(fit.sagittal) == 1 else cal
 
 
 #: the correction of a calibration from ordinary movement: :func:`default_correction` gives it, and

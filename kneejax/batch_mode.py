@@ -29,7 +29,7 @@ from .batching import (
     padded_fields,
     recording_sharding,
 )
-from .calibration import Calibration, calibrate_many, unstack
+from .calibration import Calibration, calibrate_many, undetermined, unstack
 from .cohort import cohort_row, row_of_record
 from .corrections import name_of
 from .outputs import (
@@ -250,7 +250,9 @@ def _batched_calibrations(batch: Batch, members: list[Read]) -> dict[int, Calibr
         try:
             sessions = [members[i].session for i in chunk]
             rows = unstack(calibrate_many(sessions + [sessions[-1]] * (size - len(sessions))))[:len(sessions)]
-            cals.update(zip(chunk, rows))
+            # a window that leaves the axes undetermined: one by one, where calibrate takes the movement
+            cals.update((i, c) for i, s, c in zip(chunk, sessions, rows)
+                        if not undetermined(c, s.thigh_gyr[s.window("hinge_cal")], s.shank_gyr[s.window("hinge_cal")]))
         except Exception:  # noqa: BLE001 - one recording the batched call cannot take: one by one
             pass
     return cals

@@ -33,6 +33,7 @@ from . import aot
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
 from .frames import anatomical_frame
+from .hinge_constraint import undetermined_axes
 from .hinge_fit import (  # noqa: F401
     FIT_RESULTS,
     FIT_SAMPLES,
@@ -231,6 +232,19 @@ def flexion_contrast(
     flipped = eqx.tree_at(lambda c: c.n_shank, calibration, -calibration.n_shank)
     fe_neg = jnp.abs(mean_flexion(flipped, thigh_quat, shank_quat, mask))
     return (fe_pos - fe_neg) / jnp.maximum(fe_pos + fe_neg, 1e-9)
+
+
+def undetermined(calibration: Calibration, thigh_gyr: Float[ArrayLike, "N 3"], shank_gyr: Float[ArrayLike, "N 3"]) -> bool:
+    """Whether a flexion-only movement left the paper calibration's hinge axes undetermined
+    (:func:`kneejax.hinge_constraint.undetermined_axes` of its fit): a squat taken for one.
+
+    Args:
+        calibration: a paper calibration (:func:`calibrate_windows`).
+        thigh_gyr, shank_gyr: the rates of its calibration movement, rad/s, sensor frames.
+    """
+    g = np.concatenate([np.asarray(thigh_gyr, np.float64), np.asarray(shank_gyr, np.float64)])
+    rate = float(np.sqrt(np.mean(np.sum(g * g, axis=1)))) if len(g) else 0.0
+    return bool(undetermined_axes(calibration.residual_rms, calibration.identifiability, jnp.asarray(rate, jnp.float32)))
 
 
 def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode) -> Calibration:

@@ -43,9 +43,10 @@ from types import ModuleType
 
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import soa
+from ._numerics import eps
 from .rotations import cross, normalize
 
 #: rad/s. The fits smooth ``|w x j|`` to ``sqrt(|w x j|^2 + SMOOTH^2)``: its Jacobian is then
@@ -147,6 +148,33 @@ def vertical_residual(
         j_t, j_s: unit hinge axes in the same frames.
     """
     return v_t @ j_t - v_s @ j_s
+
+
+#: a hinge fit whose RMS residual, relative to the RMS rate, is more than this many times its
+#: identifiability leaves its weakest axis direction undetermined (:func:`undetermined_axes`)
+UNDETERMINED_RATIO = 1.0
+
+
+def undetermined_axes(
+    residual_rms: Float[ArrayLike, ""], identifiability: Float[ArrayLike, ""], rms_rate: Float[ArrayLike, ""]
+) -> Bool[Array, ""]:
+    """Whether a hinge fit left the axes undetermined (boolean, traceable).
+
+    To first order a fit whose residual is a fraction ``r`` of the rates moves its weakest axis
+    direction by up to ``r / identifiability`` rad; at :data:`UNDETERMINED_RATIO` that is a radian,
+    and the movement says nothing about that direction. A squat is the case: thigh and shank turn
+    about parallel axes in step, so the constraint holds along a whole family of axis pairs, and
+    soft tissue and sensor errors leave residuals of several percent. A fit without residual is
+    exact however ill-conditioned (a rigid hinge, noise-free rates): a residual under ``sqrt(eps)``
+    of the rates (the resolution of the fit's arithmetic, :func:`kneejax._numerics.eps`) counts as none.
+
+    Args:
+        residual_rms: the fit's RMS gyroscope residual, rad/s.
+        identifiability: its smallest over largest singular value, in [0, 1].
+        rms_rate: RMS rate of the movement it was fitted on (both segments), rad/s.
+    """
+    floor = float(np.sqrt(eps(jnp.result_type(residual_rms))))
+    return residual_rms > jnp.maximum(UNDETERMINED_RATIO * identifiability, floor) * rms_rate
 
 
 def cauchy_residual(r: Float[ArrayLike, " M"], c: Float[ArrayLike, ""]) -> Float[Array, " M"]:

@@ -74,7 +74,12 @@ Options (named, measured in docs/calibration.md)
   of its swing plane (where ``"fit"`` is exact), so ``"auto"`` uses it only where the fit's
   gyroscope residual is at least :data:`AUTO_RESIDUAL` (2%) of the rates: a knee that is no rigid
   hinge, or IMUs on soft tissue (the residuals of people and of the knee analog:
-  docs/calibration.md). ``"swing"`` takes the shank's hinge from the plane the shank swings in
+  docs/calibration.md). Where such a fit does not determine the axes (its identifiability under
+  :data:`AUTO_IDENTIFIABILITY`: thigh and shank turn about parallel axes in step, as in a squat,
+  and the knee's own IE / AA move the fit along the direction left free) and the shank swings
+  (at least :data:`AUTO_SHANK_SWING` of the thigh's rate across its superior axis), ``"auto"``
+  takes both hinges from the swing planes, as ``"swing"`` does, with their signs decided on them.
+  ``"swing"`` takes the shank's hinge from the plane the shank swings in
   too, in place of the fitted axis turned by the mean IE: each segment's ``X`` then lies across the
   plane of progression, as landmark frames built in a neutral stand do, rather than along the knee's
   functional axis (a candidate for axes that match a lab's; measured in docs/human.md, not the
@@ -150,7 +155,8 @@ class MovementFit(eqx.Module):
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
         sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`), 2 where both
-            segments' are (``"swing"``), else 0.
+            segments' are (``"swing"``, or ``"auto"`` on a fit that does not determine the axes),
+            else 0.
         identifiability: smallest / largest singular value of the weighted residuals' Jacobian
             over the fitted axis coordinates, in [0, 1] (the measure of
             :attr:`kneejax.hinge_fit.HingeFit.identifiability`): near 0 the movement leaves an axis
@@ -296,6 +302,13 @@ def _swing_normal(j, gyr, up, w):
     return jnp.where(n @ j < 0, -n, n)
 
 
+def _swing_rate(gyr, up, w):
+    """RMS rate (rad/s) of a segment across its superior axis ``up`` (the rates its swing plane is
+    found from), over the samples weighted ``w``."""
+    g = gyr - (gyr @ up)[:, None] * up
+    return jnp.sqrt(jnp.sum(w * jnp.sum(g * g, axis=1)) / jnp.maximum(jnp.sum(w), 1.0))
+
+
 def _identifiability(h: Float[Array, "4 4"], free: Float[Array, "4"]) -> Float[Array, ""]:
     """``sqrt(lambda_min / lambda_max)`` of ``h = J^T W J`` over the free coordinates. The fixed
     ones' rows and columns of ``h`` are zero (:func:`_normal_equations`), so their eigenvalues are
@@ -326,6 +339,28 @@ def _sandwich(x, data, vertical_weight):
     return 0.5 * (cov + cov.T), res, share, n_eff, _identifiability(ne.h, free)
 
 
+def _signed(j_t, j_s, data):
+    """The axes with their signs resolved, and the sign evidence (:attr:`MovementFit.sign_agreement`).
+
+    Of the two relative signs the one whose knee angles are consistent with one world alignment per
+    stretch, then the overall sign that makes the mean flexion positive. The spread of the
+    per-sample alignments within the stretches decides where it is decisive (the hinge leaves the
+    horizontal: the wrong sign needs a different alignment at every tilt); else (a hinge near the
+    horizontal, IE turning the shank's axis) the mean flexion, which nearly cancels with the wrong
+    sign.
+    """
+    mask = data["mask"]
+    z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
+    agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
+    (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    by_spread = jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)
+    rel = jnp.where(by_spread, jnp.where(sp_pos <= sp_neg, 1.0, -1.0), jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
+    flex = jnp.where(rel > 0, fe_pos, fe_neg)
+    s = jnp.where(flex >= 0, 1.0, -1.0)
+    evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
+    return s * j_t, s * rel * j_s, evidence
+
+
 def _fit(data, vertical_weight) -> MovementFit:
     """The whole fit on fixed-shape inputs (:func:`movement_inputs`); jitted as :data:`_fit_fixed`, compiled once per process."""
     mask, move = data["mask"], data["move"]
@@ -351,28 +386,24 @@ def _fit(data, vertical_weight) -> MovementFit:
     best = jnp.argmin(jnp.where(jnp.isfinite(costs), costs, jnp.inf))
     x = (xs[0][best], xs[1][best])
     x = jax.lax.fori_loop(0, _IRLS_STEPS, lambda _, x: _gn_step(x, data, vertical_weight, True), x)
-    j_t, j_s = x
-    # signs: of the two relative signs the one whose knee angles are consistent with one world
-    # alignment per stretch, then the overall sign that makes the mean flexion positive
-    z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
-    agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
-    (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
-    # the spread of the per-sample alignments within the stretches decides where it is decisive (the
-    # hinge leaves the horizontal: the wrong sign needs a different alignment at every tilt); else
-    # (a hinge near the horizontal, IE turning the shank's axis) the mean flexion, which nearly
-    # cancels with the wrong sign
-    by_spread = jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)
-    rel = jnp.where(by_spread, jnp.where(sp_pos <= sp_neg, 1.0, -1.0), jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
-    flex = jnp.where(rel > 0, fe_pos, fe_neg)
-    s = jnp.where(flex >= 0, 1.0, -1.0)
-    j_t, j_s = s * j_t, s * rel * j_s
-    evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
+    j_t, j_s, evidence = _signed(*x, data)
     cov, res, share, n_eff, ident = _sandwich((j_t, j_s), data, vertical_weight)
-    # axes="auto": sagittal where the fit leaves a knee that is no rigid hinge (module docstring)
-    swing = data["axes"] == 3.0
-    sag = (data["axes"] == 1.0) | swing | ((data["axes"] == 2.0) & (res >= AUTO_RESIDUAL * rate))
+    # axes="auto": sagittal where the fit leaves a knee that is no rigid hinge; both segments' swing
+    # planes where the fit does not determine the axes and the shank swings (module docstring)
+    person = (data["axes"] == 2.0) & (res >= AUTO_RESIDUAL * rate)
+    undetermined = person & (ident < AUTO_IDENTIFIABILITY) & (
+        _swing_rate(data["gyr_s"], data["up_s"], wm) >= AUTO_SHANK_SWING * _swing_rate(data["gyr_t"], data["up_t"], wm))
+    swing = (data["axes"] == 3.0) | undetermined
+    sag = (data["axes"] == 1.0) | swing | person
     j_t = jnp.where(sag, _swing_normal(j_t, data["gyr_t"], data["up_t"], wm), j_t)
-    j_s = jnp.where(swing, _swing_normal(j_s, data["gyr_s"], data["up_s"], wm), j_s)
+    n_s = _swing_normal(j_s, data["gyr_s"], data["up_s"], wm)
+    # both axes from the swing planes: their signs are decided on them, not inherited from a fit
+    # that may not have determined them
+    both_t, both_s, both_evidence = _signed(j_t, n_s, data)
+    j_t, j_s = jnp.where(swing, both_t, j_t), jnp.where(swing, both_s, j_s)
+    evidence = jnp.where(swing, both_evidence, evidence)
+    # the fit's scatter along a direction it did not determine says nothing of the swing planes' axes
+    cov = jnp.where(swing & (ident < AUTO_IDENTIFIABILITY), jnp.asarray(prior_cov(MOVEMENT_MODEL), cov.dtype), cov)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
                        hinge_share=share, n_effective=n_eff, sagittal=(sag.astype(res.dtype) + swing.astype(res.dtype)),
                        identifiability=ident)
@@ -506,6 +537,13 @@ TILTS = ("still", "fit")
 #: from the fit), ``"sagittal"`` (the thigh's from the plane it swings in; module docstring) or
 #: ``"swing"`` (both segments' from the planes they swing in)
 AXES = ("auto", "fit", "sagittal", "swing")
+#: ``axes="auto"``, a knee that is no rigid hinge: below this :attr:`MovementFit.identifiability` its
+#: own IE / AA move the fit along a direction the movement does not determine (thigh and shank turn
+#: about parallel axes in step: a squat), and where the shank swings across its superior axis at
+#: least ``AUTO_SHANK_SWING`` times as fast as the thigh (a sit-to-stand's shank hardly swings),
+#: both hinges come from the planes the segments swing in (docs/calibration.md has the values)
+AUTO_IDENTIFIABILITY = 0.2
+AUTO_SHANK_SWING = 0.25
 #: ``axes="auto"``: the fit's RMS gyroscope residual, relative to the RMS rate of the moving samples,
 #: from which the knee counts as no rigid hinge: 0.000-0.004 on the knee analog, 0.045-0.11 for
 #: simulated people (0.02-0.04 for simulated people with a hinge knee; docs/calibration.md)

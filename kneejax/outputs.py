@@ -151,7 +151,8 @@ def summary_lines(session, calibration, result, variant: AbstractCorrection, opt
         f"{'gravity-aided' if bool(calibration.hinge_aided) else 'gyro-only'} hinge fit, residual "
         f"{np.degrees(float(calibration.residual_rms)):.2f} deg/s, identifiability {float(calibration.identifiability):.3f}, "
         f"sign agreement {float(calibration.sign_agreement):.2f}",
-        *_uncertainty_lines(calibration, sigma, model_for(calibration) if model is None else model),
+        *_uncertainty_lines(calibration, sigma, model_for(calibration) if model is None else model,
+                            fell_back=session.hinge_cal is not None and not source and options.calibration_method == "auto"),
         f"  updates      {100 * float(result.update_share):.1f}% of samples (Case 1a {100 * c1a:.1f}%, Case 1b {100 * c1b:.1f}%), "
         f"longest gap {float(result.longest_gap_s):.1f} s without a sample the correction used (the output's used column)",
     ]
@@ -191,9 +192,13 @@ def params_lines(path: str, params: Params, knee: str) -> list[str]:
             "               " + (offsets.describe() if offsets is not None else "no calibration offsets")]
 
 
-def _uncertainty_lines(calibration, sigma, model: UncertaintyModel) -> list[str]:
-    """The calibration method and the axis / angle uncertainty (of ``model``), for :func:`summary_lines`."""
-    how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used)"
+def _uncertainty_lines(calibration, sigma, model: UncertaintyModel, fell_back: bool = False) -> list[str]:
+    """The calibration method and the axis / angle uncertainty (of ``model``), for :func:`summary_lines`;
+    ``fell_back``: the recording's own calibration by ``"auto"`` with a ``hinge_cal`` window, so that
+    a movement calibration says why (:func:`kneejax.calibrate`)."""
+    how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used"
+           + ("; its hinge_cal window leaves the hinge axes undetermined, as a squat does: kneejax.calibration.undetermined)"
+              if fell_back else ")")
            if float(calibration.movement) > 0 else "the paper's, from the flexion-only hinge_cal window")
     out = [f"  method       {how}"]
     if sigma is not None:

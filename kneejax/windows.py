@@ -20,6 +20,9 @@ all. This module finds what there is:
   the hinge axes can come from the ordinary movement; :func:`no_flexion_error` is the error where
   they cannot. A knee whose IE and AA follow FE in proportion moves about one (tilted) axis: the
   constraint does not see that, so squats (and, in stretches, stairs) can count as flexion-only.
+  A squat's thigh and shank turn about parallel axes in step, which leaves the hinge fit's axes
+  undetermined: :func:`kneejax.calibrate` sees that in the fit (``kneejax.calibration.undetermined``)
+  and calibrates from the movement instead.
 * **still** -- samples where both gyro norms (moving mean over ``smooth_s``) are below
   ``gyr_max`` and both accelerometer norms are steady (moving std below ``acc_std_max``) and
   within ``acc_tol`` of g; runs of at least ``min_s`` seconds are candidates (trimmed by

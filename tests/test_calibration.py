@@ -282,3 +282,47 @@ def test_a_hinge_that_stays_horizontal_gets_its_sign_from_the_flexion(seed):
     assert abs(float(cal.sign_agreement) - float(flexion_contrast(cal, q_t, q_s))) < 0.01  # the fit's resampled window
     fe = np.asarray(kneejax.estimate(s, cal).angles)[:, 0]
     assert np.sqrt(np.mean((fe - d["truth_deg"][:, 0]) ** 2)) < 0.5
+
+
+def test_undetermined_axes_by_hand():
+    """A residual of r of the rates moves the weakest direction by up to r / identifiability rad:
+    undetermined from one radian on; a fit without residual is exact however ill-conditioned."""
+    from kneejax.hinge_constraint import undetermined_axes
+
+    f = lambda res, ident, rate: bool(undetermined_axes(jnp.float32(res), jnp.float32(ident), jnp.float32(rate)))  # noqa: E731
+    assert f(0.05, 0.01, 1.0)  # a squat's: 5% residual, identifiability 0.01 -> 5 rad
+    assert not f(0.03, 0.2, 1.0)  # a flexion-only movement's: 0.15 rad
+    assert not f(0.0, 0.0, 1.0) and not f(1e-5, 0.0, 1.0)  # no residual (float32's resolution): exact
+    assert f(0.011, 0.01, 1.0) and not f(0.009, 0.01, 1.0)  # the ratio at 1
+    assert not f(0.05, 0.01, 10.0)  # relative to the rates
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_squats_are_no_flexion_only_movement(seed):
+    """A person's squats look like a hinge (their hinge residual is small), so detection takes them
+    for the flexion-only movement. But thigh and shank turn about parallel axes in step: the paper's
+    fit on them lands 30 / 80 deg off (FE 29 deg RMS). ``calibrate`` sees that its axes are
+    undetermined and calibrates from the movement, both hinges from the planes the segments swing in."""
+    import kneejax
+    from kneejax import sim_human
+    from kneejax.calibration import undetermined
+
+    d = sim_human.simulate_human("squats", seed=seed, duration_s=30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dd, rep = kneejax.fill_windows(d, source="test")
+        s = kneejax.validate_session(dd, source="test")
+        paper = kneejax.calibrate(s, method="paper")
+        cal = kneejax.calibrate(s)
+    assert rep.hinge_cal is not None  # taken for a flexion-only movement
+    w = s.window("hinge_cal")
+    assert undetermined(paper, s.thigh_gyr[w], s.shank_gyr[w])
+    err = lambda a, b: np.degrees(np.arccos(min(1.0, abs(float(np.dot(a, b))))))  # noqa: E731
+    assert err(paper.n_thigh, d["true_n_thigh"]) > 20 and err(paper.n_shank, d["true_n_shank"]) > 45
+    assert float(cal.movement) == 1.0
+    assert err(cal.n_thigh, d["true_n_thigh"]) < 5 and err(cal.n_shank, d["true_n_shank"]) < 20
+    m = np.zeros(len(d["thigh_gyr"]), bool)
+    for a, b in d["trials"]:
+        m[a:b] = True
+    fe = np.asarray(kneejax.estimate(s, cal).angles)[m, 0]
+    assert np.sqrt(np.mean((fe - d["truth_deg"][m, 0]) ** 2)) < 3.0

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -298,3 +299,20 @@ def test_tune_per_session_table_names_every_column_and_angle():
     assert axes.split() == ["session", "FE", "IE", "AA", "FE", "IE", "AA"]
     assert rows[0].split() == ["a_long_session_name.npz", "1.500", "1.500", "1.500", "0.100", "0.200", "0.300"]
     assert rows[1].split()[0] == "b.npz" and len(rows) == 2
+
+
+def test_squats_summary_says_why_the_movement_calibrates(tmp_path, capsys):
+    """A person's squats without a calibration movement: the detected flexion-only window leaves the
+    axes undetermined, and the summary's method line says so (a calibration from the movement)."""
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("squats", seed=1, duration_s=20)
+    d = {k: v for k, v in d.items() if k != "hinge_cal" and not k.startswith("sim_")}
+    path = tmp_path / "squats.npz"
+    np.savez(path, **d)
+    assert main(["estimate", str(path), "--out", str(tmp_path / "a.csv")]) == 0
+    text = capsys.readouterr().out
+    assert "hinge_cal" in text and "detected" in text
+    assert "from ordinary movement" in text and "leaves the hinge axes undetermined" in text
+    rms = re.search(r"vs truth_deg \(trial windows\): RMS FE ([0-9.]+)", text)
+    assert rms and float(rms[1]) < 3.0, text

@@ -95,7 +95,8 @@ def _swing_normal_np(gyr, up, fs, min_rate=0.2):
 
 def test_swing_axes_are_each_segments_plane_normal(gait):
     """``axes="swing"``: both hinges across the planes the segments swing in (the thigh's as
-    ``"sagittal"`` takes it), signs as the fit's, and ``kneejax.calibrate`` leaves the shank's unturned."""
+    ``"sagittal"`` takes it), signs decided on them (here, where the fit is determined, the fit's),
+    and ``kneejax.calibrate`` leaves the shank's unturned."""
     _, s, fitted, _ = gait
     cal, fit = calibrate_movement(s, axes="swing", with_fit=True)
     assert float(fit.sagittal) == 2.0
@@ -105,6 +106,30 @@ def test_swing_axes_are_each_segments_plane_normal(gait):
         assert _angle_deg(n, want) < 0.5, seg  # the fit's rates are subsampled and impact-masked
         assert float(n @ np.asarray(getattr(fitted, f"n_{seg}"))) > 0  # the fit's signs
     np.testing.assert_array_equal(np.asarray(kneejax.calibrate(s, "movement", axes="swing").n_shank), np.asarray(cal.n_shank))
+
+
+@pytest.mark.parametrize("movement, both", [("squats", True), ("sit_to_stand", False)])
+def test_an_undetermined_fit_takes_both_swing_planes(movement, both):
+    """A person's squats: thigh and shank turn about parallel axes in step, the fit does not
+    determine the axes (identifiability under ``AUTO_IDENTIFIABILITY``) and its shank lands tens of
+    degrees off; the shank swings, so ``"auto"`` takes both hinges from the swing planes, signed
+    for positive flexion. A sit-to-stand's fit is as ill-conditioned, but its shank hardly swings:
+    the fitted shank stays (turned by the mean IE)."""
+    from kneejax import sim_human
+    from kneejax.movement_calibration import AUTO_IDENTIFIABILITY
+
+    d = sim_human.simulate_human(movement, seed=1, duration_s=30)
+    d = {k: v for k, v in d.items() if k != "hinge_cal"}
+    s = kneejax.with_orientation(kneejax.validate_session(d, source="test"))
+    cal, fit = calibrate_movement(s, with_fit=True)
+    assert float(fit.identifiability) < AUTO_IDENTIFIABILITY
+    assert float(fit.sagittal) == (2.0 if both else 1.0)
+    if both:
+        want = _swing_normal_np(s.shank_gyr, cal.a0_shank, s.fs)
+        assert _angle_deg(cal.n_shank, want) < 0.5
+        assert _angle_deg(cal.n_shank, d["true_n_shank"]) < 20
+    for seg in ("thigh", "shank"):  # flexion positive: the truth's sense
+        assert float(np.dot(getattr(cal, f"n_{seg}"), d[f"true_n_{seg}"])) > 0, seg
 
 
 def test_movement_signs_give_positive_flexion(gait):
