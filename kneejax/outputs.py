@@ -196,10 +196,11 @@ def _uncertainty_lines(calibration, sigma, model: UncertaintyModel, fell_back: b
     """The calibration method and the axis / angle uncertainty (of ``model``), for :func:`summary_lines`;
     ``fell_back``: the recording's own calibration by ``"auto"`` with a ``hinge_cal`` window, so that
     a movement calibration says why (:func:`kneejax.calibrate`)."""
-    how = ("from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used"
-           + ("; its hinge_cal window leaves the hinge axes undetermined, as a squat does: kneejax.calibration.undetermined)"
-              if fell_back else ")")
-           if float(calibration.movement) > 0 else "the paper's, from the flexion-only hinge_cal window")
+    if float(calibration.movement) > 0:
+        why = "; its hinge_cal window leaves the hinge axes undetermined, as a squat does: kneejax.calibration.undetermined"
+        how = f"from ordinary movement (all of the recording's movement, robust weights; no hinge_cal used{why if fell_back else ''})"
+    else:
+        how = "the paper's, from the flexion-only hinge_cal window"
     out = [f"  method       {how}"]
     if sigma is not None:
         d = np.diagonal(np.asarray(calibration.axis_cov, np.float64))
