@@ -150,31 +150,40 @@ def vertical_residual(
     return v_t @ j_t - v_s @ j_s
 
 
-#: a hinge fit whose RMS residual, relative to the RMS rate, is more than this many times its
-#: identifiability leaves its weakest axis direction undetermined (:func:`undetermined_axes`)
+#: a hinge fit whose :func:`axis_error_bound` is more than this (rad) leaves its weakest axis
+#: direction undetermined (:func:`undetermined_axes`)
 UNDETERMINED_RATIO = 1.0
 
 
-def undetermined_axes(
+def axis_error_bound(
     residual_rms: Float[ArrayLike, ""], identifiability: Float[ArrayLike, ""], rms_rate: Float[ArrayLike, ""]
-) -> Bool[Array, ""]:
-    """Whether a hinge fit left the axes undetermined (boolean, traceable).
+) -> Float[Array, ""]:
+    """How far a hinge fit's weakest axis direction can be off, to first order, rad.
 
-    To first order a fit whose residual is a fraction ``r`` of the rates moves its weakest axis
-    direction by up to ``r / identifiability`` rad; at :data:`UNDETERMINED_RATIO` that is a radian,
-    and the movement says nothing about that direction. A squat is the case: thigh and shank turn
-    about parallel axes in step, so the constraint holds along a whole family of axis pairs, and
-    soft tissue and sensor errors leave residuals of several percent. A fit without residual is
-    exact however ill-conditioned (a rigid hinge, noise-free rates): a residual under ``sqrt(eps)``
-    of the rates (the resolution of the fit's arithmetic, :func:`kneejax._numerics.eps`) counts as none.
+    A fit whose residual is a fraction ``r`` of the rates moves its weakest direction by up to
+    ``r / identifiability``. A fit without residual is exact however ill-conditioned (a rigid
+    hinge, noise-free rates): a residual under ``sqrt(eps)`` of the rates (the resolution of the
+    fit's arithmetic, :func:`kneejax._numerics.eps`) counts as none, and the bound is 0.
 
     Args:
         residual_rms: the fit's RMS gyroscope residual, rad/s.
         identifiability: its smallest over largest singular value, in [0, 1].
         rms_rate: RMS rate of the movement it was fitted on (both segments), rad/s.
     """
-    floor = float(np.sqrt(eps(jnp.result_type(residual_rms))))
-    return residual_rms > jnp.maximum(UNDETERMINED_RATIO * identifiability, floor) * rms_rate
+    e = eps(jnp.result_type(residual_rms))
+    r = residual_rms / jnp.maximum(rms_rate, e * e)
+    return jnp.where(r > np.sqrt(e), r / jnp.maximum(identifiability, e * e), 0.0)
+
+
+def undetermined_axes(
+    residual_rms: Float[ArrayLike, ""], identifiability: Float[ArrayLike, ""], rms_rate: Float[ArrayLike, ""]
+) -> Bool[Array, ""]:
+    """Whether a hinge fit left the axes undetermined (traceable): its :func:`axis_error_bound` more
+    than :data:`UNDETERMINED_RATIO`, a radian, so that the movement says nothing about its weakest
+    direction. A squat is the case: thigh and shank turn about parallel axes in step, so the
+    constraint holds along a whole family of axis pairs, and soft tissue and sensor errors leave
+    residuals of several percent. Arguments as :func:`axis_error_bound`."""
+    return axis_error_bound(residual_rms, identifiability, rms_rate) > UNDETERMINED_RATIO
 
 
 def cauchy_residual(r: Float[ArrayLike, " M"], c: Float[ArrayLike, ""]) -> Float[Array, " M"]:
