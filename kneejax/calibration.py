@@ -13,9 +13,7 @@
   frame by half a turn about the vertical, which changes FE from the sum of the two segments'
   inclinations to their difference (:func:`flexion_contrast`): the sign with the larger mean
   flexion is taken, as :mod:`kneejax.movement_calibration` does for a hinge near the horizontal
-  (a person's thigh and shank incline in the knee-flexing sense together). Where the two disagree
-  the vertical decides only if the elevation is at least the fit's own error bound
-  (:func:`kneejax.hinge_constraint.axis_error_bound`). The *overall* sign
+  (a person's thigh and shank incline in the knee-flexing sense together). The *overall* sign
   makes flexion positive: FE during the calibration movement (which flexes away from the still
   pose) must be positive on average; flipping both axes flips FE and AA and leaves IE.
 * Eqs. 1-4: ``Y = Z x X`` (normalised), ``Z = X x Y``; the DCM ``R_A/S`` has rows ``X, Y, Z``.
@@ -35,7 +33,7 @@ from . import aot
 from .angles import decompose_xzy, knee_rotation
 from .corrections import aligned_correction, hinge_axes_in_world
 from .frames import anatomical_frame
-from .hinge_constraint import axis_error_bound, undetermined_axes
+from .hinge_constraint import rms_rate, undetermined_axes
 from .hinge_fit import (  # noqa: F401
     FIT_RESULTS,
     FIT_SAMPLES,
@@ -244,25 +242,18 @@ def undetermined(calibration: Calibration, thigh_gyr: Float[ArrayLike, "N 3"], s
         calibration: a paper calibration (:func:`calibrate_windows`).
         thigh_gyr, shank_gyr: the rates of its calibration movement, rad/s, sensor frames.
     """
-    g = np.concatenate([np.asarray(thigh_gyr, np.float64), np.asarray(shank_gyr, np.float64)])
-    rate = float(np.sqrt(np.mean(np.sum(g * g, axis=1)))) if len(g) else 0.0
-    return bool(undetermined_axes(calibration.residual_rms, calibration.identifiability, jnp.asarray(rate, jnp.float32)))
+    rate = rms_rate(jnp.asarray(thigh_gyr, jnp.float32), jnp.asarray(shank_gyr, jnp.float32), float(max(len(thigh_gyr), 1)))
+    return bool(undetermined_axes(calibration.residual_rms, calibration.identifiability, rate))
 
 
 def _calibrate_window(a0_t, a0_s, gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode) -> Calibration:
     """The calibration from fixed-length inputs (:func:`kneejax.hinge_fit._fit_inputs`); traceable."""
     fit = _fit_window(gyr_t, gyr_s, gyr_t_lp, gyr_s_lp, q_t, q_s, mask, has_q, mode)
     unsigned = Calibration(a0_thigh=a0_t, a0_shank=a0_s, n_thigh=fit.n_thigh, n_shank=fit.n_shank)
-    # the relative sign from the shared vertical where the hinge left the horizontal, else from the
-    # flexion; where the two disagree, the vertical only where the hinge left the horizontal by more
-    # than the fitted axes' own error can (their vertical components are otherwise those errors)
-    elevation = hinge_elevation_rms(fit.n_thigh, fit.n_shank, q_t, q_s, mask)
-    by_vertical = relative_sign(fit.n_thigh, fit.n_shank, q_t, q_s, mask)
-    by_flexion = flexion_contrast(unsigned, q_t, q_s, mask)
-    rate = jnp.sqrt(jnp.sum(mask * (jnp.sum(gyr_t * gyr_t, axis=1) + jnp.sum(gyr_s * gyr_s, axis=1))) / jnp.maximum(2.0 * jnp.sum(mask), 1.0))
-    vertical = (elevation >= jnp.radians(VERTICAL_MIN_DEG)) & (
-        (by_vertical * by_flexion >= 0) | (elevation >= axis_error_bound(fit.residual_rms, fit.identifiability, rate)))
-    evidence = jnp.where(vertical, by_vertical, by_flexion)
+    # the relative sign from the shared vertical where the hinge left the horizontal, else from the flexion
+    vertical = hinge_elevation_rms(fit.n_thigh, fit.n_shank, q_t, q_s, mask) >= jnp.radians(VERTICAL_MIN_DEG)
+    evidence = jnp.where(vertical, relative_sign(fit.n_thigh, fit.n_shank, q_t, q_s, mask),
+                         flexion_contrast(unsigned, q_t, q_s, mask))
     rel = jnp.where(evidence >= 0, 1.0, -1.0)
     cal = Calibration(
         a0_thigh=a0_t,

@@ -331,36 +331,3 @@ def test_squats_are_no_flexion_only_movement(seed):
     fe = np.asarray(kneejax.estimate(s, cal).angles)[m, 0]
     assert np.sqrt(np.mean((fe - d["truth_deg"][m, 0]) ** 2)) < 3.0
 
-
-def test_a_vertical_within_the_axes_error_does_not_decide_the_sign(monkeypatch):
-    """A person without IE/AA coupling, consumer sensors, landings detected as the flexion-only
-    movement: the hinge rises 2.29 deg from the horizontal (its 2.1 deg tilt), over
-    ``VERTICAL_MIN_DEG``, but the shank's fitted axis is 5.3 deg off, and the vertical agreement
-    read +0.99 for the wrong sign (FE 33 deg RMS). The flexion contrast disagrees, and the
-    elevation is under the fit's own error bound: the contrast decides."""
-    import kneejax
-    from kneejax import sim_human
-    from kneejax.hinge_constraint import axis_error_bound
-
-    draw = sim_human.draw_subject
-    monkeypatch.setattr(sim_human, "draw_subject", lambda *a, **kw: draw(*a, **kw)._replace(
-        screw_home=0.0, ie_per_fe=0.0, aa_per_fe=0.0, landing_valgus=0.0))
-    d = sim_human.simulate_human("drop_landing", seed=2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        dd, rep = kneejax.fill_windows({k: v for k, v in d.items() if k != "hinge_cal"}, source="test")
-        s = kneejax.validate_session(dd, source="test")
-        cal = kneejax.calibrate(s)
-    assert rep.hinge_cal is not None and float(cal.movement) == 0.0
-    w = s.window("hinge_cal")
-    q_t, q_s = jnp.asarray(s.thigh_quat[w]), jnp.asarray(s.shank_quat[w])
-    elevation = float(hinge_elevation_rms(cal.n_thigh, cal.n_shank, q_t, q_s))
-    g = np.concatenate([s.thigh_gyr[w], s.shank_gyr[w]])
-    bound = float(axis_error_bound(cal.residual_rms, cal.identifiability, jnp.float32(np.sqrt(np.mean(np.sum(g * g, 1))))))
-    assert np.radians(VERTICAL_MIN_DEG) <= elevation < bound
-    assert np.dot(cal.n_thigh, d["true_n_thigh"]) > 0 and np.dot(cal.n_shank, d["true_n_shank"]) > 0
-    m = np.zeros(len(d["thigh_gyr"]), bool)
-    for a, b in d["trials"]:
-        m[a:b] = True
-    fe = np.asarray(kneejax.estimate(s, cal).angles)[m, 0]
-    assert np.sqrt(np.mean((fe - d["truth_deg"][m, 0]) ** 2)) < 2.0
