@@ -3,7 +3,7 @@
     python benchmarks/human.py [--small] [--movements walking squats ...] [--seeds 1 2 3]
                                [--straps 0 3] [--truth functional|lab|mocap] [--axes functional|truth]
                                [--lab-turn person|medial-posterior|medial-anterior]
-                               [--sensors consumer|opal|ideal]
+                               [--sensors consumer|opal|ideal] [--vendor-heading own|field]
                                [--no-tissue] [--knee 3d|hinge]
                                [--options paper robust ...] [--no-qmt] [--analog] [--json OUT]
                                [--write-docs]
@@ -182,6 +182,9 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "fit": ("the calibration with axes='fit' (--movement-axes fit: both hinges as the movement fit gives them, no swing-plane thigh and "
             "no shank turned by the mean IE) where there is no hinge_cal, else the default's; the default correction",
             kneejax_option(None, lambda s: kneejax.calibrate(s, axes="fit"))),
+    "helical": ("the calibration with axes='helical' (--movement-axes helical: both hinges from the finite helical axis of the knee's "
+                "rotation since the stand; meaningful where the vendor worlds share a heading, --vendor-heading field) where there is "
+                "no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="helical"))),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),
@@ -292,7 +295,8 @@ def run(args) -> tuple[dict, dict]:
                     _CALIBRATIONS.clear()
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
-                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn])
+                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
+                                                 vendor_heading=args.vendor_heading)
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -385,6 +389,8 @@ def main(argv=None) -> int:
     p.add_argument("--lab-turn", default="person", choices=list(sim_human.LAB_TURNS),
                    help="--truth lab: the landmark frames turned each person's own way, or one way for everyone (one lab; sim_human.LAB_TURNS)")
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
+    p.add_argument("--vendor-heading", default="own", choices=list(sim_human.VENDOR_HEADINGS),
+                   help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=list(OPTIONS), choices=list(OPTIONS))
@@ -398,7 +404,7 @@ def main(argv=None) -> int:
     res, ranges = run(a)
     methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    extra = ("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
+    extra = ("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee") + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
     block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "

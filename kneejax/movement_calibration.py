@@ -83,7 +83,12 @@ Options (named, measured in docs/calibration.md)
   too, in place of the fitted axis turned by the mean IE: each segment's ``X`` then lies across the
   plane of progression, as landmark frames built in a neutral stand do, rather than along the knee's
   functional axis (a candidate for axes that match a lab's; measured in docs/human.md, not the
-  default).
+  default). ``"helical"`` takes both from the finite helical axis of the knee's relative rotation
+  since the stand (:func:`_helical_axes`; the principal axis of its rotation vectors, as McGrath
+  et al. 2018 take the principal axis of the relative rate): it needs two orientation worlds that
+  share their heading, as a 9D vendor's on one magnetic north do, and it turns with the IE / AA
+  that come with flexion as a functional axis does (another candidate, measured in
+  docs/calibration.md, not the default).
 """
 
 from __future__ import annotations
@@ -110,7 +115,7 @@ from .hinge_constraint import (
     tangent_basis,
     vertical_residual,
 )
-from .rotations import normalize
+from .rotations import normalize, quat_conj, quat_mul, quat_rotate, quat_to_rotvec
 from .uncertainty import MOVEMENT_MODEL, AngleUncertainty, angle_uncertainty, prior_cov  # noqa: F401 (the summary's names)
 from .units import G
 
@@ -161,6 +166,10 @@ class MovementFit(eqx.Module):
             over the fitted axis coordinates, in [0, 1] (the measure of
             :attr:`kneejax.hinge_fit.HingeFit.identifiability`): near 0 the movement leaves an axis
             direction undetermined (a sit-to-stand's shank, say).
+        helical_spread: how far the knee's rotation since the stand is from one axis, RMS off its
+            principal line over RMS along it (:func:`_helical_axes`; whatever ``axes``):
+            over :data:`HELICAL_MAX_SPREAD` the two orientation worlds do not share a heading, and
+            :func:`calibrate_movement` refuses ``axes="helical"``.
     """
 
     n_thigh: Float[Array, "3"]
@@ -172,6 +181,7 @@ class MovementFit(eqx.Module):
     n_effective: Float[Array, ""]
     sagittal: Float[Array, ""]
     identifiability: Float[Array, ""]
+    helical_spread: Float[Array, ""]
 
     @property
     def sigma_deg(self) -> Float[Array, "2"]:
@@ -309,6 +319,31 @@ def _swing_rate(gyr, up, w):
     return jnp.sqrt(jnp.sum(w * jnp.sum(g * g, axis=1)) / jnp.maximum(jnp.sum(w), 1.0))
 
 
+def _helical_axes(data: dict, w: Float[Array, " M"]) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, ""]]:
+    """Both hinges from the finite helical axis of the knee's rotation since the stand
+    (``axes="helical"``; module docstring), unsigned, and how far that rotation is from one axis.
+
+    ``D(t) = q_TS(t) ⊗ q_TS(stand)*``, ``q_TS = q_T* ⊗ q_S`` (shank sensor -> thigh sensor, both
+    orientations in one world): the shank's rotation since the stand in the thigh's sensor frame.
+    The thigh's hinge is the principal axis of ``D``'s rotation vectors ``r`` over the samples
+    weighted ``w``; the shank's is the same line in the shank's frame at the stand. With the
+    still-stand tilt (``data["free"]``) each is made perpendicular to its superior axis, as the
+    fit's are. The spread (:attr:`MovementFit.helical_spread`) is the RMS of ``r`` off that line
+    over its RMS along it, ``sqrt((l_1 + l_2) / l_3)`` of ``sum w r r^T``'s eigenvalues: a few
+    hundredths for a knee whose two worlds share a heading (the IE / AA that come with flexion),
+    tenths where they do not (two 6D filters' headings: ``D`` then holds their difference).
+    """
+    q0 = data["q_stand"]
+    rv = quat_to_rotvec(quat_mul(quat_mul(quat_conj(data["q_t"]), data["q_s"]), quat_conj(q0)[None]))
+    ev, vec = jnp.linalg.eigh((rv * w[:, None]).T @ rv)
+    j_t = normalize(vec[:, -1])
+    j_s = quat_rotate(quat_conj(q0), j_t)
+    flat = data["free"][1] == 0
+    j_t = jnp.where(flat, normalize(j_t - (j_t @ data["up_t"]) * data["up_t"]), j_t)
+    j_s = jnp.where(flat, normalize(j_s - (j_s @ data["up_s"]) * data["up_s"]), j_s)
+    return j_t, j_s, jnp.sqrt(jnp.maximum(ev[0] + ev[1], 0.0) / jnp.maximum(ev[2], 1e-30))
+
+
 def _identifiability(h: Float[Array, "4 4"], free: Float[Array, "4"]) -> Float[Array, ""]:
     """``sqrt(lambda_min / lambda_max)`` of ``h = J^T W J`` over the free coordinates. The fixed
     ones' rows and columns of ``h`` are zero (:func:`_normal_equations`), so their eigenvalues are
@@ -404,9 +439,14 @@ def _fit(data, vertical_weight) -> MovementFit:
     evidence = jnp.where(swing, both_evidence, evidence)
     # the fit's scatter along a direction it did not determine says nothing of the swing planes' axes
     cov = jnp.where(swing & (ident < AUTO_IDENTIFIABILITY), jnp.asarray(prior_cov(MOVEMENT_MODEL), cov.dtype), cov)
+    helical = data["axes"] == 4.0
+    hel_t, hel_s, spread = _helical_axes(data, wm)
+    hel_t, hel_s, hel_evidence = _signed(hel_t, hel_s, data)
+    j_t, j_s = jnp.where(helical, hel_t, j_t), jnp.where(helical, hel_s, j_s)
+    evidence = jnp.where(helical, hel_evidence, evidence)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
                        hinge_share=share, n_effective=n_eff, sagittal=(sag.astype(res.dtype) + swing.astype(res.dtype)),
-                       identifiability=ident)
+                       identifiability=ident, helical_spread=spread)
 
 
 _fit_fixed = aot.persistent(jax.jit(_fit), "movement_fit")
@@ -455,7 +495,7 @@ def impact_mask(acc_t, acc_s, fs, impact_g=IMPACT_G, pad_s=IMPACT_PAD_S) -> np.n
     return _dilate(bad, int(round(pad_s * fs)))
 
 
-def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exclude=None,
+def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exclude=None, still=None,
                     cutoff_hz=CUTOFF_HZ, impact_g=IMPACT_G, m=MOVE_SAMPLES) -> dict:
     """The fixed-shape inputs of :func:`_fit_fixed` (NumPy, then float32 JAX arrays).
 
@@ -464,6 +504,9 @@ def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exc
         fs: Hz. up_t, up_s: (3,) superior axes (mean specific force of the still stand), sensor frames.
         exclude: optional (N,) bool, samples to leave out (e.g. the still stand's own samples need
             not be left out: they have no rates).
+        still: optional ``(start, stop)`` of the still stand, samples: the knee's pose there
+            (``q_stand``, shank sensor -> thigh sensor) for ``axes="helical"``; the first sample's
+            where it is not given.
     """
     n = len(gyr_t)
     lt, ls = lowpass(gyr_t, fs, cutoff_hz), lowpass(gyr_s, fs, cutoff_hz)
@@ -489,6 +532,7 @@ def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exc
     mid = np.searchsorted(blk[: len(idx)], np.arange(N_BLOCKS) + 0.5)
     mid = np.clip((np.concatenate([[0], mid[:-1]]) + mid) // 2, 0, max(len(idx) - 1, 0))
     qid = np.array([1.0, 0, 0, 0], np.float32)
+    q_stand = _stand_pose(q_t, q_s, still)
     q_t_f, q_s_f = fixed(q_t), fixed(q_s)
     q_t_f[len(idx):] = qid
     q_s_f[len(idx):] = qid
@@ -500,7 +544,19 @@ def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exc
         "block": jnp.asarray(blk), "block_mid": jnp.asarray(mid.astype(np.int32)),
         "up_t": jnp.asarray(np.asarray(up_t, np.float32) / np.linalg.norm(up_t)),
         "up_s": jnp.asarray(np.asarray(up_s, np.float32) / np.linalg.norm(up_s)),
+        "q_stand": jnp.asarray(q_stand, jnp.float32),
     }
+
+
+def _stand_pose(q_t, q_s, still=None) -> np.ndarray:
+    """The knee's pose at the still stand, ``q_T* ⊗ q_S`` (shank sensor -> thigh sensor, scalar
+    first) averaged over ``still = (start, stop)`` (sign-aligned mean, normalised; the first
+    sample where ``still`` is ``None``)."""
+    a, b = (0, 1) if still is None else (int(still[0]), max(int(still[1]), int(still[0]) + 1))
+    q = np.asarray(quat_mul(quat_conj(jnp.asarray(q_t[a:b])), jnp.asarray(q_s[a:b])), np.float64)
+    q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]
+    mean = q.mean(axis=0)
+    return mean / np.linalg.norm(mean)
 
 
 def _conj_np(q):
@@ -534,9 +590,10 @@ TILTS = ("still", "fit")
 
 #: ``axes`` of :func:`fit_movement_axes`: ``"auto"`` (default: ``"sagittal"`` where the fit's
 #: residual is at least :data:`AUTO_RESIDUAL` of the rates, else ``"fit"``), ``"fit"`` (both hinges
-#: from the fit), ``"sagittal"`` (the thigh's from the plane it swings in; module docstring) or
-#: ``"swing"`` (both segments' from the planes they swing in)
-AXES = ("auto", "fit", "sagittal", "swing")
+#: from the fit), ``"sagittal"`` (the thigh's from the plane it swings in; module docstring),
+#: ``"swing"`` (both segments' from the planes they swing in) or ``"helical"`` (both from the finite
+#: helical axis of the knee's rotation since the stand; orientation worlds that share a heading)
+AXES = ("auto", "fit", "sagittal", "swing", "helical")
 #: ``axes="auto"``, a knee that is no rigid hinge: below this :attr:`MovementFit.identifiability` its
 #: own IE / AA move the fit along a direction the movement does not determine (thigh and shank turn
 #: about parallel axes in step: a squat), and where the shank swings across its superior axis at
@@ -548,7 +605,11 @@ AUTO_SHANK_SWING = 0.25
 #: from which the knee counts as no rigid hinge: 0.000-0.004 on the knee analog, 0.045-0.11 for
 #: simulated people (0.02-0.04 for simulated people with a hinge knee; docs/calibration.md)
 AUTO_RESIDUAL = 0.02
-_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0, "swing": 3.0}  # the fit's traced switch
+#: ``axes="helical"``: the largest :attr:`MovementFit.helical_spread` of orientation worlds that
+#: share a heading (simulated people, 9D worlds on one magnetic north: 0.04-0.11; each world its
+#: own heading: 0.19-0.77; docs/calibration.md)
+HELICAL_MAX_SPREAD = 0.15
+_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0, "swing": 3.0, "helical": 4.0}  # the fit's traced switch
 
 
 def _options(tilt: str, axes: str) -> dict:
@@ -586,12 +647,18 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
     up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
     up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
     data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
-                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude)
+                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude, still=still)
     data.update(_options(tilt, axes))
     if float(jnp.sum(data["mask"] * data["move"])) < 2 * N_BLOCKS:
         raise ValueError(f"{session.source}: too little movement for the movement calibration "
                          f"(both segments slower than {MIN_RATE:g} rad/s nearly everywhere)")
     fit = _fit_fixed(data, jnp.asarray(vertical_weight, jnp.float32))
+    if axes == "helical" and not float(fit.helical_spread) <= HELICAL_MAX_SPREAD:
+        raise ValueError(
+            f"{session.source}: the knee's rotation since the still stand scatters {float(fit.helical_spread):.2f} rad per rad "
+            f"off one axis (at most {HELICAL_MAX_SPREAD:g} where the thigh's and shank's orientations share a world): "
+            f"axes='helical' needs orientations in one world, as a 9D vendor's on one magnetic north are; "
+            f"these look like two worlds of their own (6D or drifting filters), so use the default axes")
     cal = Calibration(
         a0_thigh=jnp.asarray(up_t, jnp.float32), a0_shank=jnp.asarray(up_s, jnp.float32),
         n_thigh=fit.n_thigh, n_shank=fit.n_shank, residual_rms=fit.residual_rms,

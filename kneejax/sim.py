@@ -558,7 +558,7 @@ def _imu_errors(x, rng, fs, noise, bias, bias_rw, scale, misalign):
     return x @ gain.T + b0 + walk + noise * np.sqrt(fs) * rng.standard_normal((n, 3))
 
 
-def vendor_orientation(q_true, fs, rng, profile):
+def vendor_orientation(q_true, fs, rng, profile, heading=None):
     """Orientation as the vendor's filter delivers it: ``q_err(t) ⊗ q_true(t)`` (see module doc).
 
     Args:
@@ -566,6 +566,10 @@ def vendor_orientation(q_true, fs, rng, profile):
         fs: sampling rate, Hz.
         rng: ``numpy.random.Generator`` for this IMU's errors.
         profile: :class:`SensorProfile` (``vendor_*`` fields).
+        heading: optional (N,) heading of the vendor's world about the true vertical, rad, in
+            place of the profile's drawn offset, drift and random walk (a 9D filter's, which takes
+            its north from the local magnetic field). The draws are made all the same, so the
+            tilt errors are the same with or without it.
 
     Returns:
         (N, 4) sensor -> vendor-world quaternions, the vendor world being the true world rotated
@@ -578,6 +582,8 @@ def vendor_orientation(q_true, fs, rng, profile):
         + rng.choice([-1.0, 1.0]) * rng.uniform(*profile.vendor_heading_drift) * t
         + np.cumsum(profile.vendor_heading_rw / np.sqrt(fs) * rng.standard_normal(n))
     )
+    if heading is not None:
+        psi = np.broadcast_to(np.asarray(heading, np.float64), (n,))
     amp = rng.uniform(0.5, 1.0, (2, 3)) * profile.vendor_tilt / (3 * np.sqrt(2))  # |tilt| <= vendor_tilt
     freq = rng.uniform(1 / 600, 1 / 60, (2, 3))
     phase = rng.uniform(0, 2 * np.pi, (2, 3))

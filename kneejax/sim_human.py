@@ -146,6 +146,15 @@ PLANT_S = 0.25
 RELEASE_S = 0.15
 #: truths :func:`simulate_human` writes (``truth=``)
 TRUTHS = ("functional", "lab", "mocap")
+#: the heading of each IMU's vendor world (``vendor_heading=``): ``"own"``, each filter's own (a
+#: 6D filter's, or a 9D one's away from any common north: an offset, a drift and a random walk,
+#: :func:`kneejax.sim.vendor_orientation`); ``"field"``, a 9D filter's that takes north from the
+#: local magnetic field, so both worlds share the earth's north up to what the field's disturbance
+#: turns it by at each IMU (as the vendor's 9D orientations of a lab recording share one world)
+VENDOR_HEADINGS = ("own", "field")
+#: a 9D filter's magnetic time constant, s: the heading follows the local field's through a
+#: low-pass this long (Gaussian, this standard deviation)
+VENDOR_MAG_TAU_S = 1.0
 
 _D = np.pi / 180.0
 _G = units.G
@@ -877,6 +886,7 @@ def simulate_human(
     lab_turn: float | None = None,
     sway: bool = True,
     acc_range: Number | None = None,
+    vendor_heading: str = "own",
 ) -> dict:
     """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
 
@@ -915,6 +925,10 @@ def simulate_human(
         sway: postural sway in the still stand.
         acc_range: accelerometer full scale, m/s^2 per axis; ``None``: 16 g, unlimited for
             ``sensors="ideal"``; ``inf``: unlimited.
+        vendor_heading: one of :data:`VENDOR_HEADINGS`: each vendor world's own heading
+            (``"own"``, the profile's offset and drift), or north from the local magnetic field
+            (``"field"``: both worlds share the earth's north, each turned by the field's
+            disturbance at its IMU, low-passed over :data:`VENDOR_MAG_TAU_S`).
 
     Returns:
         A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
@@ -941,6 +955,8 @@ def simulate_human(
         raise ValueError(f"truth must be one of {TRUTHS}, got {truth!r}")
     if strap_segment not in ("thigh", "shank"):
         raise ValueError(f"strap_segment must be 'thigh' or 'shank', got {strap_segment!r}")
+    if vendor_heading not in VENDOR_HEADINGS:
+        raise ValueError(f"vendor_heading must be one of {VENDOR_HEADINGS}, got {vendor_heading!r}")
     profile = _profile(sensors)
     if acc_range is None:
         acc_range = np.inf if (isinstance(sensors, str) and sensors == "ideal") else 16 * units.G
@@ -1054,7 +1070,8 @@ def simulate_human(
         f_w = acc[i][idx[:-1]] + np.array([0.0, 0.0, _G])
         b_w = b_earth + np.asarray(_dipole_field(pos[i][idx[:-1]], dipole_pos, dipole_m))
         Rt = np.swapaxes(Rk[:-1], -1, -2)
-        imus.append({"quat": q[:-1], "gyr": gyr, "acc": _mv(Rt, f_w), "mag": _mv(Rt, b_w)})
+        imus.append({"quat": q[:-1], "gyr": gyr, "acc": _mv(Rt, f_w), "mag": _mv(Rt, b_w),
+                     "heading": _field_heading(b_w, fs) if vendor_heading == "field" else None})
     p = profile
     errors = {
         "gyr": (p.gyr_noise, p.gyr_bias, p.gyr_bias_rw, p.gyr_scale, p.gyr_misalign),
@@ -1066,7 +1083,7 @@ def simulate_human(
             out[f"{seg}_{kind}"] = sim._imu_errors(imus[i][kind], r_imu[i], fs, *err)
         if np.isfinite(acc_range):  # the accelerometer saturates (landings reach 10-20 g at the shank)
             out[f"{seg}_acc"] = np.clip(out[f"{seg}_acc"], -acc_range, acc_range)
-        out[f"{seg}_quat"] = sim.vendor_orientation(imus[i]["quat"], fs, r_ven[i], profile)
+        out[f"{seg}_quat"] = sim.vendor_orientation(imus[i]["quat"], fs, r_ven[i], profile, heading=imus[i]["heading"])
         out[f"sim_true_{seg}_quat"] = imus[i]["quat"]
         out[f"true_n_{seg}"] = mounts[i].T @ np.array([1.0, 0, 0])
         out[f"true_z_{seg}"] = mounts[i].T @ np.array([0, 0, 1.0])
@@ -1097,11 +1114,21 @@ def simulate_human(
     out["sim_strap_hz"] = np.float64(strap_hz if loose_strap else 0.0)
     out["sim_lever_thigh"], out["sim_lever_shank"] = lever
     out["sim_side"], out["sim_movement"], out["sim_seed"] = np.array(side), np.array(movement), np.array(int(seed))
+    out["sim_vendor_heading"] = np.array(vendor_heading)
     out["sim_truth"] = np.array(truth)
     for k, v in subj._asdict().items():
         if np.ndim(v) == 0:
             out[f"sim_subject_{k}"] = np.float64(v)
     return out
+
+
+def _field_heading(b_w, fs):
+    """The heading (rad, about the true vertical) of the world a 9D filter builds on the field
+    ``b_w`` (N, 3) (true world, any unit) that its IMU measures: the filter's ``x`` points along the
+    field's horizontal part, so its world is the true one turned by minus that part's direction,
+    followed through the filter's low-pass (:data:`VENDOR_MAG_TAU_S`)."""
+    h = _gauss_smooth(b_w[:, :2], VENDOR_MAG_TAU_S * fs)
+    return -np.arctan2(h[:, 1], h[:, 0])
 
 
 def _bouts(active, k0, level=0.5, min_len=20):

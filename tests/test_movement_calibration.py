@@ -7,6 +7,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import kneejax
 from kneejax import sim
@@ -294,3 +295,63 @@ def test_default_correction_follows_the_calibration(tmp_path):
     assert method_for(EstimateOptions(params=str(thresholds)))(moved)[1] == "tracked"
     assert method_for(EstimateOptions(params=str(thresholds)))(paper)[1] == "paper"
     assert kneejax.corrections.name_of(method_for(EstimateOptions())(moved)[0].correction) == "tracked"
+
+
+def _helical_np(s):
+    """The plain-NumPy reading of ``axes="helical"``: the principal axis of the rotation vectors of
+    the knee's rotation since the stand (thigh sensor frame), the shank's the same line in the
+    shank's frame at the stand, each made perpendicular to its superior axis."""
+    rt = Rotation.from_quat(np.asarray(s.thigh_quat, np.float64), scalar_first=True)
+    rs = Rotation.from_quat(np.asarray(s.shank_quat, np.float64), scalar_first=True)
+    rel = rt.inv() * rs
+    a, b = int(s.still[0]), int(s.still[1])
+    stand = rel[a:b].mean()
+    rv = (rel * stand.inv()).as_rotvec()
+    moving = (np.linalg.norm(s.thigh_gyr, axis=1) > 0.2) | (np.linalg.norm(s.shank_gyr, axis=1) > 0.2)
+    j_t = np.linalg.eigh(rv[moving].T @ rv[moving])[1][:, -1]
+    j_s = stand.inv().apply(j_t)
+    out = []
+    for j, acc in ((j_t, s.thigh_acc), (j_s, s.shank_acc)):
+        up = np.mean(np.asarray(acc, np.float64)[a:b], axis=0)
+        up /= np.linalg.norm(up)
+        j = j - (j @ up) * up
+        out.append(j / np.linalg.norm(j))
+    return out
+
+
+def test_helical_axes_are_the_relative_rotation_s_axis(gait):
+    """``axes="helical"`` on a rigid hinge whose two orientations share one world (ideal sensors):
+    the hinge itself, signed as the fit's, and the plain-NumPy reading of the finite helical axis;
+    its rotation vectors lie on one line."""
+    from kneejax.movement_calibration import HELICAL_MAX_SPREAD
+
+    d, s, fitted, _ = gait
+    cal, fit = calibrate_movement(s, axes="helical", with_fit=True)
+    assert float(fit.helical_spread) < 0.01
+    assert HELICAL_MAX_SPREAD > 0.1
+    for seg, want in zip(("thigh", "shank"), _helical_np(s)):
+        n = np.asarray(getattr(cal, f"n_{seg}"))
+        assert _angle_deg(n, want) < 0.5, seg  # the fit's samples are a subsampled, impact-masked subset
+        assert _angle_deg(n, d[f"sim_hinge_{seg}"]) < 1.0, seg
+        assert float(n @ np.asarray(getattr(fitted, f"n_{seg}"))) > 0, seg
+
+
+@pytest.mark.parametrize("vendor_heading", ["field", "own"])
+def test_helical_axes_need_one_world(vendor_heading):
+    """A person walking, consumer sensors: where the vendor's worlds take north from the same
+    magnetic field the helical axis matches its NumPy reading (and turns with the knee's coupling,
+    as a functional axis does); where each world has its own heading ``kneejax.calibrate`` refuses
+    it, naming the recording and what it needs."""
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("walking", 2, duration_s=20.0, vendor_heading=vendor_heading)
+    s = kneejax.validate_session(d, source="walk.npz")
+    if vendor_heading == "own":
+        with pytest.raises(ValueError, match=r"walk\.npz: .*rad per rad.*one world"):
+            kneejax.calibrate(s, axes="helical")
+        return
+    cal = kneejax.calibrate(s, axes="helical")
+    for seg, want in zip(("thigh", "shank"), _helical_np(s)):
+        assert _angle_deg(getattr(cal, f"n_{seg}"), want) < 1.0, seg
+        assert float(np.dot(getattr(cal, f"n_{seg}"), d[f"true_n_{seg}"])) > 0, seg  # flexion positive
+        assert _angle_deg(getattr(cal, f"n_{seg}"), d[f"true_n_{seg}"]) < 15.0, seg

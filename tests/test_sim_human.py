@@ -347,3 +347,39 @@ def test_simulate_command_writes_one_lab_s_people(tmp_path):
         np.testing.assert_array_equal(d["truth_deg"], d["sim_truth_lab_deg"])
         frames = sh.mirror_matrix(d["sim_lab_frames"])  # stored as this (left) side's: back to the right-knee form
     assert np.all(np.sign(frames[:, 1, 0]) == sh.LAB_TURNS["medial-anterior"])
+
+
+def _world_error(d, seg):
+    """The vendor world's error, ``R_vendor R_true^T`` (N, 3, 3): a heading and a small tilt."""
+    return _matrices(d[f"{seg}_quat"]) @ np.swapaxes(_matrices(d[f"sim_true_{seg}_quat"]), -1, -2)
+
+
+def test_vendor_worlds_north_from_the_field_share_a_heading():
+    """``vendor_heading="field"``: a 9D filter's world on the local magnetic north, so both IMUs'
+    worlds are within the field's disturbance of the true one and of each other; ``"own"``: each
+    its own heading. The tilt errors are the same draws either way."""
+    own, field = (sh.simulate_human("cutting", 2, duration_s=14.0, vendor_heading=v) for v in ("own", "field"))
+    assert str(field["sim_vendor_heading"]) == "field"
+    heading = {}
+    for seg in ("thigh", "shank"):
+        e_own, e_field = _world_error(own, seg), _world_error(field, seg)
+        np.testing.assert_allclose(e_field[:, :, 2], e_own[:, :, 2], atol=1e-9)  # where each puts the vertical
+        heading[seg] = np.degrees(np.arctan2(e_field[:, 1, 0], e_field[:, 0, 0]))
+        assert np.max(np.abs(heading[seg])) < 20.0, seg
+    assert np.max(np.abs(heading["thigh"] - heading["shank"])) < 10.0
+    rel = _world_error(own, "shank") @ np.swapaxes(_world_error(own, "thigh"), -1, -2)
+    assert np.ptp(np.degrees(np.arctan2(rel[:, 1, 0], rel[:, 0, 0]))) > 5.0  # consumer filters drift apart by 0.3-0.8 deg/s
+    with pytest.raises(ValueError, match="vendor_heading"):
+        sh.simulate_human("cutting", 2, duration_s=14.0, vendor_heading="9d")
+
+
+def test_simulate_command_writes_9d_vendor_worlds(tmp_path):
+    """``kneejax simulate --human ... --vendor-heading field``: the recording's vendor worlds share north."""
+    from kneejax import cli
+
+    assert cli.main(["simulate", "--human", "walking", "--seed", "1", "--duration", "4", "--vendor-heading", "field",
+                     "--out-dir", str(tmp_path)]) == 0
+    with np.load(tmp_path / "human_walking_1.npz") as d:
+        assert str(d["sim_vendor_heading"]) == "field"
+        e = [_world_error(d, seg) for seg in ("thigh", "shank")]
+    assert np.max(np.abs(np.degrees(np.arctan2(e[0][:, 1, 0], e[0][:, 0, 0])))) < 20.0

@@ -51,7 +51,7 @@ def _simulate_human(args) -> int:
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
-                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn])
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading)
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -87,6 +87,9 @@ def add_command(sub) -> None:
                    help="--human: truth_deg in the functional frames, a marker model's, or a lab's landmark frames (kneejax.sim_human.TRUTHS)")
     s.add_argument("--lab-turn", choices=list(sim_human.LAB_TURNS), default="person",
                    help="--human --truth lab: the landmark X turned from the flexion axis each person's own way, or one way for all (one lab's convention)")
+    s.add_argument("--vendor-heading", choices=sim_human.VENDOR_HEADINGS, default="own",
+                   help="--human: each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
+                   "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
