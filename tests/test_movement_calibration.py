@@ -355,3 +355,17 @@ def test_helical_axes_need_one_world(vendor_heading):
         assert _angle_deg(getattr(cal, f"n_{seg}"), want) < 1.0, seg
         assert float(np.dot(getattr(cal, f"n_{seg}"), d[f"true_n_{seg}"])) > 0, seg  # flexion positive
         assert _angle_deg(getattr(cal, f"n_{seg}"), d[f"true_n_{seg}"]) < 15.0, seg
+
+
+def test_cli_refuses_helical_axes_of_two_worlds(tmp_path, capsys):
+    """``kneejax estimate --movement-axes helical`` on a recording whose orientations are in two
+    worlds: exit 2, the file and the reason named, nothing written."""
+    from kneejax import cli, sim_human
+
+    path = tmp_path / "walk.npz"
+    sim.save_session(str(path), sim_human.simulate_human("walking", 2, duration_s=20.0))
+    out = tmp_path / "a.csv"
+    assert cli.main(["estimate", str(path), "--movement-axes", "helical", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "walk.npz" in err and "one world" in err
+    assert not out.exists()
