@@ -185,6 +185,9 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "helical": ("the calibration with axes='helical' (--movement-axes helical: both hinges from the finite helical axis of the knee's "
                 "rotation since the stand; meaningful where the vendor worlds share a heading, --vendor-heading field) where there is "
                 "no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="helical"))),
+    "stand": ("the calibration with axes='stand' (--movement-axes stand: the thigh's hinge across the plane it swings in, the shank's "
+              "the same line carried through the knee's pose at the stand; orientations in one world, --vendor-heading field) where "
+              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="stand"))),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),

@@ -88,7 +88,13 @@ Options (named, measured in docs/calibration.md)
   et al. 2018 take the principal axis of the relative rate): it needs two orientation worlds that
   share their heading, as a 9D vendor's on one magnetic north do, and it turns with the IE / AA
   that come with flexion as a functional axis does (another candidate, measured in
-  docs/calibration.md, not the default).
+  docs/calibration.md, not the default). ``"stand"`` takes the thigh's from its swing plane, as
+  ``"sagittal"`` does, and the shank's as the same line carried through the knee's pose at the
+  stand (:func:`_carried`: a knee standing straight has its hinge on one line in both segments),
+  so the shank's axis needs no shank movement at all (a sit-to-stand's); it too needs orientations
+  in one world. Both are refused where :attr:`MovementFit.helical_spread` shows two worlds; that
+  test does not catch every pair of worlds (docs/calibration.md), so they are for recordings known
+  to share one.
 """
 
 from __future__ import annotations
@@ -159,9 +165,10 @@ class MovementFit(eqx.Module):
             directions in the world frames at the still stand (both in [-1, 1], before the choice).
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
-        sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`), 2 where both
-            segments' are (``"swing"``, or ``"auto"`` on a fit that does not determine the axes),
-            else 0.
+        sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`) and the
+            shank's fitted, 2 where both segments' are (``"swing"``, or ``"auto"`` on a fit that does
+            not determine the axes), 3 where the thigh's is and the shank's is carried from it
+            through the stand (``"stand"``), else 0.
         identifiability: smallest / largest singular value of the weighted residuals' Jacobian
             over the fitted axis coordinates, in [0, 1] (the measure of
             :attr:`kneejax.hinge_fit.HingeFit.identifiability`): near 0 the movement leaves an axis
@@ -169,7 +176,7 @@ class MovementFit(eqx.Module):
         helical_spread: how far the knee's rotation since the stand is from one axis, RMS off its
             principal line over RMS along it (:func:`_helical_axes`; whatever ``axes``):
             over :data:`HELICAL_MAX_SPREAD` the two orientation worlds do not share a heading, and
-            :func:`calibrate_movement` refuses ``axes="helical"``.
+            :func:`calibrate_movement` refuses ``axes="helical"`` and ``"stand"``.
     """
 
     n_thigh: Float[Array, "3"]
@@ -344,6 +351,15 @@ def _helical_axes(data: dict, w: Float[Array, " M"]) -> tuple[Float[Array, "3"],
     return j_t, j_s, jnp.sqrt(jnp.maximum(ev[0] + ev[1], 0.0) / jnp.maximum(ev[2], 1e-30))
 
 
+def _carried(j_t: Float[Array, "3"], data: dict) -> Float[Array, "3"]:
+    """The thigh's hinge ``j_t`` (thigh sensor frame) as the same line in the shank's sensor frame at
+    the stand, ``q_TS(stand)* j_t q_TS(stand)``, made perpendicular to the shank's superior axis:
+    the knee stands straight, so its hinge is one line in both segments there. Needs the two
+    orientations in one world (:attr:`MovementFit.helical_spread`)."""
+    j_s = quat_rotate(quat_conj(data["q_stand"]), j_t)
+    return normalize(j_s - (j_s @ data["up_s"]) * data["up_s"])
+
+
 def _identifiability(h: Float[Array, "4 4"], free: Float[Array, "4"]) -> Float[Array, ""]:
     """``sqrt(lambda_min / lambda_max)`` of ``h = J^T W J`` over the free coordinates. The fixed
     ones' rows and columns of ``h`` are zero (:func:`_normal_equations`), so their eigenvalues are
@@ -429,7 +445,8 @@ def _fit(data, vertical_weight) -> MovementFit:
     undetermined = person & (ident < AUTO_IDENTIFIABILITY) & (
         _swing_rate(data["gyr_s"], data["up_s"], wm) >= AUTO_SHANK_SWING * _swing_rate(data["gyr_t"], data["up_t"], wm))
     swing = (data["axes"] == 3.0) | undetermined
-    sag = (data["axes"] == 1.0) | swing | person
+    carried = data["axes"] == 5.0
+    sag = (data["axes"] == 1.0) | swing | person | carried
     j_t = jnp.where(sag, _swing_normal(j_t, data["gyr_t"], data["up_t"], wm), j_t)
     n_s = _swing_normal(j_s, data["gyr_s"], data["up_s"], wm)
     # both axes from the swing planes: their signs are decided on them, not inherited from a fit
@@ -437,15 +454,21 @@ def _fit(data, vertical_weight) -> MovementFit:
     both_t, both_s, both_evidence = _signed(j_t, n_s, data)
     j_t, j_s = jnp.where(swing, both_t, j_t), jnp.where(swing, both_s, j_s)
     evidence = jnp.where(swing, both_evidence, evidence)
-    # the fit's scatter along a direction it did not determine says nothing of the swing planes' axes
-    cov = jnp.where(swing & (ident < AUTO_IDENTIFIABILITY), jnp.asarray(prior_cov(MOVEMENT_MODEL), cov.dtype), cov)
+    # the thigh's hinge carried to the shank: one line by construction, so only the overall sign is
+    # decided (flexion positive), not the relative one
+    car_s = _carried(j_t, data)
+    car_sign = jnp.where(_stretch_flexion(j_t, car_s, data)[0] >= 0, 1.0, -1.0)
+    j_t, j_s = jnp.where(carried, car_sign * j_t, j_t), jnp.where(carried, car_sign * car_s, j_s)
+    # the fit's scatter along a direction it did not determine says nothing of axes taken elsewhere
+    cov = jnp.where((swing | carried) & (ident < AUTO_IDENTIFIABILITY), jnp.asarray(prior_cov(MOVEMENT_MODEL), cov.dtype), cov)
     helical = data["axes"] == 4.0
     hel_t, hel_s, spread = _helical_axes(data, wm)
     hel_t, hel_s, hel_evidence = _signed(hel_t, hel_s, data)
     j_t, j_s = jnp.where(helical, hel_t, j_t), jnp.where(helical, hel_s, j_s)
     evidence = jnp.where(helical, hel_evidence, evidence)
+    code = sag.astype(res.dtype) + swing.astype(res.dtype) + 2.0 * carried.astype(res.dtype)
     return MovementFit(n_thigh=j_t, n_shank=j_s, cov=cov, residual_rms=res, sign_agreement=evidence,
-                       hinge_share=share, n_effective=n_eff, sagittal=(sag.astype(res.dtype) + swing.astype(res.dtype)),
+                       hinge_share=share, n_effective=n_eff, sagittal=code,
                        identifiability=ident, helical_spread=spread)
 
 
@@ -505,7 +528,7 @@ def movement_inputs(gyr_t, gyr_s, acc_t, acc_s, q_t, q_s, fs, up_t, up_s, *, exc
         exclude: optional (N,) bool, samples to leave out (e.g. the still stand's own samples need
             not be left out: they have no rates).
         still: optional ``(start, stop)`` of the still stand, samples: the knee's pose there
-            (``q_stand``, shank sensor -> thigh sensor) for ``axes="helical"``; the first sample's
+            (``q_stand``, shank sensor -> thigh sensor) for ``axes="helical"`` and ``"stand"``; the first sample's
             where it is not given.
     """
     n = len(gyr_t)
@@ -591,9 +614,10 @@ TILTS = ("still", "fit")
 #: ``axes`` of :func:`fit_movement_axes`: ``"auto"`` (default: ``"sagittal"`` where the fit's
 #: residual is at least :data:`AUTO_RESIDUAL` of the rates, else ``"fit"``), ``"fit"`` (both hinges
 #: from the fit), ``"sagittal"`` (the thigh's from the plane it swings in; module docstring),
-#: ``"swing"`` (both segments' from the planes they swing in) or ``"helical"`` (both from the finite
-#: helical axis of the knee's rotation since the stand; orientation worlds that share a heading)
-AXES = ("auto", "fit", "sagittal", "swing", "helical")
+#: ``"swing"`` (both segments' from the planes they swing in), ``"helical"`` (both from the finite
+#: helical axis of the knee's rotation since the stand) or ``"stand"`` (the thigh's from its swing
+#: plane, the shank's the same line through the stand); the last two for orientations in one world
+AXES = ("auto", "fit", "sagittal", "swing", "helical", "stand")
 #: ``axes="auto"``, a knee that is no rigid hinge: below this :attr:`MovementFit.identifiability` its
 #: own IE / AA move the fit along a direction the movement does not determine (thigh and shank turn
 #: about parallel axes in step: a squat), and where the shank swings across its superior axis at
@@ -605,11 +629,12 @@ AUTO_SHANK_SWING = 0.25
 #: from which the knee counts as no rigid hinge: 0.000-0.004 on the knee analog, 0.045-0.11 for
 #: simulated people (0.02-0.04 for simulated people with a hinge knee; docs/calibration.md)
 AUTO_RESIDUAL = 0.02
-#: ``axes="helical"``: the largest :attr:`MovementFit.helical_spread` of orientation worlds that
-#: share a heading (simulated people, 9D worlds on one magnetic north: 0.04-0.11; each world its
-#: own heading: 0.19-0.77; docs/calibration.md)
+#: ``axes="helical"`` and ``"stand"``: the largest :attr:`MovementFit.helical_spread` of orientation
+#: worlds that share a heading (simulated people, 9D worlds on one magnetic north: 0.04-0.11). Two
+#: worlds of their own give up to 0.88, but as little as 0.05 where the thigh stays upright enough
+#: to hide their heading offset (docs/calibration.md): a test against misuse, not a detector
 HELICAL_MAX_SPREAD = 0.15
-_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0, "swing": 3.0, "helical": 4.0}  # the fit's traced switch
+_AXES_CODE = {"fit": 0.0, "sagittal": 1.0, "auto": 2.0, "swing": 3.0, "helical": 4.0, "stand": 5.0}  # the fit's traced switch
 
 
 def _options(tilt: str, axes: str) -> dict:
@@ -653,11 +678,11 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
         raise ValueError(f"{session.source}: too little movement for the movement calibration "
                          f"(both segments slower than {MIN_RATE:g} rad/s nearly everywhere)")
     fit = _fit_fixed(data, jnp.asarray(vertical_weight, jnp.float32))
-    if axes == "helical" and not float(fit.helical_spread) <= HELICAL_MAX_SPREAD:
+    if axes in ("helical", "stand") and not float(fit.helical_spread) <= HELICAL_MAX_SPREAD:
         raise ValueError(
             f"{session.source}: the knee's rotation since the still stand scatters {float(fit.helical_spread):.2f} rad per rad "
             f"off one axis (at most {HELICAL_MAX_SPREAD:g} where the thigh's and shank's orientations share a world): "
-            f"axes='helical' needs orientations in one world, as a 9D vendor's on one magnetic north are; "
+            f"axes={axes!r} needs orientations in one world, as a 9D vendor's on one magnetic north are; "
             f"these look like two worlds of their own (6D or drifting filters), so use the default axes")
     cal = Calibration(
         a0_thigh=jnp.asarray(up_t, jnp.float32), a0_shank=jnp.asarray(up_s, jnp.float32),

@@ -369,3 +369,38 @@ def test_cli_refuses_helical_axes_of_two_worlds(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "walk.npz" in err and "one world" in err
     assert not out.exists()
+
+
+def test_stand_axes_carry_the_thigh_s_hinge_to_the_shank(gait):
+    """``axes="stand"``: the thigh's hinge across its swing plane (as ``"sagittal"``) and the
+    shank's the same line through the knee's pose at the stand (plain NumPy, scipy's rotations),
+    signed for positive flexion, and not turned by the mean IE afterwards."""
+    d, s, _, _ = gait
+    cal, fit = calibrate_movement(s, axes="stand", with_fit=True)
+    assert float(fit.sagittal) == 3.0
+    a, b = int(s.still[0]), int(s.still[1])
+    rel = (Rotation.from_quat(np.asarray(s.thigh_quat, np.float64), scalar_first=True).inv()
+           * Rotation.from_quat(np.asarray(s.shank_quat, np.float64), scalar_first=True))[a:b].mean()
+    thigh = _swing_normal_np(s.thigh_gyr, cal.a0_thigh, s.fs)
+    shank = rel.inv().apply(thigh)
+    up = np.asarray(cal.a0_shank, np.float64) / np.linalg.norm(cal.a0_shank)
+    shank -= (shank @ up) * up
+    assert _angle_deg(cal.n_thigh, thigh) < 0.5 and _angle_deg(cal.n_shank, shank) < 0.5
+    for seg in ("thigh", "shank"):  # the rigid hinge: the swing plane costs the thigh about 2 deg
+        assert _angle_deg(getattr(cal, f"n_{seg}"), d[f"sim_hinge_{seg}"]) < 3.0, seg
+        assert float(np.dot(getattr(cal, f"n_{seg}"), d[f"sim_hinge_{seg}"])) > 0, seg
+    np.testing.assert_array_equal(np.asarray(kneejax.calibrate(s, "movement", axes="stand").n_shank), np.asarray(cal.n_shank))
+
+
+def test_stand_axes_find_a_still_shank_s_hinge():
+    """A person's sit-to-stand (ideal sensors, so one world): the shank hardly turns and the fit
+    leaves its axis far off; carried through the stand it is within a few degrees."""
+    from kneejax import sim_human
+
+    d = sim_human.simulate_human("sit_to_stand", 2, sensors="ideal", tissue=False, duration_s=30.0)
+    s = kneejax.validate_session({k: v for k, v in d.items() if k != "hinge_cal"}, source="sts")
+    auto, stand = (kneejax.calibrate(s, axes=axes) for axes in ("auto", "stand"))
+    # measured: 57.4 deg with "auto", 2.1 with "stand" (the thigh's own error, carried)
+    assert _angle_deg(auto.n_shank, d["true_n_shank"]) > 20.0
+    assert _angle_deg(stand.n_shank, d["true_n_shank"]) < 3.0
+    assert _angle_deg(stand.n_thigh, d["true_n_thigh"]) < 3.0

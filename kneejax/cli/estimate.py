@@ -48,9 +48,10 @@ def add_command(sub) -> None:
     e.add_argument("--movement-axes", choices=AXES, default=None,
                    help="hinge axes of the movement calibration: auto (default: sagittal where the knee is no rigid hinge), "
                    "fit (both from the hinge fit), sagittal (the thigh's from the plane it swings in, the shank's turned "
-                   "back by the movement's mean IE: people, whose knees couple IE to FE), swing (both segments' from the "
-                   "planes they swing in) or helical (both from the finite helical axis of the knee's rotation since the stand: "
-                   "orientations that share one world, as a 9D vendor's do); docs/calibration.md, docs/human.md")
+                   "back by the movement's mean IE: people, whose knees couple IE to FE) or swing (both segments' from the "
+                   "planes they swing in); for orientations in one world, as a 9D vendor's on one magnetic north are: helical (both "
+                   "from the finite helical axis of the knee's rotation since the stand) or stand (the thigh's from its swing plane, "
+                   "the shank's the same line through the knee's pose at the stand); docs/calibration.md, docs/human.md")
     e.add_argument("--max-ie-aa-sigma", type=float, default=None,
                    help="IE/AA uncertainty (deg RMS, 1 sigma) above which the summary warns and --strict refuses (default 2.5)")
     add_result_arguments(e)
