@@ -338,7 +338,8 @@ def _helical_axes(data: dict, w: Float[Array, " M"]) -> tuple[Float[Array, "3"],
     fit's are. The spread (:attr:`MovementFit.helical_spread`) is the RMS of ``r`` off that line
     over its RMS along it, ``sqrt((l_1 + l_2) / l_3)`` of ``sum w r r^T``'s eigenvalues: a few
     hundredths for a knee whose two worlds share a heading (the IE / AA that come with flexion),
-    tenths where they do not (two 6D filters' headings: ``D`` then holds their difference).
+    up to tenths where they do not (``D`` then holds their heading offset, turned as the thigh's
+    vertical turns: a thigh that stays near upright hides it).
     """
     q0 = data["q_stand"]
     rv = quat_to_rotvec(quat_mul(quat_mul(quat_conj(data["q_t"]), data["q_s"]), quat_conj(q0)[None]))
@@ -346,8 +347,8 @@ def _helical_axes(data: dict, w: Float[Array, " M"]) -> tuple[Float[Array, "3"],
     j_t = normalize(vec[:, -1])
     j_s = quat_rotate(quat_conj(q0), j_t)
     flat = data["free"][1] == 0
-    j_t = jnp.where(flat, normalize(j_t - (j_t @ data["up_t"]) * data["up_t"]), j_t)
-    j_s = jnp.where(flat, normalize(j_s - (j_s @ data["up_s"]) * data["up_s"]), j_s)
+    j_t = jnp.where(flat, _across(j_t, data["up_t"]), j_t)
+    j_s = jnp.where(flat, _across(j_s, data["up_s"]), j_s)
     return j_t, j_s, jnp.sqrt(jnp.maximum(ev[0] + ev[1], 0.0) / jnp.maximum(ev[2], 1e-30))
 
 
@@ -356,8 +357,13 @@ def _carried(j_t: Float[Array, "3"], data: dict) -> Float[Array, "3"]:
     the stand, ``q_TS(stand)* j_t q_TS(stand)``, made perpendicular to the shank's superior axis:
     the knee stands straight, so its hinge is one line in both segments there. Needs the two
     orientations in one world (:attr:`MovementFit.helical_spread`)."""
-    j_s = quat_rotate(quat_conj(data["q_stand"]), j_t)
-    return normalize(j_s - (j_s @ data["up_s"]) * data["up_s"])
+    return _across(quat_rotate(quat_conj(data["q_stand"]), j_t), data["up_s"])
+
+
+def _across(v: Float[Array, "... 3"], up: Float[Array, "3"]) -> Float[Array, "... 3"]:
+    """Unit ``v`` made perpendicular to the superior axis ``up`` (each row of ``v``): a hinge in the
+    still pose's horizontal plane (``tilt="still"``)."""
+    return normalize(v - (v @ up)[..., None] * up)
 
 
 def _identifiability(h: Float[Array, "4 4"], free: Float[Array, "4"]) -> Float[Array, ""]:
@@ -420,9 +426,9 @@ def _fit(data, vertical_weight) -> MovementFit:
     starts_t = jnp.concatenate([starts_t, starts_t])
     # with the still-stand tilt, the starts lie in each segment's still-pose horizontal plane
     flat = data["free"][1] == 0
-    starts_t = jnp.where(flat, normalize(starts_t - (starts_t @ data["up_t"])[:, None] * data["up_t"]), starts_t)
+    starts_t = jnp.where(flat, _across(starts_t, data["up_t"]), starts_t)
     starts_s = jnp.concatenate([starts_s, -starts_s])  # both relative signs (the vertical term tells)
-    starts_s = jnp.where(flat, normalize(starts_s - (starts_s @ data["up_s"])[:, None] * data["up_s"]), starts_s)
+    starts_s = jnp.where(flat, _across(starts_s, data["up_s"]), starts_s)
 
     # fixed scales for comparing the starts: of the gyro residual at the rate scale, vertical 0.05
     rate = jnp.sqrt(jnp.sum(wm[:, None] * (data["gyr_t"] ** 2 + data["gyr_s"] ** 2)) / jnp.maximum(2 * jnp.sum(wm), 1.0))
