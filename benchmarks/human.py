@@ -194,6 +194,11 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
 }
 
 
+#: options for orientations in one world (``--vendor-heading field``): kneejax refuses them on
+#: vendor worlds of their own, so they run only where named
+ONE_WORLD = frozenset({"helical", "stand"})
+
+
 # --------------------------------------------------------------------------- qmt
 def qmt_option(qmt) -> Callable[[dict], Estimate]:
     """qmt's knee pipeline: Olsson on ``hinge_cal`` where there is one, else on the whole recording
@@ -396,7 +401,8 @@ def main(argv=None) -> int:
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
-    p.add_argument("--options", nargs="+", default=list(OPTIONS), choices=list(OPTIONS))
+    p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),
+                   help=f"the methods (default: all but {', '.join(sorted(ONE_WORLD))}, which need --vendor-heading field)")
     p.add_argument("--no-qmt", action="store_true")
     p.add_argument("--analog", action="store_true", help="also the knee analog's vertical_aa scenario (AA slope, r)")
     p.add_argument("--json", help="write the pooled numbers here")
