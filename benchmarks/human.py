@@ -144,6 +144,12 @@ def calibrated(d: dict, calibrate: Callable | None = None):
     return _CALIBRATIONS[key]
 
 
+def with_axes(axes: str) -> Callable:
+    """``kneejax.calibrate`` with the movement calibration's ``axes`` (``--movement-axes``; a
+    recording with a ``hinge_cal`` keeps the paper's)."""
+    return lambda s: kneejax.calibrate(s, axes=axes)
+
+
 def kneejax_option(correction: str | None = "paper", calibrate: Callable | None = None) -> Callable[[dict], Estimate]:
     """kneejax with ``Params(correction=correction)`` and a calibration (default ``kneejax.calibrate``);
     ``correction=None``: the one ``kneejax estimate`` runs without ``--correction``
@@ -178,16 +184,16 @@ OPTIONS: dict[str, tuple[str, Callable[[dict], Estimate]]] = {
     "tracked": ("the same calibration, correction tracked (stand updates, the movement's hinge information tracking the drift between)",
                 kneejax_option("tracked")),
     "swing": ("the calibration with axes='swing' (--movement-axes swing: each segment's hinge across the plane it swings in) where "
-              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="swing"))),
+              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, with_axes("swing"))),
     "fit": ("the calibration with axes='fit' (--movement-axes fit: both hinges as the movement fit gives them, no swing-plane thigh and "
             "no shank turned by the mean IE) where there is no hinge_cal, else the default's; the default correction",
-            kneejax_option(None, lambda s: kneejax.calibrate(s, axes="fit"))),
+            kneejax_option(None, with_axes("fit"))),
     "helical": ("the calibration with axes='helical' (--movement-axes helical: both hinges from the finite helical axis of the knee's "
                 "rotation since the stand; meaningful where the vendor worlds share a heading, --vendor-heading field) where there is "
-                "no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="helical"))),
+                "no hinge_cal, else the default's; the default correction", kneejax_option(None, with_axes("helical"))),
     "stand": ("the calibration with axes='stand' (--movement-axes stand: the thigh's hinge across the plane it swings in, the shank's "
               "the same line carried through the knee's pose at the stand; orientations in one world, --vendor-heading field) where "
-              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, lambda s: kneejax.calibrate(s, axes="stand"))),
+              "there is no hinge_cal, else the default's; the default correction", kneejax_option(None, with_axes("stand"))),
     "crosstalk": ("the default calibration, then the flexion axis turned to minimise AA's variance (kneejax.crosstalk), correction paper",
                   kneejax_option("paper", lambda s: minimise_crosstalk(s, kneejax.calibrate(s)).calibration)),
     "none": ("the same calibration, no correction (Eq. 5)", kneejax_option("none")),

@@ -366,10 +366,7 @@ def window_residuals(gyr_thigh, gyr_shank, fs: float, win_s: float = 8.0, hop_s:
     h = max(int(round(hop_s * fs)), 1)
     starts = np.arange(0, n - w + 1, h)
     stops = starts + w
-    moving = np.ones(len(starts), bool)
-    for g in (gyr_thigh, gyr_shank):
-        c = np.concatenate([[0.0], np.cumsum(np.sum(np.asarray(g, np.float64) ** 2, axis=1))])
-        moving &= np.sqrt((c[stops] - c[starts]) / w) >= min_rate
+    moving = (_window_rms(gyr_thigh, w)[starts] >= min_rate) & (_window_rms(gyr_shank, w)[starts] >= min_rate)
     res = np.full(len(starts), np.inf)
     if moving.any():
         step = max(1, int(round(fs / RESIDUAL_FS)))

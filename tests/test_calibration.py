@@ -5,6 +5,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import trial_mask
 from scipy.spatial.transform import Rotation
 
 from kneejax import rotations as R
@@ -325,9 +326,7 @@ def test_squats_are_no_flexion_only_movement(seed):
     assert err(paper.n_thigh, d["true_n_thigh"]) > 20 and err(paper.n_shank, d["true_n_shank"]) > 45
     assert float(cal.movement) == 1.0
     assert err(cal.n_thigh, d["true_n_thigh"]) < 5 and err(cal.n_shank, d["true_n_shank"]) < 20
-    m = np.zeros(len(d["thigh_gyr"]), bool)
-    for a, b in d["trials"]:
-        m[a:b] = True
+    m = trial_mask(d)
     fe = np.asarray(kneejax.estimate(s, cal).angles)[m, 0]
     assert np.sqrt(np.mean((fe - d["truth_deg"][m, 0]) ** 2)) < 3.0
 

@@ -297,15 +297,20 @@ def test_default_correction_follows_the_calibration(tmp_path):
     assert kneejax.corrections.name_of(method_for(EstimateOptions())(moved)[0].correction) == "tracked"
 
 
+def _knee_poses_np(s):
+    """The knee's pose (shank sensor -> thigh sensor, scipy rotations) at every sample and its mean
+    over the still stand."""
+    rel = (Rotation.from_quat(np.asarray(s.thigh_quat, np.float64), scalar_first=True).inv()
+           * Rotation.from_quat(np.asarray(s.shank_quat, np.float64), scalar_first=True))
+    return rel, rel[int(s.still[0]):int(s.still[1])].mean()
+
+
 def _helical_np(s):
     """The plain-NumPy reading of ``axes="helical"``: the principal axis of the rotation vectors of
     the knee's rotation since the stand (thigh sensor frame), the shank's the same line in the
     shank's frame at the stand, each made perpendicular to its superior axis."""
-    rt = Rotation.from_quat(np.asarray(s.thigh_quat, np.float64), scalar_first=True)
-    rs = Rotation.from_quat(np.asarray(s.shank_quat, np.float64), scalar_first=True)
-    rel = rt.inv() * rs
+    rel, stand = _knee_poses_np(s)
     a, b = int(s.still[0]), int(s.still[1])
-    stand = rel[a:b].mean()
     rv = (rel * stand.inv()).as_rotvec()
     moving = (np.linalg.norm(s.thigh_gyr, axis=1) > 0.2) | (np.linalg.norm(s.shank_gyr, axis=1) > 0.2)
     j_t = np.linalg.eigh(rv[moving].T @ rv[moving])[1][:, -1]
@@ -378,11 +383,9 @@ def test_stand_axes_carry_the_thigh_s_hinge_to_the_shank(gait):
     d, s, _, _ = gait
     cal, fit = calibrate_movement(s, axes="stand", with_fit=True)
     assert float(fit.sagittal) == 3.0
-    a, b = int(s.still[0]), int(s.still[1])
-    rel = (Rotation.from_quat(np.asarray(s.thigh_quat, np.float64), scalar_first=True).inv()
-           * Rotation.from_quat(np.asarray(s.shank_quat, np.float64), scalar_first=True))[a:b].mean()
+    _, stand = _knee_poses_np(s)
     thigh = _swing_normal_np(s.thigh_gyr, cal.a0_thigh, s.fs)
-    shank = rel.inv().apply(thigh)
+    shank = stand.inv().apply(thigh)
     up = np.asarray(cal.a0_shank, np.float64) / np.linalg.norm(cal.a0_shank)
     shank -= (shank @ up) * up
     assert _angle_deg(cal.n_thigh, thigh) < 0.5 and _angle_deg(cal.n_shank, shank) < 0.5
