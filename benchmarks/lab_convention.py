@@ -3,8 +3,8 @@ simulated people scored against a lab's landmark truth, and one knee of a real w
 held out from the other (issue 26, part 5).
 
     python benchmarks/lab_convention.py [--seeds 1 2 3 4 5 6] [--duration 30] [--lab-turn [medial-posterior medial-anterior person]]
-                                        [--steps 12] [--patience 5] [--superior] [--real-walking DIR | --no-real-walking]
-                                        [--json OUT]
+                                        [--folds lopo|pairs] [--steps 12] [--patience 5] [--superior] [--offsets auto|each|shared-y]
+                                        [--real-walking DIR | --no-real-walking] [--json OUT]
 
 **People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors, no
 flexion-only movement (the IMU-only recordings a lab wants angles from for the rest of its people):
@@ -16,7 +16,9 @@ the lab's landmark ``X`` turned from the flexion axis one way for all its people
 or ``medial-anterior``), or each person's own way (``person``: people from many labs).
 
 **Per held-out person**: ``kneejax tune`` on all the others with that person as ``--holdout``
-(``--correction auto``, ``--steps``, ``--patience``, ``--superior`` passed on), through kneejax's
+(``--folds lopo``), or on one person of the other movement and knee (``--folds pairs``: 1 with 2,
+3 with 4, ..., both ways; issue 26's held-back case of one labelled recording), with
+``--correction auto``, and ``--steps``, ``--patience``, ``--superior``, ``--offsets`` passed on, through kneejax's
 command line in a process of its own, as a user runs it. From its
 PARAMS.json: the held-out person's RMS error over the bouts (FE / IE / AA, deg) with the defaults
 (what ``kneejax estimate`` gives) and with the fitted parameters (``kneejax estimate --params
@@ -102,7 +104,7 @@ def tune_fold(train: list[str], held: str, out: str, args) -> dict:
     programs come from kneejax's cache, and no fold's memory stays); the held-out figures of its
     PARAMS.json."""
     argv = [sys.executable, "-m", "kneejax", "tune", *train, "--holdout", held, "--out", out,
-            "--steps", str(args.steps), "--patience", str(args.patience)] + (["--superior"] if args.superior else [])
+            "--steps", str(args.steps), "--patience", str(args.patience), "--offsets", args.offsets] + (["--superior"] if args.superior else [])
     run = subprocess.run(argv, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[1:])} exited with {run.returncode}:\n{(run.stdout + run.stderr)[-2000:]}")
@@ -116,6 +118,15 @@ def tune_fold(train: list[str], held: str, out: str, args) -> dict:
             "hinge_offsets_deg": {seg: list(off[seg]) for seg in ("thigh", "shank")}, "correction": p["params"]["correction"]}
 
 
+def training_seeds(seed: int, seeds: list[int], folds: str) -> list[int]:
+    """Whom the fold that holds ``seed`` out trains on: everyone else (``lopo``), or the one person of
+    the other movement and knee next to it (``pairs``: 1 with 2, 3 with 4, ...; the issue's held-back
+    case, one labelled recording of one sport and knee, the other held out)."""
+    if folds == "lopo":
+        return [s for s in seeds if s != seed]
+    return [seed + 1 if seed % 2 else seed - 1]
+
+
 def run(args) -> dict:
     """Every mode's folds: ``{mode: {seed: fold}}``."""
     out = {}
@@ -125,7 +136,7 @@ def run(args) -> dict:
             folds = {}
             for seed in args.seeds:
                 t0 = time.perf_counter()
-                train = [paths[s] for s in args.seeds if s != seed]
+                train = [paths[s] for s in training_seeds(seed, args.seeds, args.folds)]
                 folds[seed] = tune_fold(train, paths[seed], os.path.join(tmp, f"P_{seed}.json"), args)
                 print(f"  {mode}: held out {seed}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         out[mode] = folds
@@ -140,7 +151,7 @@ def _three(v) -> str:
 
 def table(res: dict) -> str:
     """One row per held-out person and mode, and each mode's mean."""
-    lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned on the others | change | "
+    lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned | change | "
              "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|"]
     for mode, folds in res.items():
         for seed, f in folds.items():
@@ -161,9 +172,13 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="movement seconds per person (cutting needs 14)")
     p.add_argument("--lab-turn", nargs="*", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
                    help="the landmark frames turned one way for everyone (one lab), or each person's own way; none: no simulated people")
+    p.add_argument("--folds", choices=("lopo", "pairs"), default="lopo",
+                   help="lopo: each person held out, the others trained on; pairs: trained on one person, held out the "
+                        "next of the other movement and knee (1 and 2, 3 and 4, ...), both ways")
     p.add_argument("--steps", type=int, default=12, help="kneejax tune --steps")
     p.add_argument("--patience", type=int, default=5, help="kneejax tune --patience")
     p.add_argument("--superior", action="store_true", help="kneejax tune --superior")
+    p.add_argument("--offsets", choices=("auto", "each", "shared-y"), default="auto", help="kneejax tune --offsets")
     p.add_argument("--real-walking", default=real_walking.DATA, metavar="DIR", help="the gaittoolbox folder (default ../shared/data/gaittoolbox)")
     p.add_argument("--no-real-walking", dest="real_walking", action="store_const", const=None, help="leave the real walking out")
     p.add_argument("--json", help="write the figures here")
@@ -174,6 +189,10 @@ def main(argv=None) -> int:
     a.seeds = list(dict.fromkeys(a.seeds))  # one file per person
     if a.lab_turn and len(a.seeds) < 2:
         p.error("--seeds: at least two people (one held out, the others trained on)")
+    if a.folds == "pairs" and a.lab_turn:
+        missing = sorted({training_seeds(s, a.seeds, "pairs")[0] for s in a.seeds} - set(a.seeds))
+        if missing:
+            p.error(f"--folds pairs: each person needs its pair among --seeds; missing {missing}")
     if not a.lab_turn and a.real_walking is None:
         p.error("nothing to run: no --lab-turn and no real walking")
     res = run(a)

@@ -87,6 +87,26 @@ def test_adjust_calibration_keeps_unit_axes(human):
     np.testing.assert_allclose(jnp.linalg.norm(moved.a0_thigh), jnp.linalg.norm(cal.a0_thigh), rtol=1e-6)
 
 
+def test_shared_y_offsets_stay_tied(data, tmp_path):
+    """``Tunable.shared_y``: the hinge offset about ``Y`` is the segments' mean, so a fit keeps the
+    two rows' ``Y`` tied (equal gradients) and PARAMS.json holds one value for both; about ``Z``
+    each segment keeps its own."""
+    from kneejax.cli.tune import shared_y
+
+    h = jnp.array([[4.0, 9.0], [-2.0, 3.0]])
+    t = dataclasses.replace(eqx.tree_at(lambda t: t.hinge_offsets, tuning.Tunable.paper(0.2), h), shared_y=True)
+    np.testing.assert_allclose(t.hinge_offsets_deg(), [[1.0, 9.0], [1.0, 3.0]])
+    _, g = value_and_grad(t, data, jnp.float32(0.2))
+    g = np.asarray(g.hinge_offsets)
+    assert np.max(np.abs(g[:, 0])) > 1e-7 and np.allclose(g[0, 0], g[1, 0], rtol=1e-5, atol=1e-10)
+    assert not np.allclose(g[0, 1], g[1, 1], rtol=1e-3, atol=0)
+    tuning.save_tuned(tmp_path / "P.json", t)
+    off = json.loads((tmp_path / "P.json").read_text())["calibration"]["hinge_offsets_deg"]
+    assert off["thigh"] == [1.0, 9.0] and off["shank"] == [1.0, 3.0]
+    assert shared_y("auto", ["a.npz"]) and not shared_y("auto", ["a.npz", "b.npz"])
+    assert shared_y("shared-y", ["a.npz", "b.npz"]) and not shared_y("each", ["a.npz"])
+
+
 def test_hard_loss_matches_estimate(human, data):
     """The batched loss of tuning is the RMS kneejax.estimate gives on the same trial windows."""
     from kneejax.evaluation import trial_windows

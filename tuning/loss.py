@@ -24,7 +24,9 @@ in range:
   transfer between sessions whose IMUs are mounted differently): the hinge axis of each segment
   turned about the anatomical ``Y`` and ``Z`` axes (two angles per segment), and the superior axis
   turned about the hinge (one angle per segment). The axes stay unit vectors by construction
-  (Rodrigues rotations).
+  (Rodrigues rotations). With ``shared_y`` the offset about ``Y`` is one for both segments (their
+  mean), so the fit cannot set the standing knee's AA in the truth's frames, a person's alignment
+  more than a lab's convention (docs/tuning.md, "One recording to learn from").
 """
 
 from __future__ import annotations
@@ -102,6 +104,10 @@ class Tunable(eqx.Module):
             (:meth:`kneejax.corrections.AbstractCorrection.settings`, ``default * SMOOTHER_SPAN ** tanh(u)``);
             fitted where the variant has any (``"smoother"``, ``"tracked"``).
         correction: static; the correction variant the loss runs (``"paper"`` by default).
+        shared_y: static; ``True``: the hinge offsets about ``Y`` one for both segments, the mean of
+            the two rows (:meth:`hinge_offsets_deg`). Their difference is the standing knee's AA in
+            the truth's frames: the person's frontal alignment (varus / valgus), which one person's
+            recording cannot tell from a lab's convention.
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
@@ -114,6 +120,7 @@ class Tunable(eqx.Module):
     still_rate_on: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     smoother: Float[Array, "6"] = eqx.field(default_factory=lambda: jnp.zeros(N_SETTINGS, jnp.float32))
     correction: str = eqx.field(default="paper", static=True)
+    shared_y: bool = eqx.field(default=False, static=True)
 
     @classmethod
     def paper(cls, temperature: float = 0.1) -> Tunable:
@@ -174,10 +181,16 @@ class Tunable(eqx.Module):
                               correction=self.variant(correction), still_rate_max=self.still_rate_value(),
                               window_s=self.window_value())
 
+    def hinge_offsets_deg(self) -> Float[Array, "2 2"]:
+        """The hinge offsets applied, (thigh, shank) x (about ``Y``, about ``Z``), deg: the fitted
+        ones, with :attr:`shared_y` the column about ``Y`` replaced by its mean."""
+        h = self.hinge_offsets
+        return h.at[:, 0].set(jnp.mean(h[:, 0])) if self.shared_y else h
+
     def adjust(self, calibration: Calibration, knee_sign=1.0) -> Calibration:
         """A session's calibration with the population offsets applied (works batched too);
         ``knee_sign`` -1 mirrors them for a left knee (:func:`kneejax.calibration.adjust_calibration`)."""
-        return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets), units.deg2rad(self.superior_offsets), knee_sign)
+        return adjust_calibration(calibration, units.deg2rad(self.hinge_offsets_deg()), units.deg2rad(self.superior_offsets), knee_sign)
 
     @classmethod
     def from_values(cls, acc_tol, tilt_max, rate_min, align_min, temperature=0.1, hinge_offsets=None, superior_offsets=None,
@@ -414,7 +427,7 @@ def tunable_to_json(tunable: Tunable, meta: dict | None = None) -> dict:
     """``PARAMS.json`` content: hard-path thresholds under ``params`` (read by
     :func:`kneejax.load_params`), the population calibration offsets under ``calibration``."""
     p = tunable.params(temperature=0.0).to_json_dict()
-    out = {"params": p, "calibration": offsets_to_json(tunable.hinge_offsets, tunable.superior_offsets)}
+    out = {"params": p, "calibration": offsets_to_json(tunable.hinge_offsets_deg(), tunable.superior_offsets)}
     if meta:
         out["meta"] = meta
     return out

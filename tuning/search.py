@@ -43,15 +43,17 @@ def _run(data, candidates, verbose, print_fn, label):
     return SearchResult(best, float(best_loss), n, time.perf_counter() - t0, history)
 
 
-def grid_search(data: TrainingSet, levels=(-0.6, 0.0, 0.6), still_rate: bool = False, verbose=True, print_fn=print) -> SearchResult:
+def grid_search(data: TrainingSet, levels=(-0.6, 0.0, 0.6), still_rate: bool = False, verbose=True, print_fn=print,
+                base: Tunable | None = None) -> SearchResult:
     """Full grid over the four thresholds and, with ``still_rate``, the stationary rate condition's
     limit; ``levels`` are values of ``tanh(u)``, i.e. exponents of :data:`~tuning.loss.SPAN` (the
     default 3 levels: factors 0.25, 1, 4 of the paper's values, ``1 - align_min`` likewise, and of
     :data:`~tuning.loss.STILL_RATE_CENTRE`, 2 / 8 / 32 deg/s; 81 evaluations, or 243 with
     ``still_rate``; the paper's thresholds are among them). Window and hinge offsets stay at
     their defaults (a grid over ten dimensions is out of reach: that is what
-    :func:`random_search` is for)."""
-    base = Tunable.paper()
+    :func:`random_search` is for). ``base``: the point whose thresholds the grid replaces (its
+    correction variant and offset sharing kept; default the paper's)."""
+    base = Tunable.paper() if base is None else base
     u = np.arctanh(np.asarray(levels, np.float64))
     cands = []
     for c in itertools.product(u, repeat=5 if still_rate else 4):
@@ -63,13 +65,14 @@ def grid_search(data: TrainingSet, levels=(-0.6, 0.0, 0.6), still_rate: bool = F
 
 
 def random_search(data: TrainingSet, n: int = 100, seed: int = 0, axes_deg: float = 0.0, still_rate: bool = False,
-                  verbose=True, print_fn=print) -> SearchResult:
+                  verbose=True, print_fn=print, base: Tunable | None = None) -> SearchResult:
     """``n`` candidates in the box the gradient fit moves in: ``tanh(u)`` uniform in (-0.9, 0.9)
     per threshold; if ``axes_deg > 0``, hinge offsets uniform in +-``axes_deg``; with
     ``still_rate``, the rate condition on with ``tanh`` of its limit and of its window uniform in
-    (-0.9, 0.9) too (1-63 deg/s, 0.14-1.7 s). The paper's point is the first candidate."""
+    (-0.9, 0.9) too (1-63 deg/s, 0.14-1.7 s). ``base`` (default the paper's point) is the first
+    candidate; the others keep its correction variant and offset sharing."""
     rng = np.random.default_rng(seed)
-    base = Tunable.paper()
+    base = Tunable.paper() if base is None else base
     cands = [base]
     for _ in range(n - 1):
         u = np.arctanh(rng.uniform(-0.9, 0.9, 4))

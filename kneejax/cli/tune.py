@@ -60,6 +60,9 @@ def add_arguments(p) -> None:
     p.add_argument("--patience", type=int, default=8, help="stop a stage after this many steps without hard-path improvement")
     p.add_argument("--no-axes", action="store_true", help="fit the thresholds only, not the hinge-axis offsets")
     p.add_argument("--superior", action="store_true", help="also fit the superior-axis offsets")
+    p.add_argument("--offsets", choices=OFFSETS, default="auto",
+                   help="shared-y: the hinge offsets about Y one for both segments (the standing knee's AA not fitted); "
+                        "each: the thigh's and the shank's own; auto (default): shared-y on one training recording, each on more")
     p.add_argument("--calibration-method", choices=("auto", "paper", "movement"), default="auto",
                    help="how each session is calibrated before the population offsets are fitted (kneejax.calibrate; "
                    "docs/calibration.md)")
@@ -176,12 +179,24 @@ def _knee_counts(knees) -> str:
     return ", ".join(f"{sum(k.side == side for k in knees)} {side}" for side in KNEES if any(k.side == side for k in knees))
 
 
+#: ``--offsets``: how the segments' calibration offsets are fitted (:func:`shared_offsets`)
+OFFSETS = ("auto", "each", "shared-y")
+
+
+def shared_y(choice: str, train_files) -> bool:
+    """Whether the thigh and the shank share their hinge offset about ``Y`` (``Tunable.shared_y``):
+    ``--offsets shared-y``, or ``auto`` on a single training recording, where a difference between
+    them would be that person's standing AA, not a convention (docs/tuning.md, "One recording to
+    learn from")."""
+    return choice == "shared-y" or (choice == "auto" and len(train_files) == 1)
+
+
 def describe(t) -> str:
     """One line: a :class:`Tunable`'s hard-path values in the units of PARAMS.json."""
     p = t.params(temperature=0.0).to_json_dict()
     keys = ["acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min"] + (["still_rate_max_dps", "window_s"] if t.rate_condition_on else [])
     return (", ".join(f"{k} {p[k]:.4g}" for k in keys) + ("" if t.rate_condition_on else ", rate condition off")
-            + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets), precision=2).replace("\n", ""))
+            + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets_deg()), precision=2).replace("\n", ""))
 
 
 def _axes_line(label, per):
@@ -256,9 +271,7 @@ def cli_tune(args) -> int:
     hold = prepare(hold_sessions, calibrate_sessions(hold_sessions, method), knees=hold_knees, whole=whole) if hold_sessions else None
     print(f"  training set: {train.n_windows} {'whole recordings' if whole else 'trial windows'} in {len(train.groups)} "
           f"batches, {train.n_samples} samples; correction {correction}", flush=True)
-    paper = Tunable.paper()
-    if correction != "paper":
-        paper = dataclasses.replace(paper, correction=correction)
+    paper = dataclasses.replace(Tunable.paper(), correction=correction, shared_y=shared_y(getattr(args, "offsets", "auto"), train_files))
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
               fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
@@ -266,8 +279,9 @@ def cli_tune(args) -> int:
     sets = {"training": train} if hold is None else {"training": train, "held-out": hold}
     columns = {"paper's defaults": paper, "gradient fit": res.tunable}
     searches = {}
-    runs = {"random search": lambda: random_search(train, n=args.search_evals, axes_deg=0.0 if args.no_axes else 5.0, still_rate=still),
-            "grid search": lambda: grid_search(train, still_rate=still)}
+    runs = {"random search": lambda: random_search(train, n=args.search_evals, axes_deg=0.0 if args.no_axes else 5.0, still_rate=still,
+                                                   base=paper),
+            "grid search": lambda: grid_search(train, still_rate=still, base=paper)}
     for col, run in runs.items():
         if args.search in (col.split()[0], "both"):
             searches[col] = sr = run()
