@@ -107,6 +107,27 @@ def test_shared_y_offsets_stay_tied(data, tmp_path):
     assert shared_y("shared-y", ["a.npz", "b.npz"]) and not shared_y("each", ["a.npz"])
 
 
+def test_a_point_that_breaks_a_training_session_is_never_the_best(data):
+    """The fit's hard-path scorer takes its first point as the baseline; a point that makes a
+    training session worse than that by more than ``WORSE_SHARE`` and ``WORSE_MIN_DEG`` is not
+    admissible, and :class:`tuning.BestSoFar` does not take it, however low its value."""
+    from tuning.fit import WORSE_MIN_DEG, _HardPath, made_worse
+
+    hard = _HardPath(data)
+    start = tuning.Tunable.paper()
+    value, ok = hard(start)
+    assert ok and hard.calls == 1 and hard.baseline.shape == (2, 3)
+    bent = eqx.tree_at(lambda t: t.hinge_offsets, start, jnp.array([[0.0, 40.0], [0.0, -40.0]]))
+    worse, ok = hard(bent)
+    assert not ok and worse > value + WORSE_MIN_DEG
+    best = tuning.BestSoFar(value, start, 0)
+    assert best.offer(bent, value - 1.0, 1, admissible=False) is best
+    assert best.offer(bent, value - 1.0, 1).params is bent
+    before = np.array([[2.0] * 3, [2.0] * 3, [4.0] * 3])
+    after = np.array([[2.4] * 3, [4.0, 3.0, 2.0], [4.9] * 3])  # +0.4 deg (20%); +1.0 (50%); +0.9 (22%)
+    np.testing.assert_array_equal(made_worse(before, after), [False, True, False])
+
+
 def test_hard_loss_matches_estimate(human, data):
     """The batched loss of tuning is the RMS kneejax.estimate gives on the same trial windows."""
     from kneejax.evaluation import trial_windows
@@ -269,8 +290,8 @@ def test_training_correction_follows_the_calibrations(human):
     moved = eqx.tree_at(lambda c: c.movement, cal, jnp.asarray(1.0))
     assert tuning.training_correction([cal, cal]) == "paper" and not tuning.windows_whole("paper")
     assert tuning.training_correction([moved]) == "tracked" and tuning.windows_whole("tracked") and tuning.windows_whole("standing")
-    with pytest.raises(ValueError, match="name one with --correction"):
-        tuning.training_correction([cal, moved])
+    with pytest.raises(ValueError, match=r"1 of 2 calibrated from their movement \(b.npz: .*name one with --correction"):
+        tuning.training_correction([cal, moved], names=["a.npz", "b.npz"])
     # the stand-anchored corrections are tuned on whole recordings, scored over the trials alone
     whole = tuning.prepare([s], [cal], knees=["right"], whole=True)
     (g,) = whole.groups

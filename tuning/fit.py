@@ -17,6 +17,10 @@ direction for the thresholds often does not (a threshold the soft gate moves smo
 of the hard one). Accepted only jointly, the offsets never left the screened start (exactly zero)
 wherever every step's thresholds were worse on the hard path, however much the offsets helped.
 
+No point that makes one training session much worse than the start (:func:`made_worse`) becomes
+the best: the loss is a mean over sessions, and a fit on a few people of two movements otherwise
+buys its fall on one movement with the other (a drop landing's thresholds that break a cutting).
+
 Evaluations are counted as the grid search counts them: one pass of the pipeline over the whole
 training set, a gradient evaluation (soft path, forward and backward) and a hard-path scoring
 each counting one.
@@ -42,6 +46,18 @@ from .loss import STILL_RATE_START, TrainingSet, Tunable, hard_rms, loss
 #: a BFGS step's point replaces the best one only where it is better by this much, deg RMS (a
 #: rejected step repeats the last point; rounding must not count as progress)
 MARGIN_DEG = 1e-4
+#: a point that raises one training session's RMS (the mean of FE, IE, AA) above the starting
+#: point's by more than this share of it and by more than :data:`WORSE_MIN_DEG` is never the best
+#: (:func:`made_worse`): the mean over sessions would otherwise buy its fall with one movement
+WORSE_SHARE = 0.25
+WORSE_MIN_DEG = 0.5
+
+
+def made_worse(before: np.ndarray, after: np.ndarray, share: float = WORSE_SHARE, min_deg: float = WORSE_MIN_DEG) -> np.ndarray:
+    """Which sessions ``after`` made worse than ``before`` (both (S, 3) RMS FE / IE / AA, deg): their
+    mean over the angles rose by more than ``share`` of it and by more than ``min_deg``; (S,) bool."""
+    b, a = np.mean(before, axis=1), np.mean(after, axis=1)
+    return a - b > np.maximum(share * b, min_deg)
 
 
 class BestSoFar(NamedTuple):
@@ -53,9 +69,11 @@ class BestSoFar(NamedTuple):
     params: Tunable
     step: int
 
-    def offer(self, params: Tunable, value: float, step: int, margin: float = 0.0) -> BestSoFar:
-        """``params`` where its ``value`` is finite and below this record's by more than ``margin``, else this record."""
-        return BestSoFar(value, params, step) if np.isfinite(value) and value < self.value - margin else self
+    def offer(self, params: Tunable, value: float, step: int, margin: float = 0.0, admissible: bool = True) -> BestSoFar:
+        """``params`` where it is ``admissible`` (:meth:`_HardPath.__call__`), its ``value`` is finite
+        and below this record's by more than ``margin``, else this record."""
+        better = admissible and np.isfinite(value) and value < self.value - margin
+        return BestSoFar(value, params, step) if better else self
 
 
 class Stage(NamedTuple):
@@ -89,14 +107,21 @@ class FitResult:
 
 @dataclasses.dataclass
 class _HardPath:
-    """The hard-path loss of a point on ``data`` (:func:`tuning.hard_rms`), counting its calls."""
+    """The hard-path loss of a point on ``data`` (:func:`tuning.hard_rms`), counting its calls. The
+    first point scored (the fit's start) is the baseline of every later one's admissibility."""
 
     data: TrainingSet
     calls: int = 0
+    baseline: np.ndarray | None = None  # (S, 3): the first point's per-session RMS
 
-    def __call__(self, tunable: Tunable) -> float:
+    def __call__(self, tunable: Tunable) -> tuple[float, bool]:
+        """The mean RMS (deg), and whether the point is admissible: it makes no training session
+        worse than the baseline (:func:`made_worse`)."""
         self.calls += 1
-        return hard_rms(tunable, self.data)[0]
+        value, per = hard_rms(tunable, self.data)
+        if self.baseline is None:
+            self.baseline = per
+        return value, not bool(np.any(made_worse(self.baseline, per)))
 
 
 def _fn(diff, args):
@@ -157,14 +182,19 @@ def _step(solver, diff, state, static, data):
     return new, state, done, optx.RESULTS.where(finite, result, optx.RESULTS.nonfinite), soft
 
 
+def _breaks(admissible: bool, what: str = "") -> str:
+    """The progress line's mark of a point that makes a training session worse (not admissible)."""
+    return "" if admissible else f" (breaks a session{what})"
+
+
 def _switch_on_rate_condition(start: Tunable, best: BestSoFar, hard: _HardPath, say) -> tuple[Tunable, BestSoFar]:
     """``start`` with the stationary rate condition on at :data:`~tuning.loss.STILL_RATE_START`:
     the fit goes on from there even if it is not better yet (the soft gate needs it on to move
     it); the best hard-path point so far stays the fallback."""
     on = start.with_still_rate(STILL_RATE_START)
-    value = hard(on)
-    say(f"  rate condition on at {np.degrees(STILL_RATE_START):.0f} deg/s: hard-path RMS {value:.3f} deg")
-    return on, best.offer(on, value, 0)
+    value, admissible = hard(on)
+    say(f"  rate condition on at {np.degrees(STILL_RATE_START):.0f} deg/s: hard-path RMS {value:.3f} deg" + _breaks(admissible))
+    return on, best.offer(on, value, 0, admissible=admissible)
 
 
 def _screen(start: Tunable, best: BestSoFar, hard: _HardPath, n: int, seed: int, say) -> BestSoFar:
@@ -180,7 +210,8 @@ def _screen(start: Tunable, best: BestSoFar, hard: _HardPath, n: int, seed: int,
         cand = eqx.tree_at(lambda t: t.thresholds, start, jnp.asarray(row[:4], jnp.float32))
         if dims == 5:
             cand = eqx.tree_at(lambda t: t.still_rate, cand, jnp.float32(row[4]))
-        screened = screened.offer(cand, hard(cand), 0)
+        value, admissible = hard(cand)
+        screened = screened.offer(cand, value, 0, admissible=admissible)
     say(f"  screen: {n} points on the hard path, best {screened.value:.3f} deg")
     return best.offer(screened.params, screened.value, 0)
 
@@ -201,17 +232,17 @@ def _stage(solver, start: Tunable, spec, best: BestSoFar, hard: _HardPath, data:
         diff, state, done, result, soft = _step(solver, diff, state, static, data)
         cand = eqx.combine(diff, static)
         before = best
-        value = hard(cand)
-        best = best.offer(cand, value, len(history) + 1, MARGIN_DEG)
-        offsets_hard, mark = None, " *" if best is not before else ""
+        value, admissible = hard(cand)
+        best = best.offer(cand, value, len(history) + 1, MARGIN_DEG, admissible)
+        offsets_hard, mark = None, " *" if best is not before else _breaks(admissible)
         # else the step's offsets alone, with the best point's other parameters; not again for a
         # rejected BFGS step, which repeats the last point
         if best is before and moves_offsets and not _same_offsets(cand, best.params) and not (
                 scored is not None and _same_offsets(cand, scored)):
             scored, mixed = cand, with_offsets_of(best.params, cand)
-            offsets_hard = hard(mixed)
-            best = best.offer(mixed, offsets_hard, len(history) + 1, MARGIN_DEG)
-            mark = " * (offsets)" if best is not before else ""
+            offsets_hard, admissible = hard(mixed)
+            best = best.offer(mixed, offsets_hard, len(history) + 1, MARGIN_DEG, admissible)
+            mark = " * (offsets)" if best is not before else mark + _breaks(admissible, " (offsets)")
         stale = 0 if best is not before else stale + 1
         history.append({"stage": stage, "temperature": temperature, "step": k + 1, "soft": float(soft), "hard": value,
                         "offsets_hard": offsets_hard})
@@ -283,7 +314,7 @@ def fit(
     say = print_fn if verbose else (lambda *a, **k: None)
     hard = _HardPath(data)
     start = Tunable.paper() if init is None else init
-    best = BestSoFar(hard(start), start, 0)
+    best = BestSoFar(hard(start)[0], start, 0)
     first_hard = best.value
     say(f"  start: hard-path RMS {best.value:.3f} deg (mean over sessions and FE/IE/AA)")
     if fit_still_rate and not start.rate_condition_on:

@@ -367,7 +367,7 @@ def update_agreements(sessions, calibrations) -> list[UpdateAgreement]:
     return [recording_agreement(s, r) for s, r in zip(sessions, results)]
 
 
-def training_correction(calibrations, agreements=()) -> str:
+def training_correction(calibrations, agreements=(), names=None) -> str:
     """The correction to tune where none is named: what ``kneejax estimate`` runs on the training
     sessions, which ``kneejax estimate --params`` then runs. :func:`kneejax.default_correction` of
     their calibrations (``"paper"`` for the paper's, ``"tracked"`` for calibrations from ordinary
@@ -375,11 +375,17 @@ def training_correction(calibrations, agreements=()) -> str:
     updates disagree on any of them (``agreements``: :func:`update_agreements`; one correction is
     tuned for all, and the paper's on a knee that is no hinge costs several degrees of IE where
     ``standing`` on a hinge costs little: docs/corrections.md). A set that mixes both kinds of
-    calibration is a ``ValueError``."""
-    kinds = {kneejax.default_correction(c) for c in calibrations}
+    calibration is a ``ValueError``, which names the sessions calibrated from their movement
+    (``names``: one per calibration, default their indices)."""
+    defaults = [kneejax.default_correction(c) for c in calibrations]
+    kinds = set(defaults)
     if len(kinds) > 1:
-        raise ValueError(f"the training sessions mix calibrations whose default corrections differ ({', '.join(sorted(kinds))}: "
-                         "some with a flexion-only hinge_cal, some from ordinary movement); name one with --correction")
+        names = [str(k) for k in range(len(defaults))] if names is None else [str(n) for n in names]
+        moved = [n for n, c in zip(names, calibrations) if float(c.movement) > 0]
+        raise ValueError(f"the training sessions mix calibrations whose default corrections differ ({', '.join(sorted(kinds))}): "
+                         f"{len(moved)} of {len(names)} calibrated from their movement ({', '.join(moved)}: no flexion-only "
+                         "hinge_cal, or one that leaves the axes undetermined), the others from their hinge_cal; "
+                         "name one with --correction")
     kind = kinds.pop()
     if kind == "paper" and not all(a.agrees for a in agreements):
         return NOT_A_HINGE_CORRECTION

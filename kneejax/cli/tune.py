@@ -26,6 +26,7 @@ from tuning import (
     update_agreements,
     windows_whole,
 )
+from tuning.fit import WORSE_MIN_DEG, WORSE_SHARE, made_worse
 from tuning.population import simulate_population
 
 from .. import progress, sim
@@ -37,11 +38,6 @@ from ..hinge_agreement import WINDOW_S
 from ..readers.c3d import with_c3d_truth
 from ..session import load_session
 from .common import CliError
-
-#: a session whose RMS (mean of FE, IE, AA) the fit raised by more than this share of it, and by
-#: more than WORSE_MIN_DEG, is named in a warning
-WORSE_SHARE = 0.25
-WORSE_MIN_DEG = 0.5
 
 
 def add_command(sub) -> None:
@@ -179,7 +175,7 @@ def _knee_counts(knees) -> str:
     return ", ".join(f"{sum(k.side == side for k in knees)} {side}" for side in KNEES if any(k.side == side for k in knees))
 
 
-#: ``--offsets``: how the segments' calibration offsets are fitted (:func:`shared_offsets`)
+#: ``--offsets``: how the segments' calibration offsets are fitted (:func:`shared_y`)
 OFFSETS = ("auto", "each", "shared-y")
 
 
@@ -219,24 +215,25 @@ def per_session_table(names: list[str], columns: dict[str, np.ndarray]) -> list[
 def worse_sessions(names: list[str], before: np.ndarray, after: np.ndarray, share: float = WORSE_SHARE,
                    min_deg: float = WORSE_MIN_DEG) -> list[str]:
     """The sessions the fit made worse: those whose RMS over FE, IE and AA (``before``, ``after``:
-    (S, 3), deg) rose by more than ``share`` of it and by more than ``min_deg``, one line each.
-
-    A fit lowers the mean over sessions; where the sessions differ (movements, people), it can buy
-    that with one of them, and the mean does not show it."""
+    (S, 3), deg) rose by more than ``share`` of it and by more than ``min_deg``
+    (:func:`tuning.fit.made_worse`), one line each. The fit admits no such training session; a
+    held-out one it cannot see."""
     b, a = np.mean(before, axis=1), np.mean(after, axis=1)
+    worse = made_worse(before, after, share, min_deg)
     return [f"{n}: {b[k]:.2f} -> {a[k]:.2f} deg (FE / IE / AA {' / '.join(f'{x:.2f}' for x in before[k])} -> "
             f"{' / '.join(f'{x:.2f}' for x in after[k])})"
-            for k, n in enumerate(names) if a[k] - b[k] > max(share * b[k], min_deg)]
+            for k, n in enumerate(names) if worse[k]]
 
 
 def auto_correction(sessions, calibrations) -> str:
     """The correction to tune without ``--correction``: :func:`tuning.training_correction`, the
     paper's updates judged on each training session where the calibrations are the paper's; says
     which sessions' updates disagree where that turns the correction from ``paper``."""
-    if (correction := training_correction(calibrations)) != "paper":
+    names = [os.path.basename(str(s.source)) for s in sessions]
+    if (correction := training_correction(calibrations, names=names)) != "paper":
         return correction
     agreements = update_agreements(sessions, calibrations)
-    correction = training_correction(calibrations, agreements)
+    correction = training_correction(calibrations, agreements, names)
     if correction != "paper":
         off = [f"{os.path.basename(str(s.source))} {a.rms_deg:.1f} deg" for s, a in zip(sessions, agreements) if not a.agrees]
         print(f"  correction {correction}: the paper's updates disagree as no hinge's do on {len(off)} of {len(sessions)} "
@@ -272,6 +269,9 @@ def cli_tune(args) -> int:
     print(f"  training set: {train.n_windows} {'whole recordings' if whole else 'trial windows'} in {len(train.groups)} "
           f"batches, {train.n_samples} samples; correction {correction}", flush=True)
     paper = dataclasses.replace(Tunable.paper(), correction=correction, shared_y=shared_y(getattr(args, "offsets", "auto"), train_files))
+    if paper.shared_y and not args.no_axes:
+        print("  hinge offsets about Y: one for both segments (a single training recording cannot tell a person's standing AA "
+              "from a convention; --offsets each fits each segment's)", flush=True)
     still = not args.no_still_rate
     res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
               fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
