@@ -47,6 +47,7 @@ import time
 import numpy as np
 
 from kneejax import sim, sim_human
+from kneejax.cli.tune import OFFSETS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import real_walking  # noqa: E402 - a sibling script
@@ -178,7 +179,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=12, help="kneejax tune --steps")
     p.add_argument("--patience", type=int, default=5, help="kneejax tune --patience")
     p.add_argument("--superior", action="store_true", help="kneejax tune --superior")
-    p.add_argument("--offsets", choices=("auto", "each", "shared-y"), default="auto", help="kneejax tune --offsets")
+    p.add_argument("--offsets", choices=OFFSETS, default="auto", help="kneejax tune --offsets")
     p.add_argument("--real-walking", default=real_walking.DATA, metavar="DIR", help="the gaittoolbox folder (default ../shared/data/gaittoolbox)")
     p.add_argument("--no-real-walking", dest="real_walking", action="store_const", const=None, help="leave the real walking out")
     p.add_argument("--json", help="write the figures here")
