@@ -87,18 +87,20 @@ def test_adjust_calibration_keeps_unit_axes(human):
     np.testing.assert_allclose(jnp.linalg.norm(moved.a0_thigh), jnp.linalg.norm(cal.a0_thigh), rtol=1e-6)
 
 
-def test_shared_y_offsets_stay_tied(data, tmp_path):
+def test_shared_y_offsets_stay_tied(human, tmp_path):
     """``Tunable.shared_y``: the hinge offset about ``Y`` is the segments' mean, so a fit keeps the
-    two rows' ``Y`` tied (equal gradients) and PARAMS.json holds one value for both; about ``Z``
-    each segment keeps its own."""
+    two rows' ``Y`` tied (equal gradients through :meth:`Tunable.adjust`, which the loss applies)
+    and PARAMS.json holds one value for both; about ``Z`` each segment keeps its own."""
     from kneejax.cli.tune import shared_y
 
+    _, _, cal = human
     h = jnp.array([[4.0, 9.0], [-2.0, 3.0]])
     t = dataclasses.replace(eqx.tree_at(lambda t: t.hinge_offsets, tuning.Tunable.paper(0.2), h), shared_y=True)
     np.testing.assert_allclose(t.hinge_offsets_deg(), [[1.0, 9.0], [1.0, 3.0]])
-    _, g = value_and_grad(t, data, jnp.float32(0.2))
+    w = jnp.arange(1.0, 7.0)  # any smooth function of both adjusted axes
+    g = jax.grad(lambda t: jnp.dot(w, jnp.concatenate([t.adjust(cal).n_thigh, t.adjust(cal).n_shank])))(t)
     g = np.asarray(g.hinge_offsets)
-    assert np.max(np.abs(g[:, 0])) > 1e-7 and np.allclose(g[0, 0], g[1, 0], rtol=1e-5, atol=1e-10)
+    assert np.max(np.abs(g[:, 0])) > 1e-4 and np.allclose(g[0, 0], g[1, 0], rtol=1e-5, atol=1e-9)
     assert not np.allclose(g[0, 1], g[1, 1], rtol=1e-3, atol=0)
     tuning.save_tuned(tmp_path / "P.json", t)
     off = json.loads((tmp_path / "P.json").read_text())["calibration"]["hinge_offsets_deg"]
