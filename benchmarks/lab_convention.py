@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from kneejax import sim, sim_human
-from kneejax.cli.tune import OFFSETS
+from tuning.loss import OFFSETS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import real_walking  # noqa: E402 - a sibling script

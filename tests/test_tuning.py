@@ -91,7 +91,7 @@ def test_shared_y_offsets_stay_tied(human, tmp_path):
     """``Tunable.shared_y``: the hinge offset about ``Y`` is the segments' mean, so a fit keeps the
     two rows' ``Y`` tied (equal gradients through :meth:`Tunable.adjust`, which the loss applies)
     and PARAMS.json holds one value for both; about ``Z`` each segment keeps its own."""
-    from kneejax.cli.tune import shared_y
+    from tuning.loss import shared_y
 
     _, _, cal = human
     h = jnp.array([[4.0, 9.0], [-2.0, 3.0]])

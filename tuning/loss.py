@@ -88,6 +88,18 @@ def _to_box(value, centre, span) -> np.ndarray:
     return np.arctanh(x).astype(np.float32)
 
 
+#: ``kneejax tune --offsets``: how the segments' hinge offsets are fitted (:func:`shared_y`)
+OFFSETS = ("auto", "each", "shared-y")
+
+
+def shared_y(choice: str, train_files) -> bool:
+    """Whether the thigh and the shank share their hinge offset about ``Y`` (``Tunable.shared_y``):
+    ``--offsets shared-y``, or ``auto`` on a single training recording, where a difference between
+    them would be that person's standing AA, not a convention (docs/tuning.md, "One recording to
+    learn from")."""
+    return choice == "shared-y" or (choice == "auto" and len(train_files) == 1)
+
+
 class Tunable(eqx.Module):
     """The differentiable parameters, unconstrained (see the module docstring).
 

@@ -27,6 +27,7 @@ from tuning import (
     windows_whole,
 )
 from tuning.fit import WORSE_MIN_DEG, WORSE_SHARE, made_worse
+from tuning.loss import OFFSETS, shared_y
 from tuning.population import simulate_population
 
 from .. import progress, sim
@@ -173,18 +174,6 @@ def with_truths(files, sessions, knees, truths: dict[str, str]):
 
 def _knee_counts(knees) -> str:
     return ", ".join(f"{sum(k.side == side for k in knees)} {side}" for side in KNEES if any(k.side == side for k in knees))
-
-
-#: ``--offsets``: how the segments' calibration offsets are fitted (:func:`shared_y`)
-OFFSETS = ("auto", "each", "shared-y")
-
-
-def shared_y(choice: str, train_files) -> bool:
-    """Whether the thigh and the shank share their hinge offset about ``Y`` (``Tunable.shared_y``):
-    ``--offsets shared-y``, or ``auto`` on a single training recording, where a difference between
-    them would be that person's standing AA, not a convention (docs/tuning.md, "One recording to
-    learn from")."""
-    return choice == "shared-y" or (choice == "auto" and len(train_files) == 1)
 
 
 def describe(t) -> str:
