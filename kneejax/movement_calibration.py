@@ -109,7 +109,7 @@ from jaxtyping import Array, Float
 
 from . import aot
 from .angles import decompose_xzy, knee_rotation
-from .calibration import Calibration, with_own_stand
+from .calibration import MIN_SIGN_AGREEMENT, VERTICAL_MIN_DEG, Calibration, with_own_stand
 from .corrections import aligned_correction, hinge_axes_in_world
 from .hinge_constraint import (
     axis_pairs,
@@ -145,8 +145,13 @@ IMPACT_PAD_S = 0.15
 #: samples where both segments turn slower than this (rad/s) carry no hinge information
 MIN_RATE = 0.2
 #: relative difference of the two relative signs' alignment spreads above which the spread decides
-#: the sign (see :func:`_fit_fixed`)
+#: the sign on its own (:func:`_signed`)
 SPREAD_DECISIVE = 0.9
+#: RMS (deg) of each hinge's elevation over the moving samples, less what its segment's own swing
+#: explains (:func:`_sway`), at and above which the two hinges' vertical components can confirm
+#: the spread's sign (:func:`_signed`); the paper calibration's bound
+#: (:data:`~kneejax.calibration.VERTICAL_MIN_DEG`)
+TILT_CONFIRMS_DEG = VERTICAL_MIN_DEG
 _STAGE1_STEPS = 25
 _IRLS_STEPS = 25
 
@@ -400,22 +405,68 @@ def _signed(j_t, j_s, data):
     """The axes with their signs resolved, and the sign evidence (:attr:`MovementFit.sign_agreement`).
 
     Of the two relative signs the one whose knee angles are consistent with one world alignment per
-    stretch, then the overall sign that makes the mean flexion positive. The spread of the
-    per-sample alignments within the stretches decides where it is decisive (the hinge leaves the
-    horizontal: the wrong sign needs a different alignment at every tilt); else (a hinge near the
-    horizontal, IE turning the shank's axis) the mean flexion, which nearly cancels with the wrong
-    sign.
+    stretch, then the overall sign that makes the mean flexion positive. Both world frames share
+    the vertical, so the wrong relative sign needs a different alignment wherever the hinge leaves
+    the horizontal (a larger spread of the per-sample alignments within the stretches), and it
+    makes the two hinges' vertical components opposite. The spread decides where it is decisive on
+    its own (:data:`SPREAD_DECISIVE`), or where both hinges' elevations vary by
+    :data:`TILT_CONFIRMS_DEG` or more beyond their segments' own swing (:func:`_sway`) and their
+    correlation (at least
+    :data:`~kneejax.calibration.MIN_SIGN_AGREEMENT`) points the same way. Else (a hinge that stays
+    near the horizontal, where both are the fitted axes' own errors and the knee's IE / AA) the
+    larger mean flexion decides: with the wrong sign FE is the difference of the segments'
+    inclinations instead of their sum, which is smaller where they incline together (a person's
+    squat, landing or swing; :func:`~kneejax.calibration.flexion_contrast`).
     """
     mask = data["mask"]
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
+    wm = mask * data["move"]
+    tilt_corr, tilt_rms = _tilt_variation(_sway(z_t, data["v_t"], j_t, data["up_t"], wm), _sway(z_s, data["v_s"], j_s, data["up_s"], wm), wm)
     (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
-    by_spread = jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)
-    rel = jnp.where(by_spread, jnp.where(sp_pos <= sp_neg, 1.0, -1.0), jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
+    by_spread_sign = jnp.where(sp_pos <= sp_neg, 1.0, -1.0)
+    confirmed = (tilt_rms >= jnp.radians(TILT_CONFIRMS_DEG)) & (jnp.abs(tilt_corr) >= MIN_SIGN_AGREEMENT) & (
+        jnp.sign(tilt_corr) == by_spread_sign)
+    by_spread = (jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)) | confirmed
+    rel = jnp.where(by_spread, by_spread_sign, jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
     flex = jnp.where(rel > 0, fe_pos, fe_neg)
     s = jnp.where(flex >= 0, 1.0, -1.0)
     evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
     return s * j_t, s * rel * j_s, evidence
+
+
+def _sway(z: Float[Array, " M"], v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w: Float[Array, " M"]) -> Float[Array, " M"]:
+    """The hinge's elevation ``z = v . j`` (``v``: the world's vertical in the sensor frame per
+    sample, ``j``: the axis, ``up``: the segment's still superior axis, sensor frame) less its
+    weighted least-squares fit on ``(1, v . a, v . up)``, ``a = up x j`` normalised.
+
+    An error ``d`` of the axis adds ``d . v`` to ``z``; ``d`` is perpendicular to ``j``, so that
+    term lies in the fit's span and a segment that only swings about its hinge leaves nothing.
+    With the axes' errors common to both segments and the segments inclining in opposite senses (a
+    person's), that term alone makes the right sign's elevations anti-correlated. What is left is
+    the hinge leaving the horizontal other than by the segment's own swing (a sway of the leg).
+    """
+    u = normalize(up)
+    sw = jnp.maximum(jnp.sum(w), 1.0)
+    centred = lambda y: y - jnp.sum(w[:, None] * y, axis=0) / sw  # noqa: E731
+    x, zc = centred(jnp.stack([v @ normalize(jnp.cross(u, j)), v @ u], axis=-1)), centred(z[:, None])[:, 0]
+    xtw = x.T * w
+    h = xtw @ x
+    # a ridge relative to the swing's own variance: a segment that hardly swings leaves z as it is
+    beta = jnp.linalg.solve(h + (1e-6 * jnp.trace(h) + 1e-12) * jnp.eye(2, dtype=z.dtype), xtw @ zc)
+    return zc - x @ beta
+
+
+def _tilt_variation(z_t: Float[Array, " M"], z_s: Float[Array, " M"], w: Float[Array, " M"]) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """``(r, rms)``: the weighted correlation of the two hinges' vertical components about their
+    means (``z_T``, ``z_S``: the sines of their elevations in their world frames), and the smaller
+    of their RMS about the means, rad. Taken about the means, so a constant tilt (an axis error,
+    the stand's) neither confirms nor contradicts."""
+    sw = jnp.maximum(jnp.sum(w), 1.0)
+    dt, ds = z_t - jnp.sum(w * z_t) / sw, z_s - jnp.sum(w * z_s) / sw
+    var_t, var_s = jnp.sum(w * dt * dt) / sw, jnp.sum(w * ds * ds) / sw
+    r = jnp.sum(w * dt * ds) / sw / jnp.maximum(jnp.sqrt(var_t * var_s), 1e-12)
+    return r, jnp.arcsin(jnp.sqrt(jnp.clip(jnp.minimum(var_t, var_s), 0.0, 1.0)))
 
 
 def _fit(data, vertical_weight) -> MovementFit:
@@ -454,12 +505,12 @@ def _fit(data, vertical_weight) -> MovementFit:
     carried = data["axes"] == 5.0
     sag = (data["axes"] == 1.0) | swing | person | carried
     j_t = jnp.where(sag, _swing_normal(j_t, data["gyr_t"], data["up_t"], wm), j_t)
-    n_s = _swing_normal(j_s, data["gyr_s"], data["up_s"], wm)
-    # both axes from the swing planes: their signs are decided on them, not inherited from a fit
-    # that may not have determined them
-    both_t, both_s, both_evidence = _signed(j_t, n_s, data)
-    j_t, j_s = jnp.where(swing, both_t, j_t), jnp.where(swing, both_s, j_s)
-    evidence = jnp.where(swing, both_evidence, evidence)
+    j_s = jnp.where(swing, _swing_normal(j_s, data["gyr_s"], data["up_s"], wm), j_s)
+    # axes taken from the swing planes: their signs are decided on them, not inherited from the
+    # fitted axes (whose errors tilt them as the segments swing, which the vertical would read)
+    re_t, re_s, re_evidence = _signed(j_t, j_s, data)
+    j_t, j_s = jnp.where(sag, re_t, j_t), jnp.where(sag, re_s, j_s)
+    evidence = jnp.where(sag, re_evidence, evidence)
     # the thigh's hinge carried to the shank: one line by construction, so only the overall sign is
     # decided (flexion positive), not the relative one
     car_s = _carried(j_t, data)

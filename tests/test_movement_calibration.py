@@ -407,3 +407,65 @@ def test_stand_axes_find_a_still_shank_s_hinge():
     assert _angle_deg(auto.n_shank, d["true_n_shank"]) > 20.0
     assert _angle_deg(stand.n_shank, d["true_n_shank"]) < 3.0
     assert _angle_deg(stand.n_thigh, d["true_n_thigh"]) < 3.0
+
+
+def test_tilt_variation_about_the_means():
+    from kneejax.movement_calibration import _tilt_variation
+
+    t = np.linspace(0.0, 20.0, 400)
+    tilt = np.sin(np.radians(3.0)) * np.sin(t)  # a common tilt of 3 deg amplitude
+    w = np.ones_like(t)
+    # a constant elevation (an axis error, the stand's) adds nothing; the opposite sign reads -1
+    r, rms = _tilt_variation(jnp.asarray(tilt + 0.2), jnp.asarray(2.0 * tilt - 0.1), jnp.asarray(w))
+    assert float(r) == pytest.approx(1.0, abs=1e-5)
+    assert float(rms) == pytest.approx(np.arcsin(np.std(tilt)), rel=1e-4)  # the smaller of the two
+    r, _ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(-tilt), jnp.asarray(w))
+    assert float(r) == pytest.approx(-1.0, abs=1e-5)
+    # zero weight where the samples do not count
+    r, _ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(np.where(t < 10, -tilt, tilt)), jnp.asarray((t >= 10).astype(float)))
+    assert float(r) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_relative_sign_where_both_segments_swing_one_way():
+    """Slow knee cycles of a soft-tissue body whose thigh swings the way the shank does (the tuning
+    population's gait): there the wrong relative sign gives the larger mean flexion, and the
+    hinges' shared frontal sway (a few deg) has to tell the sign."""
+    d = sim.simulate_session("gait", n_trials=1, seed=5003, fs=64.0, profile=sim.SensorProfile.consumer(),
+                             body=sim.BodyProfile(), trial_s=(40.0, 40.0))
+    s = kneejax.validate_session(d)
+    fe = np.asarray(kneejax.estimate(s, calibrate_movement(s)).fe)
+    m = kneejax.evaluation.trial_mask(s)
+    assert float(np.sqrt(np.mean((fe[m] - d["truth_deg"][m, 0]) ** 2))) < 2.5
+
+
+def test_sway_removes_the_segments_own_swing():
+    """An axis error tilts the hinge as the segment swings about it; _sway takes that out and keeps
+    a sway of the hinge itself."""
+    from kneejax.movement_calibration import _sway
+
+    t = np.linspace(0.0, 30.0, 3000)
+    pitch = np.radians(40.0) * np.sin(1.3 * t) ** 2  # the segment's swing about its hinge (x)
+    sway = np.radians(3.0) * np.sin(0.37 * t + 1.0)  # the hinge's own tilt about the anterior axis (y)
+    up, j = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    err = np.radians(6.0)
+    j_hat = np.array([np.cos(err), np.sin(err), 0.0])  # 6 deg off about the vertical
+    w = np.ones_like(t)
+
+    def vertical(with_sway):
+        # the world's vertical in the sensor frame: R_x(pitch)^T then the sway about y
+        s = sway if with_sway else 0.0 * sway
+        return np.stack([-np.sin(s), np.cos(s) * np.sin(pitch), np.cos(s) * np.cos(pitch)], axis=1)
+
+    v = vertical(False)
+    z = v @ j_hat
+    assert np.degrees(np.std(z)) > 1.0  # the error alone tilts the hinge by more than a degree
+    left = np.asarray(_sway(jnp.asarray(z), jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    assert np.degrees(np.std(left)) < 0.05
+    v = vertical(True)
+    left = np.asarray(_sway(jnp.asarray(v @ j_hat), jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    truth = v @ j - np.mean(v @ j)
+    assert abs(np.corrcoef(left, truth)[0, 1]) > 0.95 and np.std(left) == pytest.approx(np.std(truth), rel=0.1)
+    # no swing at all: the ridge leaves the elevation as it is
+    still = np.tile([0.0, 0.0, 1.0], (len(t), 1))
+    flat = np.asarray(_sway(jnp.asarray(still @ j_hat + sway), jnp.asarray(still), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    np.testing.assert_allclose(flat, sway - sway.mean(), atol=1e-6)
