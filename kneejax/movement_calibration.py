@@ -152,6 +152,10 @@ SPREAD_DECISIVE = 0.9
 #: the spread's sign (:func:`_signed`); the paper calibration's bound
 #: (:data:`~kneejax.calibration.VERTICAL_MIN_DEG`)
 TILT_CONFIRMS_DEG = VERTICAL_MIN_DEG
+#: the size (deg) of a fitted axis's error that :func:`_sway` takes out of the hinge's elevation
+#: at the cost of half its variance (a ridge; the movement's axes are 2-16 deg from a lab's,
+#: docs/human.md)
+SWAY_AXIS_PRIOR_DEG = 15.0
 _STAGE1_STEPS = 25
 _IRLS_STEPS = 25
 
@@ -422,7 +426,7 @@ def _signed(j_t, j_s, data):
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
     wm = mask * data["move"]
-    tilt_corr, tilt_rms = _tilt_variation(_sway(z_t, data["v_t"], j_t, data["up_t"], wm), _sway(z_s, data["v_s"], j_s, data["up_s"], wm), wm)
+    tilt_corr, tilt_rms = _tilt_variation(_sway(data["v_t"], j_t, data["up_t"], wm), _sway(data["v_s"], j_s, data["up_s"], wm), wm)
     (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
     by_spread_sign = jnp.where(sp_pos <= sp_neg, 1.0, -1.0)
     confirmed = (tilt_rms >= jnp.radians(TILT_CONFIRMS_DEG)) & (jnp.abs(tilt_corr) >= MIN_SIGN_AGREEMENT) & (
@@ -435,13 +439,14 @@ def _signed(j_t, j_s, data):
     return s * j_t, s * rel * j_s, evidence
 
 
-def _sway(z: Float[Array, " M"], v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w: Float[Array, " M"]) -> Float[Array, " M"]:
+def _sway(v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w: Float[Array, " M"]) -> Float[Array, " M"]:
     """The hinge's elevation ``z = v . j`` (``v``: the world's vertical in the sensor frame per
     sample, ``j``: the axis, ``up``: the segment's still superior axis, sensor frame) less its
     weighted least-squares fit on ``(1, v . a, v . up)``, ``a = up x j`` normalised.
 
     An error ``d`` of the axis adds ``d . v`` to ``z``; ``d`` is perpendicular to ``j``, so that
-    term lies in the fit's span and a segment that only swings about its hinge leaves nothing.
+    term lies in the fit's span and a segment that only swings about its hinge leaves (nearly)
+    nothing. The fit is a ridge regression, ``d`` kept to the order of :data:`SWAY_AXIS_PRIOR_DEG`.
     With the axes' errors common to both segments and the segments inclining in opposite senses (a
     person's), that term alone makes the right sign's elevations anti-correlated. What is left is
     the hinge leaving the horizontal other than by the segment's own swing (a sway of the leg).
@@ -449,11 +454,14 @@ def _sway(z: Float[Array, " M"], v: Float[Array, "M 3"], j: Float[Array, "3"], u
     u = normalize(up)
     sw = jnp.maximum(jnp.sum(w), 1.0)
     centred = lambda y: y - jnp.sum(w[:, None] * y, axis=0) / sw  # noqa: E731
-    x, zc = centred(jnp.stack([v @ normalize(jnp.cross(u, j)), v @ u], axis=-1)), centred(z[:, None])[:, 0]
+    x, zc = centred(jnp.stack([v @ normalize(jnp.cross(u, j)), v @ u], axis=-1)), centred((v @ j)[:, None])[:, 0]
     xtw = x.T * w
-    h = xtw @ x
-    # a ridge relative to the swing's own variance: a segment that hardly swings leaves z as it is
-    beta = jnp.linalg.solve(h + (1e-6 * jnp.trace(h) + 1e-12) * jnp.eye(2, dtype=z.dtype), xtw @ zc)
+    # ridge: minimises the share of z's variance left plus |beta / SWAY_AXIS_PRIOR_DEG|^2 (beta: the
+    # axis error's components, rad). Without it a sway with hardly any swing would be taken for a
+    # huge axis error: the vertical's component along a is then the sway times the error's sine,
+    # collinear with z
+    ridge = jnp.sum(w * zc * zc) / jnp.square(jnp.radians(SWAY_AXIS_PRIOR_DEG)) + 1e-12
+    beta = jnp.linalg.solve(xtw @ x + ridge * jnp.eye(2, dtype=zc.dtype), xtw @ zc)
     return zc - x @ beta
 
 

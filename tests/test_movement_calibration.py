@@ -459,13 +459,17 @@ def test_sway_removes_the_segments_own_swing():
     v = vertical(False)
     z = v @ j_hat
     assert np.degrees(np.std(z)) > 1.0  # the error alone tilts the hinge by more than a degree
-    left = np.asarray(_sway(jnp.asarray(z), jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
-    assert np.degrees(np.std(left)) < 0.05
+    left = np.asarray(_sway(jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    # the ridge keeps (e / prior)^2 / (1 + (e / prior)^2) of it: 14% for 6 deg against 15
+    k = (6.0 / 15.0) ** 2
+    assert np.std(left) == pytest.approx(k / (1 + k) * np.std(z), rel=0.15)
     v = vertical(True)
-    left = np.asarray(_sway(jnp.asarray(v @ j_hat), jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    left = np.asarray(_sway(jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
     truth = v @ j - np.mean(v @ j)
     assert abs(np.corrcoef(left, truth)[0, 1]) > 0.95 and np.std(left) == pytest.approx(np.std(truth), rel=0.1)
-    # no swing at all: the ridge leaves the elevation as it is
-    still = np.tile([0.0, 0.0, 1.0], (len(t), 1))
-    flat = np.asarray(_sway(jnp.asarray(still @ j_hat + sway), jnp.asarray(still), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
-    np.testing.assert_allclose(flat, sway - sway.mean(), atol=1e-6)
+    # no swing at all, only the sway: the vertical's component across the hinge is then the sway
+    # times sin(6 deg), collinear with z; the ridge keeps the sway as a sway, not a huge axis error
+    v = np.stack([-np.sin(sway), 0.0 * t, np.cos(sway)], axis=1)
+    flat = np.asarray(_sway(jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
+    z = v @ j_hat
+    assert np.std(flat) > 0.9 * np.std(z) and np.corrcoef(flat, z)[0, 1] > 0.999
