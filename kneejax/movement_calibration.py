@@ -170,8 +170,9 @@ class MovementFit(eqx.Module):
             of :data:`kneejax.uncertainty.MOVEMENT_MODEL` (module docstring).
         residual_rms: weighted RMS gyroscope residual, rad/s.
         sign_agreement: (2,) the evidence for the relative sign: the correlation of the two axes'
-            vertical components in their world frames, and the agreement of their horizontal
-            directions in the world frames at the still stand (both in [-1, 1], before the choice).
+            vertical components in their world frames, and the relative difference of the two
+            relative signs' alignment spreads (positive where the chosen axes' spread is the
+            smaller; :func:`_signed`), both in [-1, 1].
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
         sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`) and the
@@ -442,14 +443,14 @@ def _signed(j_t, j_s, data):
 def _sway(v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w: Float[Array, " M"]) -> Float[Array, " M"]:
     """The hinge's elevation ``z = v . j`` (``v``: the world's vertical in the sensor frame per
     sample, ``j``: the axis, ``up``: the segment's still superior axis, sensor frame) less its
-    weighted least-squares fit on ``(1, v . a, v . up)``, ``a = up x j`` normalised.
+    weighted ridge fit on ``(1, v . a, v . up)``, ``a = up x j`` normalised.
 
     An error ``d`` of the axis adds ``d . v`` to ``z``; ``d`` is perpendicular to ``j``, so that
     term lies in the fit's span and a segment that only swings about its hinge leaves (nearly)
-    nothing. The fit is a ridge regression, ``d`` kept to the order of :data:`SWAY_AXIS_PRIOR_DEG`.
-    With the axes' errors common to both segments and the segments inclining in opposite senses (a
-    person's), that term alone makes the right sign's elevations anti-correlated. What is left is
-    the hinge leaving the horizontal other than by the segment's own swing (a sway of the leg).
+    nothing. With the axes' errors common to both segments and the segments inclining in opposite
+    senses (a person's), that term alone makes the right sign's elevations anti-correlated. The
+    ridge keeps ``d`` to the order of :data:`SWAY_AXIS_PRIOR_DEG`. What is left is the hinge
+    leaving the horizontal other than by the segment's own swing (a sway of the leg).
     """
     u = normalize(up)
     sw = jnp.maximum(jnp.sum(w), 1.0)
