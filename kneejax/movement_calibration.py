@@ -171,8 +171,8 @@ class MovementFit(eqx.Module):
         residual_rms: weighted RMS gyroscope residual, rad/s.
         sign_agreement: (2,) the evidence for the relative sign: the correlation of the two axes'
             vertical components in their world frames, and the relative difference of the two
-            relative signs' alignment spreads (positive where the chosen axes' spread is the
-            smaller; :func:`_signed`), both in [-1, 1].
+            relative signs' alignment spreads (positive where the axes as fitted have the smaller;
+            :func:`_signed`), both in [-1, 1] and before the choice.
         hinge_share: weighted share of the moving samples (sample x stretch weights, in [0, 1]).
         n_effective: effective number of independent stretches (``(sum w_b)^2 / sum w_b^2``).
         sagittal: 1 where the thigh's axis is the sagittal one (``axes``, :data:`AXES`) and the
