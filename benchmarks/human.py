@@ -310,7 +310,7 @@ def run(args) -> tuple[dict, dict]:
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
                                                  tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
-                                                 vendor_heading=args.vendor_heading)
+                                                 vendor_heading=args.vendor_heading, frontal=args.frontal)
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -405,6 +405,8 @@ def main(argv=None) -> int:
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
     p.add_argument("--vendor-heading", default="own", choices=list(sim_human.VENDOR_HEADINGS),
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
+    p.add_argument("--frontal", default="small", choices=list(sim_human.FRONTALS),
+                   help="the gait's frontal plane: the same small one for everyone, or each person's at gait-lab amplitudes (sim_human.FRONTALS)")
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),
@@ -419,7 +421,9 @@ def main(argv=None) -> int:
     res, ranges = run(a)
     methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    extra = ("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee") + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
+    extra = (("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
+             + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
+             + ("" if a.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes"))
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
     block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "

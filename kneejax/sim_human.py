@@ -152,6 +152,16 @@ TRUTHS = ("functional", "lab", "mocap")
 #: local magnetic field, so both worlds share the earth's north up to what the field's disturbance
 #: turns it by at each IMU (as the vendor's 9D orientations of a lab recording share one world)
 VENDOR_HEADINGS = ("own", "field")
+#: the frontal plane of gait (``frontal=``), each a person's hip adduction in loading response, hip
+#: abduction in swing and pelvic obliquity: ``"small"``, :data:`FRONTAL_SMALL_DEG` for everyone,
+#: which nearly cancel in the thigh's frontal angle in the world (its hinge then tilts by under
+#: 0.6 deg RMS beyond its own swing, docs/human.md); ``"gait_lab"``, each person's own, drawn at
+#: the amplitudes gait labs report (hip adduction up to about 10 deg in loading response,
+#: abduction about 5 in swing, pelvic obliquity about +-4: Kadaba et al. 1990, Perry & Burnfield
+#: 2010; :func:`draw_subject`)
+FRONTALS = ("small", "gait_lab")
+#: the ``"small"`` frontal plane, deg: hip adduction, hip abduction, pelvic obliquity
+FRONTAL_SMALL_DEG = (4.0, 3.0, 3.0)
 #: a 9D filter's magnetic time constant, s: the heading follows the local field's through a
 #: low-pass this long (Gaussian, this standard deviation)
 VENDOR_MAG_TAU_S = 1.0
@@ -185,6 +195,7 @@ class Subject(NamedTuple):
     mocap_rotvec: np.ndarray  # (2, 3) rad: thigh, shank marker-model offsets, right-knee form
     lab_frames: np.ndarray  # (2, 3, 3): thigh, shank landmark frames in functional coordinates, right knee
     landing_valgus: float  # valgus per flexion since contact in landings, rad/rad
+    frontal_deg: tuple  # (hip adduction in loading response, hip abduction in swing, pelvic obliquity), deg
 
 
 def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5, lab_turn: float | None = None) -> Subject:
@@ -220,7 +231,8 @@ def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg
         mocap_rotvec=np.stack([off, off + diff]),
     )
     lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn)
-    return Subject(**base, lab_frames=lab, landing_valgus=r(0.06, 0.14))
+    valgus = r(0.06, 0.14)
+    return Subject(**base, lab_frames=lab, landing_valgus=valgus, frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
 
 
 def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> np.ndarray:
@@ -458,10 +470,11 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
     tr.knee[sl, 1] += env * (subj.ie_stance * np.sin(2 * np.pi * (ph - 0.1)) * _vm(ph, 0.3, 0.12) + subj.laxity_ie * lax * load + ie_extra)
     tr.knee[sl, 2] += env * (subj.aa_thrust * _vm(ph, 0.2, 0.07) + subj.laxity_aa * lax2 * load)
     tr.hip[sl, 0] += env * hip
-    tr.hip[sl, 1] += env * (-4 * _D * _vm(ph, 0.25, 0.12) + 3 * _D * _vm(ph, 0.7, 0.1))
+    adduction, abduction, obliquity = subj.frontal_deg
+    tr.hip[sl, 1] += env * (-adduction * _D * _vm(ph, 0.25, 0.12) + abduction * _D * _vm(ph, 0.7, 0.1))
     tr.hip[sl, 2] += env * 4 * _D * np.cos(2 * np.pi * (ph - 0.2))
     tr.pelvis[sl, 0] += env * 2 * _D * np.cos(4 * np.pi * ph)
-    tr.pelvis[sl, 1] += env * 3 * _D * np.sin(2 * np.pi * ph)
+    tr.pelvis[sl, 1] += env * obliquity * _D * np.sin(2 * np.pi * ph)
     tr.pelvis[sl, 2] += env * 4 * _D * np.cos(2 * np.pi * ph)
     psi = tr.psi[sl]
     if turn:
@@ -887,6 +900,7 @@ def simulate_human(
     sway: bool = True,
     acc_range: Number | None = None,
     vendor_heading: str = "own",
+    frontal: str = "small",
 ) -> dict:
     """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
 
@@ -929,6 +943,9 @@ def simulate_human(
             (``"own"``, the profile's offset and drift), or north from the local magnetic field
             (``"field"``: both worlds share the earth's north, each turned by the field's
             disturbance at its IMU, low-passed over :data:`VENDOR_MAG_TAU_S`).
+        frontal: one of :data:`FRONTALS`: the frontal plane of the gait (walking, stairs, the
+            cutting's run-up and walk back), the same for everyone (``"small"``) or each
+            person's at gait-lab amplitudes (``"gait_lab"``).
 
     Returns:
         A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
@@ -963,7 +980,11 @@ def simulate_human(
     duration_s = DEFAULT_DURATION_S[movement] if duration_s is None else float(duration_s)
     if not duration_s >= MIN_DURATION_S[movement]:
         raise ValueError(f"duration_s={duration_s:g} is too short for {movement!r}: one bout needs at least {MIN_DURATION_S[movement]:g} s")
+    if frontal not in FRONTALS:
+        raise ValueError(f"frontal must be one of {FRONTALS}, got {frontal!r}")
     subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn)
+    if frontal == "small":
+        subj = subj._replace(frontal_deg=FRONTAL_SMALL_DEG)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(8)]
     r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
     sgn = 1.0 if side == "right" else -1.0
@@ -1115,6 +1136,8 @@ def simulate_human(
     out["sim_lever_thigh"], out["sim_lever_shank"] = lever
     out["sim_side"], out["sim_movement"], out["sim_seed"] = np.array(side), np.array(movement), np.array(int(seed))
     out["sim_vendor_heading"] = np.array(vendor_heading)
+    out["sim_frontal"] = np.array(frontal)
+    out["sim_subject_frontal_deg"] = np.asarray(subj.frontal_deg, np.float64)
     out["sim_truth"] = np.array(truth)
     for k, v in subj._asdict().items():
         if np.ndim(v) == 0:

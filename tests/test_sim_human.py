@@ -383,3 +383,27 @@ def test_simulate_command_writes_9d_vendor_worlds(tmp_path):
         assert str(d["sim_vendor_heading"]) == "field"
         e = [_world_error(d, seg) for seg in ("thigh", "shank")]
     assert np.max(np.abs(np.degrees(np.arctan2(e[0][:, 1, 0], e[0][:, 0, 0])))) < 20.0
+
+
+def _hinge_elevation_sd_deg(d, seg):
+    """SD over the bouts of the true hinge's elevation in the world, deg."""
+    z = (_matrices(d[f"sim_true_{seg}_quat"]) @ np.asarray(d[f"true_n_{seg}"], float))[:, 2]
+    m = np.zeros(len(z), bool)
+    for a, b in d["trials"]:
+        m[a:b] = True
+    return float(np.degrees(np.std(np.arcsin(z[m]))))
+
+
+def test_the_gait_lab_frontal_plane_tilts_the_thigh_s_hinge():
+    """``frontal="gait_lab"``: each person's hip adduction, abduction and pelvic obliquity at gait-lab
+    amplitudes, which tilt the thigh's hinge in the world as "small" (one set for all, nearly
+    cancelling) does not; the rest of the person and the run are the same draws."""
+    small, lab = (sh.simulate_human("walking", 1, duration_s=20.0, frontal=f) for f in ("small", "gait_lab"))
+    assert str(lab["sim_frontal"]) == "gait_lab"
+    np.testing.assert_allclose(small["sim_subject_frontal_deg"], sh.FRONTAL_SMALL_DEG)
+    assert 7 <= lab["sim_subject_frontal_deg"][0] <= 11 and 3 <= lab["sim_subject_frontal_deg"][2] <= 5
+    assert _hinge_elevation_sd_deg(small, "thigh") < 0.8 < 1.2 < _hinge_elevation_sd_deg(lab, "thigh")
+    np.testing.assert_array_equal(small["truth_deg"], lab["truth_deg"])  # the knee's own angles are the same draws
+    assert sh.draw_subject(2).frontal_deg != sh.draw_subject(3).frontal_deg
+    with pytest.raises(ValueError, match="frontal"):
+        sh.simulate_human("walking", 1, duration_s=20.0, frontal="perry")

@@ -51,7 +51,8 @@ def _simulate_human(args) -> int:
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
-                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading)
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
+                                     frontal=args.frontal)
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -90,6 +91,9 @@ def add_command(sub) -> None:
     s.add_argument("--vendor-heading", choices=sim_human.VENDOR_HEADINGS, default="own",
                    help="--human: each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
                    "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
+    s.add_argument("--frontal", choices=sim_human.FRONTALS, default="small",
+                   help="--human: the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
+                   "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
