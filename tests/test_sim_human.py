@@ -374,13 +374,14 @@ def test_vendor_worlds_north_from_the_field_share_a_heading():
 
 
 def test_simulate_command_writes_9d_vendor_worlds(tmp_path):
-    """``kneejax simulate --human ... --vendor-heading field``: the recording's vendor worlds share north."""
+    """``kneejax simulate --human ... --vendor-heading field``: the recording's vendor worlds share
+    north (and ``--frontal`` reaches the simulator)."""
     from kneejax import cli
 
     assert cli.main(["simulate", "--human", "walking", "--seed", "1", "--duration", "4", "--vendor-heading", "field",
-                     "--out-dir", str(tmp_path)]) == 0
+                     "--frontal", "gait_lab", "--out-dir", str(tmp_path)]) == 0
     with np.load(tmp_path / "human_walking_1.npz") as d:
-        assert str(d["sim_vendor_heading"]) == "field"
+        assert str(d["sim_vendor_heading"]) == "field" and str(d["sim_frontal"]) == "gait_lab"
         e = [_world_error(d, seg) for seg in ("thigh", "shank")]
     assert np.max(np.abs(np.degrees(np.arctan2(e[0][:, 1, 0], e[0][:, 0, 0])))) < 20.0
 
