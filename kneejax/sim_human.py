@@ -231,8 +231,7 @@ def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg
         mocap_rotvec=np.stack([off, off + diff]),
     )
     lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn)
-    valgus = r(0.06, 0.14)
-    return Subject(**base, lab_frames=lab, landing_valgus=valgus, frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
+    return Subject(**base, lab_frames=lab, landing_valgus=r(0.06, 0.14), frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
 
 
 def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> np.ndarray:
