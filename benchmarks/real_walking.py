@@ -80,6 +80,7 @@ from kneejax.api import hinge_test
 from kneejax.corrections import name_of
 from kneejax.frames import axis_direction
 from kneejax.metrics import angle_error
+from kneejax.movement_calibration import calibrate_movement, hinge_sway
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
 
@@ -526,6 +527,18 @@ def stand_against_walk(session, raw: tuple[np.ndarray, np.ndarray], window: tupl
 
 
 # --------------------------------------------------------------------------- one pair
+def frame_sway_deg(frames: np.ndarray) -> float:
+    """RMS (deg) of a segment frame's medio-lateral axis (the toolbox's ``y``) elevation in the
+    world beyond what the segment's own swing about it explains: its linear fit on the vertical's
+    other two components in the segment's frame taken out, as
+    :func:`kneejax.movement_calibration.hinge_sway` does for kneejax's axes."""
+    v = frames[:, 2, :]  # the world's vertical in the segment's frame (row 2 of segment -> world)
+    e = v[:, 1] - v[:, 1].mean()
+    x = v[:, [0, 2]] - v[:, [0, 2]].mean(axis=0)
+    left = e - x @ np.linalg.lstsq(x, e, rcond=None)[0]
+    return float(np.degrees(np.arcsin(np.sqrt(np.mean(left * left)))))
+
+
 def imu_path(data: str, sensor: str) -> str:
     """The MT Manager export of one sensor."""
     return os.path.join(data, "imu", f"{TRIAL}-000_{sensor}.txt")
@@ -630,6 +643,14 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
                 row["axes_to_lab_stand_deg"] = {seg: axis_angle_deg(n, w[seg]["x_stand"]) for seg, n in (("thigh", cal.n_thigh), ("shank", cal.n_shank))}
                 row["lab_axis_direction_stand_deg"] = {seg: axis_direction_deg(cal, seg, np.asarray(w[seg]["x_stand"]), knee) for seg in ("thigh", "shank")}
         out["variants"][variant] = row
+    # how far the hinges leave the horizontal beyond their swing: the lab's frames, and the movement
+    # calibration's axes as its relative sign is decided on them (before the default turns the
+    # shank's by the movement's mean IE, kneejax.api)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sway = hinge_sway(session, calibrate_movement(session))
+    out["hinge_sway_deg"] = {"lab": {seg: frame_sway_deg(f) for seg, f in zip(("thigh", "shank"), lab)},
+                             "kneejax": {"thigh": sway.thigh_deg, "shank": sway.shank_deg}, "correlation": sway.correlation}
     return out
 
 
@@ -683,6 +704,14 @@ def table(rows: list[dict]) -> str:
                 lines.append(f"| {p['pair']} | {lag['thigh']:+.1f} / {lag['shank']:+.1f} | {rms} | {rms0} | "
                              f"{' / '.join(f'{h:+.1f}' for h in f['heading_deg'])} | "
                              f"{f['axis_split_deg']['thigh']:.1f} / {f['axis_split_deg']['shank']:.1f} |")
+    if any("hinge_sway_deg" in p for p in rows):
+        lines += ["", "| pair | hinge sway beyond the swing, the lab's frames, thigh / shank (deg) | the movement calibration's axes, thigh / shank | "
+                  "their correlation |", "|---|---|---|---|"]
+        for p in rows:
+            if "hinge_sway_deg" in p:
+                h = p["hinge_sway_deg"]
+                lines.append(f"| {p['pair']} | {h['lab']['thigh']:.2f} / {h['lab']['shank']:.2f} | "
+                             f"{h['kneejax']['thigh']:.2f} / {h['kneejax']['shank']:.2f} | {h['correlation']:+.2f} |")
     if any("lab_stand" in p for p in rows):
         lines += ["", "| pair | lab's angles at the stand FE / IE / AA (deg) | thigh z from vertical / flexion axis elevation | "
                   "shank | raw .mat vs CSV: knee angles max diff (deg), world offset thigh / shank (deg) |", "|---|---|---|---|---|"]

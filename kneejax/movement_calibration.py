@@ -427,7 +427,8 @@ def _signed(j_t, j_s, data):
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
     wm = mask * data["move"]
-    tilt_corr, tilt_rms = _tilt_variation(_sway(data["v_t"], j_t, data["up_t"], wm), _sway(data["v_s"], j_s, data["up_s"], wm), wm)
+    tilt_corr, rms_t, rms_s = _tilt_variation(_sway(data["v_t"], j_t, data["up_t"], wm), _sway(data["v_s"], j_s, data["up_s"], wm), wm)
+    tilt_rms = jnp.minimum(rms_t, rms_s)
     (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
     by_spread_sign = jnp.where(sp_pos <= sp_neg, 1.0, -1.0)
     confirmed = (tilt_rms >= jnp.radians(TILT_CONFIRMS_DEG)) & (jnp.abs(tilt_corr) >= MIN_SIGN_AGREEMENT) & (
@@ -466,16 +467,17 @@ def _sway(v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w
     return zc - x @ beta
 
 
-def _tilt_variation(z_t: Float[Array, " M"], z_s: Float[Array, " M"], w: Float[Array, " M"]) -> tuple[Float[Array, ""], Float[Array, ""]]:
-    """``(r, rms)``: the weighted correlation of the two hinges' vertical components about their
-    means (``z_T``, ``z_S``: the sines of their elevations in their world frames), and the smaller
-    of their RMS about the means, rad. Taken about the means, so a constant tilt (an axis error,
-    the stand's) neither confirms nor contradicts."""
+def _tilt_variation(z_t: Float[Array, " M"], z_s: Float[Array, " M"], w: Float[Array, " M"]) -> tuple[Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
+    """``(r, rms_T, rms_S)``: the weighted correlation of the two hinges' vertical components about
+    their means (``z_T``, ``z_S``: the sines of their elevations in their world frames), and each
+    one's RMS about its mean as an angle, rad. Taken about the means, so a constant tilt (an axis
+    error, the stand's) neither confirms nor contradicts."""
     sw = jnp.maximum(jnp.sum(w), 1.0)
     dt, ds = z_t - jnp.sum(w * z_t) / sw, z_s - jnp.sum(w * z_s) / sw
     var_t, var_s = jnp.sum(w * dt * dt) / sw, jnp.sum(w * ds * ds) / sw
     r = jnp.sum(w * dt * ds) / sw / jnp.maximum(jnp.sqrt(var_t * var_s), 1e-12)
-    return r, jnp.arcsin(jnp.sqrt(jnp.clip(jnp.minimum(var_t, var_s), 0.0, 1.0)))
+    angle = lambda var: jnp.arcsin(jnp.sqrt(jnp.clip(var, 0.0, 1.0)))  # noqa: E731
+    return r, angle(var_t), angle(var_s)
 
 
 def _fit(data, vertical_weight) -> MovementFit:
@@ -732,13 +734,7 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
         A :class:`~kneejax.calibration.Calibration` (``movement = 1``, ``axis_cov`` set), and the
         fit where ``with_fit``.
     """
-    if session.thigh_quat is None or session.shank_quat is None:
-        raise ValueError(f"{session.source}: the movement calibration needs orientations (kneejax.with_orientation)")
-    still = (int(session.still[0]), int(session.still[1]))
-    up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
-    up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
-    data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
-                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude, still=still)
+    data, up_t, up_s = _session_inputs(session, exclude)
     data.update(_options(tilt, axes))
     if float(jnp.sum(data["mask"] * data["move"])) < 2 * N_BLOCKS:
         raise ValueError(f"{session.source}: too little movement for the movement calibration "
@@ -758,6 +754,43 @@ def calibrate_movement(session, *, tilt: str = "still", vertical_weight: float =
     )
     cal = with_own_stand(session, cal)
     return (cal, fit) if with_fit else cal
+
+
+def _session_inputs(session, exclude=None) -> tuple[dict, np.ndarray, np.ndarray]:
+    """``(inputs, up_T, up_S)``: :func:`movement_inputs` of a session and its still stand's mean
+    specific forces (each segment's superior axis, sensor frame, m/s^2)."""
+    if session.thigh_quat is None or session.shank_quat is None:
+        raise ValueError(f"{session.source}: the movement calibration needs orientations (kneejax.with_orientation)")
+    still = (int(session.still[0]), int(session.still[1]))
+    up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
+    up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
+    data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
+                           session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude, still=still)
+    return data, up_t, up_s
+
+
+class HingeSway(NamedTuple):
+    """How far the two hinge axes leave the horizontal beyond their segments' own swing
+    (:func:`hinge_sway`): each one's RMS, deg, and the two's correlation."""
+
+    thigh_deg: float
+    shank_deg: float
+    correlation: float
+
+
+def hinge_sway(session, calibration: Calibration) -> HingeSway:
+    """The evidence with which the vertical confirms the relative sign (:func:`_signed`) for the
+    axes of ``calibration`` (``n_thigh``, ``n_shank``, sensor frames) on a session's movement: the
+    RMS over the moving samples of each hinge's elevation in its world frame less what its
+    segment's own swing explains (:func:`_sway`), and their correlation (positive: the axes'
+    relative sign agrees with the shared vertical). The relative sign is confirmed where both
+    RMS reach :data:`TILT_CONFIRMS_DEG` (docs/calibration.md)."""
+    data, _, _ = _session_inputs(session)
+    w = data["mask"] * data["move"]
+    z = [_sway(data[f"v_{k}"], jnp.asarray(n, jnp.float32), data[f"up_{k}"], w)
+         for k, n in (("t", calibration.n_thigh), ("s", calibration.n_shank))]
+    r, rms_t, rms_s = _tilt_variation(*z, w)
+    return HingeSway(thigh_deg=float(np.degrees(rms_t)), shank_deg=float(np.degrees(rms_s)), correlation=float(r))
 
 
 # --------------------------------------------------------------------------- displaced axes

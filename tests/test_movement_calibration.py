@@ -416,13 +416,14 @@ def test_tilt_variation_about_the_means():
     tilt = np.sin(np.radians(3.0)) * np.sin(t)  # a common tilt of 3 deg amplitude
     w = np.ones_like(t)
     # a constant elevation (an axis error, the stand's) adds nothing; the opposite sign reads -1
-    r, rms = _tilt_variation(jnp.asarray(tilt + 0.2), jnp.asarray(2.0 * tilt - 0.1), jnp.asarray(w))
+    r, rms_t, rms_s = _tilt_variation(jnp.asarray(tilt + 0.2), jnp.asarray(2.0 * tilt - 0.1), jnp.asarray(w))
     assert float(r) == pytest.approx(1.0, abs=1e-5)
-    assert float(rms) == pytest.approx(np.arcsin(np.std(tilt)), rel=1e-4)  # the smaller of the two
-    r, _ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(-tilt), jnp.asarray(w))
+    assert float(rms_t) == pytest.approx(np.arcsin(np.std(tilt)), rel=1e-4)
+    assert float(rms_s) == pytest.approx(np.arcsin(2.0 * np.std(tilt)), rel=1e-4)
+    r, *_ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(-tilt), jnp.asarray(w))
     assert float(r) == pytest.approx(-1.0, abs=1e-5)
     # zero weight where the samples do not count
-    r, _ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(np.where(t < 10, -tilt, tilt)), jnp.asarray((t >= 10).astype(float)))
+    r, *_ = _tilt_variation(jnp.asarray(tilt), jnp.asarray(np.where(t < 10, -tilt, tilt)), jnp.asarray((t >= 10).astype(float)))
     assert float(r) == pytest.approx(1.0, abs=1e-5)
 
 
@@ -473,3 +474,23 @@ def test_sway_removes_the_segments_own_swing():
     flat = np.asarray(_sway(jnp.asarray(v), jnp.asarray(j_hat), jnp.asarray(up), jnp.asarray(w)))
     z = v @ j_hat
     assert np.std(flat) > 0.9 * np.std(z) and np.corrcoef(flat, z)[0, 1] > 0.999
+
+
+def test_hinge_sway_reads_the_frontal_plane_of_the_gait():
+    """kneejax.movement_calibration.hinge_sway on simulated walkers: the gait-lab frontal plane
+    (hip adduction, pelvic obliquity) tilts the thigh's hinge beyond its swing as the default one
+    does not, and with the axes' relative sign right the two hinges' elevations correlate."""
+    from kneejax import sim_human
+    from kneejax.movement_calibration import hinge_sway
+
+    sway = {}
+    for frontal in ("small", "gait_lab"):
+        d = sim_human.simulate_human("walking", 2, duration_s=20.0, frontal=frontal)
+        d.pop("hinge_cal", None)
+        s = kneejax.validate_session(d)
+        cal = calibrate_movement(s)
+        sway[frontal] = hinge_sway(s, cal)
+    assert sway["small"].thigh_deg < 0.8 < 1.2 < sway["gait_lab"].thigh_deg
+    assert sway["gait_lab"].correlation > 0.2
+    flipped = hinge_sway(s, eqx.tree_at(lambda c: c.n_shank, cal, -cal.n_shank))
+    assert flipped.correlation == pytest.approx(-sway["gait_lab"].correlation, abs=1e-5)

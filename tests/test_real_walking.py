@@ -280,3 +280,22 @@ def test_one_pair_stand_against_walk(one_pair):
     w = one_pair["stand_vs_walk"]
     assert max(abs(w[seg]["vendor_heading_walk_deg"]) for seg in ("thigh", "shank")) < 2.0
     assert abs(w["ie_offset_deg"] - one_pair["variants"]["default"]["angles"]["ie"]["mean_diff"]) < 3.0
+
+
+def test_frame_sway_leaves_a_pure_swing_and_keeps_a_sway():
+    """frame_sway_deg: a segment frame swinging about its medio-lateral axis reads no sway; one whose
+    medio-lateral axis also tilts by a sway of known RMS reads that RMS."""
+    t = np.linspace(0.0, 20.0, 2000)
+    swing = Rotation.from_euler("y", (40.0 * np.sin(1.3 * t) ** 2)[:, None], degrees=True)  # about the toolbox's y (left)
+    assert rw.frame_sway_deg(swing.as_matrix()) < 1e-6
+    sway = 3.0 * np.sin(0.37 * t + 1.0)
+    frames = (Rotation.from_euler("x", sway[:, None], degrees=True) * swing).as_matrix()  # the world tilts the y axis
+    assert rw.frame_sway_deg(frames) == pytest.approx(np.std(sway), rel=0.1)
+
+
+def test_one_pair_hinges_sway_beyond_their_swing(one_pair):
+    # the lab's frames and kneejax's axes both see the real thigh's hinge leave the horizontal by
+    # several degrees in walking, and with the relative sign right their elevations correlate
+    h = one_pair["hinge_sway_deg"]
+    assert h["lab"]["thigh"] > 2.0 and h["kneejax"]["thigh"] > 2.0
+    assert h["correlation"] > 0.5
