@@ -432,7 +432,7 @@ def test_relative_sign_where_both_segments_swing_one_way():
     population's gait): there the wrong relative sign gives the larger mean flexion, and the
     hinges' shared frontal sway (a few deg) has to tell the sign."""
     d = sim.simulate_session("gait", n_trials=1, seed=5003, fs=64.0, profile=sim.SensorProfile.consumer(),
-                             body=sim.BodyProfile(), trial_s=(40.0, 40.0))
+                             body=sim.BodyProfile(), trial_s=(30.0, 30.0))
     s = kneejax.validate_session(d)
     fe = np.asarray(kneejax.estimate(s, calibrate_movement(s)).fe)
     m = kneejax.evaluation.trial_mask(s)
