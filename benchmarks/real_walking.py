@@ -529,9 +529,10 @@ def stand_against_walk(session, raw: tuple[np.ndarray, np.ndarray], window: tupl
 # --------------------------------------------------------------------------- one pair
 def frame_sway_deg(frames: np.ndarray) -> float:
     """RMS (deg) of a segment frame's medio-lateral axis (the toolbox's ``y``) elevation in the
-    world beyond what the segment's own swing about it explains: its linear fit on the vertical's
-    other two components in the segment's frame taken out, as
-    :func:`kneejax.movement_calibration.hinge_sway` does for kneejax's axes."""
+    world beyond what the segment's own swing about it explains: its least-squares fit on the
+    vertical's other two components in the segment's frame taken out. As
+    :func:`kneejax.movement_calibration.hinge_sway` does for kneejax's axes, but without its ridge:
+    the lab's frame is its own axis, with no fitted error to keep small."""
     v = frames[:, 2, :]  # the world's vertical in the segment's frame (row 2 of segment -> world)
     e = v[:, 1] - v[:, 1].mean()
     x = v[:, [0, 2]] - v[:, [0, 2]].mean(axis=0)

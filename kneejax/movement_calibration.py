@@ -426,8 +426,7 @@ def _signed(j_t, j_s, data):
     mask = data["mask"]
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
-    wm = mask * data["move"]
-    tilt_corr, rms_t, rms_s = _tilt_variation(_sway(data["v_t"], j_t, data["up_t"], wm), _sway(data["v_s"], j_s, data["up_s"], wm), wm)
+    tilt_corr, rms_t, rms_s = _sway_evidence(j_t, j_s, data)
     tilt_rms = jnp.minimum(rms_t, rms_s)
     (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
     by_spread_sign = jnp.where(sp_pos <= sp_neg, 1.0, -1.0)
@@ -465,6 +464,14 @@ def _sway(v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w
     ridge = jnp.sum(w * zc * zc) / jnp.square(jnp.radians(SWAY_AXIS_PRIOR_DEG)) + 1e-12
     beta = jnp.linalg.solve(xtw @ x + ridge * jnp.eye(2, dtype=zc.dtype), xtw @ zc)
     return zc - x @ beta
+
+
+def _sway_evidence(j_t, j_s, data) -> tuple[Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
+    """``(r, rms_T, rms_S)`` of :func:`_tilt_variation` on the two hinges' elevations beyond their
+    segments' own swing (:func:`_sway`), over the moving samples of :func:`movement_inputs`'
+    ``data``; ``j_t``, ``j_s``: the axes, sensor frames."""
+    w = data["mask"] * data["move"]
+    return _tilt_variation(_sway(data["v_t"], j_t, data["up_t"], w), _sway(data["v_s"], j_s, data["up_s"], w), w)
 
 
 def _tilt_variation(z_t: Float[Array, " M"], z_s: Float[Array, " M"], w: Float[Array, " M"]) -> tuple[Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
@@ -786,10 +793,7 @@ def hinge_sway(session, calibration: Calibration) -> HingeSway:
     relative sign agrees with the shared vertical). The relative sign is confirmed where both
     RMS reach :data:`TILT_CONFIRMS_DEG` (docs/calibration.md)."""
     data, _, _ = _session_inputs(session)
-    w = data["mask"] * data["move"]
-    z = [_sway(data[f"v_{k}"], jnp.asarray(n, jnp.float32), data[f"up_{k}"], w)
-         for k, n in (("t", calibration.n_thigh), ("s", calibration.n_shank))]
-    r, rms_t, rms_s = _tilt_variation(*z, w)
+    r, rms_t, rms_s = _sway_evidence(jnp.asarray(calibration.n_thigh, jnp.float32), jnp.asarray(calibration.n_shank, jnp.float32), data)
     return HingeSway(thigh_deg=float(np.degrees(rms_t)), shank_deg=float(np.degrees(rms_s)), correlation=float(r))
 
 

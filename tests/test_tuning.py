@@ -98,7 +98,7 @@ def test_shared_y_offsets_stay_tied(human, tmp_path):
     t = dataclasses.replace(eqx.tree_at(lambda t: t.hinge_offsets, tuning.Tunable.paper(0.2), h), shared_y=True)
     np.testing.assert_allclose(t.hinge_offsets_deg(), [[1.0, 9.0], [1.0, 3.0]])
     w = jnp.arange(1.0, 7.0)  # any smooth function of both adjusted axes
-    g = jax.grad(lambda t: jnp.dot(w, jnp.concatenate([t.adjust(cal).n_thigh, t.adjust(cal).n_shank])))(t)
+    g = jax.grad(lambda t: (lambda a: jnp.dot(w, jnp.concatenate([a.n_thigh, a.n_shank])))(t.adjust(cal)))(t)
     g = np.asarray(g.hinge_offsets)
     assert np.max(np.abs(g[:, 0])) > 1e-4 and np.allclose(g[0, 0], g[1, 0], rtol=1e-5, atol=1e-9)
     assert not np.allclose(g[0, 1], g[1, 1], rtol=1e-3, atol=0)
