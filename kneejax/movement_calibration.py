@@ -152,6 +152,12 @@ SPREAD_DECISIVE = 0.9
 #: the spread's sign (:func:`_signed`); the paper calibration's bound
 #: (:data:`~kneejax.calibration.VERTICAL_MIN_DEG`)
 TILT_CONFIRMS_DEG = VERTICAL_MIN_DEG
+#: flexion (deg) below which a knee angle is hyperextension no knee reaches, and the share of the
+#: moving samples at which a relative sign that reaches it is ruled out (:func:`_signed`): with
+#: the wrong sign a person's gait swings 40-50 deg past straight (a quarter to a third of the
+#: moving samples), the right sign's stays above -10 deg (docs/calibration.md)
+HYPEREXTENSION_DEG = 10.0
+HYPEREXTENSION_SHARE = 0.1
 #: the size (deg) of a fitted axis's error that :func:`_sway` takes out of the hinge's elevation
 #: at the cost of half its variance (a ridge; the movement's axes are 2-16 deg from a lab's,
 #: docs/human.md)
@@ -421,23 +427,43 @@ def _signed(j_t, j_s, data):
     near the horizontal, where both are the fitted axes' own errors and the knee's IE / AA) the
     larger mean flexion decides: with the wrong sign FE is the difference of the segments'
     inclinations instead of their sum, which is smaller where they incline together (a person's
-    squat, landing or swing; :func:`~kneejax.calibration.flexion_contrast`).
+    squat, landing or swing; :func:`~kneejax.calibration.flexion_contrast`). Whatever decided, a
+    sign whose knee goes :data:`HYPEREXTENSION_DEG` past straight on
+    :data:`HYPEREXTENSION_SHARE` of the moving samples or more, where the other's does not, is
+    the other one (:func:`_relative_sign`).
     """
     mask = data["mask"]
     z_t, z_s = data["v_t"] @ j_t, data["v_s"] @ j_s
     agree = jnp.sum(mask * z_t * z_s) / jnp.maximum(jnp.sqrt(jnp.sum(mask * z_t**2) * jnp.sum(mask * z_s**2)), 1e-12)
     tilt_corr, rms_t, rms_s = _sway_evidence(j_t, j_s, data)
     tilt_rms = jnp.minimum(rms_t, rms_s)
-    (fe_pos, sp_pos), (fe_neg, sp_neg) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    pos, neg = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    rel = _relative_sign(pos, neg, tilt_corr, tilt_rms)
+    flex = jnp.where(rel > 0, pos[0], neg[0])
+    s = jnp.where(flex >= 0, 1.0, -1.0)
+    evidence = jnp.stack([agree, (neg[1] - pos[1]) / jnp.maximum(neg[1] + pos[1], 1e-12)])
+    return s * j_t, s * rel * j_s, evidence
+
+
+def _relative_sign(pos, neg, tilt_corr, tilt_rms) -> Float[Array, ""]:
+    """The rule of :func:`_signed`: +1 for the axes' relative sign as given, -1 for the other.
+
+    Args:
+        pos, neg: :func:`_stretch_flexion` of each relative sign, ``(mean FE, spread,
+            hyperextended share)``.
+        tilt_corr, tilt_rms: the correlation of the two hinges' elevations beyond their segments'
+            own swing, and the smaller RMS of the two, rad (:func:`_sway_evidence`).
+    """
+    (fe_pos, sp_pos, hx_pos), (fe_neg, sp_neg, hx_neg) = pos, neg
     by_spread_sign = jnp.where(sp_pos <= sp_neg, 1.0, -1.0)
     confirmed = (tilt_rms >= jnp.radians(TILT_CONFIRMS_DEG)) & (jnp.abs(tilt_corr) >= MIN_SIGN_AGREEMENT) & (
         jnp.sign(tilt_corr) == by_spread_sign)
     by_spread = (jnp.abs(sp_neg - sp_pos) > SPREAD_DECISIVE * (sp_neg + sp_pos)) | confirmed
     rel = jnp.where(by_spread, by_spread_sign, jnp.where(jnp.abs(fe_pos) >= jnp.abs(fe_neg), 1.0, -1.0))
-    flex = jnp.where(rel > 0, fe_pos, fe_neg)
-    s = jnp.where(flex >= 0, 1.0, -1.0)
-    evidence = jnp.stack([agree, (sp_neg - sp_pos) / jnp.maximum(sp_neg + sp_pos, 1e-12)])
-    return s * j_t, s * rel * j_s, evidence
+    # a knee does not hyperextend: where one sign's angles do and the other's do not, that rules
+    # the evidence above out (both wrong at once would flip a person's gait past straight)
+    bad_pos, bad_neg = hx_pos >= HYPEREXTENSION_SHARE, hx_neg >= HYPEREXTENSION_SHARE
+    return jnp.where(bad_pos & ~bad_neg, -1.0, jnp.where(bad_neg & ~bad_pos, 1.0, rel))
 
 
 def _sway(v: Float[Array, "M 3"], j: Float[Array, "3"], up: Float[Array, "3"], w: Float[Array, " M"]) -> Float[Array, " M"]:
@@ -551,14 +577,17 @@ _fit_fixed = aot.persistent(jax.jit(_fit), "movement_fit")
 
 
 def _stretch_flexion(j_t, j_s, data):
-    """Mean flexion (rad) over the moving samples, with one world alignment per stretch.
+    """``(mean FE, spread, hyperextended)`` over the moving samples, with one world alignment per
+    stretch: the mean flexion (rad), the alignments' spread within the stretches (mean of ``1 -
+    cos^2`` of each sample's alignment against its stretch's), and the share of the samples whose
+    FE, signed so that the mean is positive, is :data:`HYPEREXTENSION_DEG` or more past straight.
 
     The per-sample alignment of the hinge axes (:func:`~kneejax.corrections.aligned_correction`)
     is averaged over each stretch (sign-aligned to the stretch's middle sample), and Eq. 9 with
     that correction gives FE. With the right relative sign of the axes the knee flexes away from
     the still pose on one side throughout (|mean FE| about the mean flexion of the movement);
     with the wrong one the alignment turns by half a turn whenever the hinge leaves the horizontal
-    and the mean FE nearly cancels.
+    and the mean FE nearly cancels, and a person's gait swings 40-50 deg past straight.
     """
     q_t, q_s, block = data["q_t"], data["q_s"], data["block"]
     c = aligned_correction(*hinge_axes_in_world(q_t, q_s, j_t, j_s))
@@ -570,8 +599,11 @@ def _stretch_flexion(j_t, j_s, data):
     cal = Calibration(a0_thigh=data["up_t"], a0_shank=data["up_s"], n_thigh=j_t, n_shank=j_s)
     fe, _, _ = decompose_xzy(knee_rotation(q_t, q_s, cal.q_at_t, cal.q_as_s, cb[block]))
     wm = data["mask"] * data["move"]
-    spread = jnp.sum(wm * (1.0 - jnp.square(jnp.sum(c * cb[block], axis=-1)))) / jnp.maximum(jnp.sum(wm), 1.0)
-    return jnp.sum(wm * fe) / jnp.maximum(jnp.sum(wm), 1.0), spread
+    n = jnp.maximum(jnp.sum(wm), 1.0)
+    spread = jnp.sum(wm * (1.0 - jnp.square(jnp.sum(c * cb[block], axis=-1)))) / n
+    mean = jnp.sum(wm * fe) / n
+    past = jnp.where(mean >= 0, fe, -fe) < -jnp.radians(HYPEREXTENSION_DEG)
+    return mean, spread, jnp.sum(wm * past) / n
 
 
 # --------------------------------------------------------------------------- host side

@@ -476,21 +476,64 @@ def test_sway_removes_the_segments_own_swing():
     assert np.std(flat) > 0.9 * np.std(z) and np.corrcoef(flat, z)[0, 1] > 0.999
 
 
-def test_hinge_sway_reads_the_frontal_plane_of_the_gait():
-    """kneejax.movement_calibration.hinge_sway on simulated walkers: the gait-lab frontal plane
-    (hip adduction, pelvic obliquity) tilts the thigh's hinge beyond its swing as the default one
-    does not, and with the axes' relative sign right the two hinges' elevations correlate."""
+@pytest.fixture(scope="module")
+def walkers():
+    """A simulated walker (seed 2, 20 s, no flexion-only movement) with each frontal plane of
+    ``sim_human``: ``{frontal: (Session, Calibration)}``."""
     from kneejax import sim_human
-    from kneejax.movement_calibration import hinge_sway
 
-    sway = {}
+    out = {}
     for frontal in ("small", "gait_lab"):
         d = sim_human.simulate_human("walking", 2, duration_s=20.0, frontal=frontal)
         d.pop("hinge_cal", None)
         s = kneejax.validate_session(d)
-        cal = calibrate_movement(s)
-        sway[frontal] = hinge_sway(s, cal)
+        out[frontal] = s, calibrate_movement(s)
+    return out
+
+
+def test_hinge_sway_reads_the_frontal_plane_of_the_gait(walkers):
+    """kneejax.movement_calibration.hinge_sway on simulated walkers: the gait-lab frontal plane
+    (hip adduction, pelvic obliquity) tilts the thigh's hinge beyond its swing as the default one
+    does not, and with the axes' relative sign right the two hinges' elevations correlate."""
+    from kneejax.movement_calibration import hinge_sway
+
+    sway = {frontal: hinge_sway(s, cal) for frontal, (s, cal) in walkers.items()}
+    s, cal = walkers["gait_lab"]
     assert sway["small"].thigh_deg < 0.8 < 1.2 < sway["gait_lab"].thigh_deg
     assert sway["gait_lab"].correlation > 0.2
     flipped = hinge_sway(s, eqx.tree_at(lambda c: c.n_shank, cal, -cal.n_shank))
     assert flipped.correlation == pytest.approx(-sway["gait_lab"].correlation, abs=1e-5)
+
+
+def test_the_wrong_relative_sign_hyperextends_a_walker(walkers):
+    """The premise of the sign rule's last word (_relative_sign): on a person's gait the right
+    relative sign keeps the knee above -10 deg, the wrong one swings it far past straight."""
+    from kneejax.movement_calibration import HYPEREXTENSION_SHARE, _session_inputs, _stretch_flexion
+
+    s, cal = walkers["small"]
+    data, _, _ = _session_inputs(s)
+    j_t, j_s = (jnp.asarray(a, jnp.float32) for a in (cal.n_thigh, cal.n_shank))
+    (fe, _, past), (_, _, wrong_past) = _stretch_flexion(j_t, j_s, data), _stretch_flexion(j_t, -j_s, data)
+    assert np.degrees(float(fe)) > 10.0 and float(past) == 0.0
+    assert float(wrong_past) > 2 * HYPEREXTENSION_SHARE  # measured 0.28 on this walker
+
+
+def test_relative_sign_rule_by_hand():
+    """_relative_sign on hand-made evidence: the spread alone, the spread confirmed by the
+    hinges' sway, the larger mean flexion, and a sign that hyperextends the knee ruled out
+    whatever decided for it (unless both do)."""
+    from kneejax.movement_calibration import _relative_sign
+
+    def rule(pos, neg, corr=0.0, rms_deg=0.0):
+        return float(_relative_sign(tuple(map(jnp.float32, pos)), tuple(map(jnp.float32, neg)), jnp.float32(corr),
+                                    jnp.radians(jnp.float32(rms_deg))))
+
+    # (mean FE rad, spread, hyperextended share) of the signs as given (pos) and flipped (neg)
+    assert rule((0.2, 1.0, 0.0), (0.4, 0.01, 0.0)) == -1.0  # the spread decisive on its own
+    assert rule((0.2, 1.0, 0.0), (0.4, 0.01, 0.3)) == 1.0  # ... but its sign hyperextends the knee
+    assert rule((0.2, 1.0, 0.2), (0.4, 0.01, 0.3)) == -1.0  # both do: the evidence stands
+    not_decisive = (0.1, 0.5, 0.0), (0.4, 0.6, 0.0)
+    assert rule(*not_decisive, corr=0.8, rms_deg=3.0) == 1.0  # the spread confirmed by the sway
+    assert rule(*not_decisive, corr=0.8, rms_deg=1.0) == -1.0  # sway too small: the larger mean flexion
+    assert rule(*not_decisive, corr=-0.8, rms_deg=3.0) == -1.0  # sway against the spread: the same
+    assert rule((0.1, 0.5, 0.0), (0.4, 0.6, 0.2), corr=0.8, rms_deg=1.0) == 1.0  # the flexion's sign hyperextends
