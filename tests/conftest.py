@@ -12,8 +12,9 @@ which tests/test_long.py checks: the suite keeps the emitters users get.)
 The worker processes of one run (pytest-xdist) also share one JAX persistent compilation cache
 (:func:`kneejax.cache.enable`, in a temporary folder that the run's first process creates and
 removes), so that a program two test files compile on different workers, the estimator at the
-fixtures' shapes say, is compiled once. ``KNEEJAX_TEST_JAX_CACHE`` names a folder to keep
-instead (a warm cache across runs); ``KNEEJAX_NO_CACHE=1`` switches it off.
+fixtures' shapes say, is compiled once; kneejax's own compiled programs (:mod:`kneejax.aot`) go
+there too, not into the user's cache. ``KNEEJAX_TEST_JAX_CACHE`` names a folder to keep instead
+(a warm cache across runs); ``KNEEJAX_NO_CACHE=1`` switches it off.
 """
 
 from __future__ import annotations
