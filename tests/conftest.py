@@ -8,29 +8,14 @@ tests/test_aot.py runs the command line at the default level, as users get it, a
 (XLA's classic CPU emitters, ``--xla_cpu_use_fusion_emitters=false``, compile kneejax's programs
 20-35% faster, but a vmapped batch then no longer equals its trials one by one bit for bit,
 which tests/test_long.py checks: the suite keeps the emitters users get.)
-
-The worker processes of one run (pytest-xdist) also share one JAX persistent compilation cache
-(:func:`kneejax.cache.enable`, in a temporary folder that the run's first process creates and
-removes), so that a program two test files compile on different workers, the estimator at the
-fixtures' shapes say, is compiled once; kneejax's own compiled programs (:mod:`kneejax.aot`) go
-there too, not into the user's cache. ``KNEEJAX_TEST_JAX_CACHE`` names a folder to keep instead
-(a warm cache across runs); ``KNEEJAX_NO_CACHE=1`` switches it off.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 import warnings
 
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # inherited by the tests' subprocesses
-#: the run's shared compilation cache; the process that made it (xdist's controller, whose
-#: environment the workers inherit, or the only process) removes it at the end
-TEST_CACHE_ENV = "KNEEJAX_TEST_JAX_CACHE"
-_OWN_CACHE = TEST_CACHE_ENV not in os.environ
-if _OWN_CACHE:
-    os.environ[TEST_CACHE_ENV] = tempfile.mkdtemp(prefix="kneejax-tests-jax-cache-")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -40,10 +25,7 @@ jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST
 
 import kneejax  # noqa: E402
 import kneejax.aot  # noqa: E402
-import kneejax.cache  # noqa: E402
 from kneejax import sim  # noqa: E402
-
-kneejax.cache.enable(os.environ[TEST_CACHE_ENV])  # before anything compiles (JAX decides once per process)
 
 SHARED_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
@@ -51,11 +33,6 @@ SHARED_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "dat
 #: traces and compilations inside a block, from jax.monitoring (a program read from JAX's
 #: persistent cache is traced, not compiled): the tests' and the benchmarks' one counter
 compilations = kneejax.aot.compilations
-
-
-def pytest_unconfigure(config):
-    if _OWN_CACHE and not hasattr(config, "workerinput"):
-        shutil.rmtree(os.environ[TEST_CACHE_ENV], ignore_errors=True)
 
 
 def pytest_configure(config):
