@@ -109,7 +109,7 @@ from jaxtyping import Array, Float
 
 from . import aot
 from .angles import decompose_xzy, knee_rotation
-from .calibration import MIN_SIGN_AGREEMENT, VERTICAL_MIN_DEG, Calibration, with_own_stand
+from .calibration import MIN_SIGN_AGREEMENT, VERTICAL_MIN_DEG, Calibration, _still_mean, with_own_stand
 from .corrections import aligned_correction, hinge_axes_in_world
 from .hinge_constraint import (
     axis_pairs,
@@ -801,8 +801,7 @@ def _session_inputs(session, exclude=None) -> tuple[dict, np.ndarray, np.ndarray
     if session.thigh_quat is None or session.shank_quat is None:
         raise ValueError(f"{session.source}: the movement calibration needs orientations (kneejax.with_orientation)")
     still = (int(session.still[0]), int(session.still[1]))
-    up_t = np.mean(np.asarray(session.thigh_acc[still[0]:still[1]], np.float64), axis=0)
-    up_s = np.mean(np.asarray(session.shank_acc[still[0]:still[1]], np.float64), axis=0)
+    up_t, up_s = (_still_mean(acc[still[0]:still[1]]) for acc in (session.thigh_acc, session.shank_acc))
     data = movement_inputs(session.thigh_gyr, session.shank_gyr, session.thigh_acc, session.shank_acc,
                            session.thigh_quat, session.shank_quat, session.fs, up_t, up_s, exclude=exclude, still=still)
     return data, up_t, up_s
