@@ -18,7 +18,8 @@ All figures of one run, side by side, on the same simulated files:
    a 16 s window centred on each estimate), Euler angles; in this process, file reading included.
    Its samples/s sets the ratios.
 4. **kneejax.estimate(session, calibration)** on one 86,400-sample session in this process:
-   median of repeated calls after the first (the session's signals converted once, then reused).
+   median of repeated calls after the first (the session's signals converted once, then reused);
+   then the first call on 85,900 of its samples (another length, the same padded length).
 
 ``--small``: 4 recordings of 1-2 min and a 2-file qmt sample, about a minute on a quiet machine
 (a smoke test of the script, not figures to quote).
@@ -116,7 +117,10 @@ def qmt_rate(files: list[dict]) -> tuple[float, int] | None:
 
 
 def estimate_rate(n: int = 86_400, repeats: int = 50) -> dict:
-    """kneejax.estimate(session, calibration) on one ``n``-sample session: median and best ms."""
+    """kneejax.estimate(session, calibration) on one ``n``-sample session: median and best ms; then
+    the first call on the same session cut by 500 samples (another length in the same
+    :func:`kneejax.shapes.fine_bucket_length` bucket: the compiled estimator again, with a new pad
+    and cut), in s."""
     d = sim.simulate_session("combined", n_trials=int(n / 128.0 / 17) + 2, seed=7)  # a little longer than n, then cut
     d = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(d["thigh_gyr"]) else v) for k, v in d.items()}
     d["trials"] = np.asarray([t for t in d["trials"] if t[1] <= n])
@@ -141,8 +145,12 @@ def estimate_rate(n: int = 86_400, repeats: int = 50) -> dict:
     for _ in range(repeats):
         kneejax.Signals.from_session(s)
     convert = (time.perf_counter() - t0) / repeats
+    shorter = kneejax.Signals.from_session(s, 0, s.n - 500)
+    t0 = time.perf_counter()
+    kneejax.estimate(shorter, cal).fe.block_until_ready()
+    other = time.perf_counter() - t0
     return {"samples": s.n, "first_s": first, "median_ms": 1e3 * float(np.median(times)), "best_ms": 1e3 * float(np.min(times)),
-            "from_session_ms": 1e3 * convert}
+            "from_session_ms": 1e3 * convert, "other_length_first_s": other}
 
 
 def main(argv=None) -> int:
@@ -208,7 +216,8 @@ def main(argv=None) -> int:
         print()
         print(f"kneejax.estimate: first call {est['first_s']:.2f} s, median {est['median_ms']:.1f} ms, best {est['best_ms']:.1f} ms "
               f"({est['samples'] / est['median_ms'] / 1e3:.1f} M samples/s median, {est['samples'] / est['best_ms'] / 1e3:.1f} best); "
-              f"Signals.from_session of the same session again: {est['from_session_ms']:.3f} ms")
+              f"Signals.from_session of the same session again: {est['from_session_ms']:.3f} ms; "
+              f"first call on {est['samples'] - 500:,} samples (another length): {est['other_length_first_s']:.2f} s")
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"rows": [{"case": r[0], "samples": r[1], "wall_s": r[2]} for r in rows], "estimate": est,

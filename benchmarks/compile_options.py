@@ -34,7 +34,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import kneejax  # noqa: E402
-import kneejax.api as api_module  # noqa: E402
+import kneejax.batching as batching_module  # noqa: E402
 import kneejax.calibration as calibration_module  # noqa: E402
 import kneejax.estimator as estimator_module  # noqa: E402
 import kneejax.movement_calibration as movement_module  # noqa: E402
@@ -47,7 +47,7 @@ OPTIONS = {"default": {}, "classic": kneejax.aot.CLASSIC_EMITTERS, "o0": _O0, "b
 PROGRAMS = {
     "calibrate_window": (calibration_module, "_calibrate_fixed", calibration_module._calibrate_window, "paper"),
     "movement_fit": (movement_module, "_fit_fixed", movement_module._fit, "movement"),
-    "estimate_one": (api_module, "estimate_one", estimator_module.estimate_signals, "paper"),
+    "estimate_one": (batching_module, "estimate_one", estimator_module.estimate_signals, "paper"),
 }
 
 

@@ -11,10 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .angles import knee_signs
-from .batching import PIECE, estimate_groups
+from .batching import PIECE, estimate_bucketed, estimate_groups
 from .calibration import Calibration, calibrate_windows, undetermined
 from .corrections import from_name, name_of
-from .estimator import RESULTS, Result, Signals, estimate_batch, estimate_one
+from .estimator import RESULTS, Result, Signals, estimate_batch
 from .hinge_agreement import UpdateAgreement, recording_agreement
 from .long import estimate_long
 from .movement_calibration import MIN_RATE, calibrate_movement
@@ -245,8 +245,10 @@ def estimate(
             recording or trial is :attr:`RESULTS.successful`; by default the codes are returned
             in ``result.result``, one per trial when batched.
 
-    Compiled once per input shape (and correction variant); later calls with the same shapes
-    reuse the compiled function.
+    Compiled once per padded length (and correction variant): a single recording is padded to
+    its :func:`kneejax.shapes.fine_bucket_length` (8 lengths per doubling) and cut back, so a recording
+    of another length in the same bucket reuses the compiled function; a batch of trials compiles
+    once per shape.
     """
     params = Params.default() if params is None else params
     if isinstance(session, Session):
@@ -274,7 +276,7 @@ def _estimate(signals: Signals, calibration: Calibration, params: Params, piece:
         return estimate_groups(signals, calibration, params, group)
     if piece is not None and signals.valid.shape[-1] > piece:
         return estimate_long(signals, calibration, params, piece)
-    return estimate_one(signals, calibration, params)
+    return estimate_bucketed(signals, calibration, params, most=piece)
 
 
 def for_knee(result, knee: str):

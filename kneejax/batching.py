@@ -4,6 +4,7 @@ recordings of assorted lengths in a handful of padded shapes (length buckets), s
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -12,10 +13,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import aot, cache
 from .calibration import Calibration
-from .estimator import PIECE, Result, Signals, estimate_batch, estimate_signals, session_fields, take
+from .estimator import PIECE, Result, Signals, estimate_batch, estimate_one, estimate_signals, session_fields, take
 from .long import estimate_long
 from .params import Params
 from .session import Session
+from .shapes import BUCKET_BASE, BUCKET_FACTOR, bucket_length, fine_bucket_length, pad_rows  # noqa: F401 (re-exported)
 
 
 def estimate_groups(batch: Signals, calibration: Calibration, params: Params, group: int) -> Result:
@@ -64,22 +66,6 @@ def batch_windows(session: Session, windows: np.ndarray, length: int | None = No
 
 
 # --------------------------------------------------------------------------- cohorts of recordings
-#: shortest padded length of a recording in a cohort (samples; 64 s at 128 Hz)
-BUCKET_BASE = 1 << 13
-#: ratio of consecutive padded lengths: recordings of 1.5-10 min at 100-128 Hz fall into 4 buckets
-#: (4 compiled shapes), and the padding costs at most half the work of a call, on average a third
-#: (the estimator runs at millions of samples per second; a compilation takes seconds)
-BUCKET_FACTOR = 2
-
-
-def bucket_length(n: int, base: int = BUCKET_BASE, factor: int = BUCKET_FACTOR) -> int:
-    """The padded length of a recording of ``n`` samples in a cohort: the smallest ``base * factor**k >= n``."""
-    length = base
-    while length < n:
-        length *= factor
-    return length
-
-
 def group_size(length: int, n_devices: int = 1, budget: int = PIECE) -> int:
     """Recordings of one padded ``length`` per compiled call: about ``budget`` samples (bounded
     memory, as :func:`estimate_groups`), a multiple of ``n_devices`` (each device gets whole
@@ -91,19 +77,50 @@ def group_size(length: int, n_devices: int = 1, budget: int = PIECE) -> int:
 def padded_fields(session: Session, length: int) -> dict[str, np.ndarray]:
     """A recording's signals as float32 host arrays padded to ``length`` samples (copies of the last
     sample), with ``valid`` (False on the padding) and ``fs``: one row of a cohort's batch."""
-    fields = session_fields(session)
     n = session.n
     if n > length:
         raise ValueError(f"{session.source}: {n} samples do not fit a padded length of {length}")
-    out = {}
-    for k, v in fields.items():
-        row = np.empty((length,) + v.shape[1:], np.float32)
-        row[:n] = v
-        row[n:] = v[-1]
-        out[k] = row
+    out = {k: pad_rows(v.astype(np.float32, copy=False), length) for k, v in session_fields(session).items()}
     out["valid"] = np.arange(length) < n
     out["fs"] = np.float32(session.fs)
     return out
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def pad_signals(signals: Signals, length: int) -> Signals:
+    """One recording's :class:`Signals` padded to ``length`` samples: copies of its last sample,
+    not ``valid``. Jitted (a small program per pair of lengths): on the device, without a round
+    trip through host memory (docs/performance.md)."""
+    n = signals.valid.shape[-1]
+
+    def pad(x):
+        if x.ndim == 0 or x.shape[0] != n:
+            return x
+        tail = jnp.zeros_like(x[:1]) if x.dtype == jnp.bool_ else x[-1:]
+        return jnp.concatenate([x, jnp.broadcast_to(tail, (length - n,) + x.shape[1:])])
+
+    return jax.tree_util.tree_map(pad, signals)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def cut_result(result: Result, n: int) -> Result:
+    """A one-recording :class:`Result` of a padded call, its per-sample fields cut back to their first ``n`` samples."""
+    length = result.fe.shape[0]
+    return jax.tree_util.tree_map(lambda x: x[:n] if x.ndim and x.shape[0] == length else x, result)
+
+
+def estimate_bucketed(signals: Signals, calibration: Calibration, params: Params, most: int | None = PIECE) -> Result:
+    """One recording's estimate (:func:`kneejax.estimator.estimate_one`) padded to its
+    :func:`fine_bucket_length` and cut back: recordings of any length in a bucket call one compiled
+    program. Padding never triggers an update and Case 2 holds the last correction over it, so the
+    angles equal the unpadded call's to float rounding (tests/test_batching.py). Traced inputs (the
+    caller's own ``jit`` / ``grad``, which compiles for their shape anyway) are not padded, nor
+    past ``most`` samples (the caller's bound on a call's memory)."""
+    n = signals.valid.shape[-1]
+    length = fine_bucket_length(n)
+    if length == n or (most is not None and length > most) or any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((signals, calibration, params))):
+        return estimate_one(signals, calibration, params)
+    return cut_result(estimate_one(pad_signals(signals, length), calibration, params), n)
 
 
 def recording_sharding():

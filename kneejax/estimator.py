@@ -33,13 +33,9 @@ from .corrections import hinge_axes_in_world_soa
 from .criteria import hinge_criteria
 from .params import Params
 from .session import Session
+from .shapes import PIECE  # noqa: F401 (re-exported: the estimator's call size)
 from .soa import split
 
-#: samples per compiled call of :func:`kneejax.estimate`: a longer recording is processed in pieces of this
-#: length (:func:`kneejax.long.estimate_long`; 17 min at 128 Hz), a larger batch of trials in groups of at most
-#: this many samples (bounded memory; calls of this size also stay in the CPU's caches,
-#: docs/performance.md)
-PIECE = 1 << 17
 SIGNAL_FIELDS = ("thigh_gyr", "shank_gyr", "thigh_acc", "shank_acc", "thigh_quat", "shank_quat")
 
 

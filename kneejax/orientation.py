@@ -56,6 +56,7 @@ from jaxtyping import Array, ArrayLike, Float
 from kneejax import units
 from kneejax.rotations import quat_mul, quat_rotate, quat_to_matrix
 from kneejax.session import Session
+from kneejax.shapes import fine_bucket_length, pad_rows
 from kneejax.units import DEG as _DEG
 
 __all__ = [
@@ -837,7 +838,14 @@ def estimate_pair(recording: Mapping[str, Any] | Session, params: OrientationPar
     acc = np.stack([get("thigh_acc"), get("shank_acc")]).astype(np.float32)
     mag = np.stack(mags).astype(np.float32) if use_mag else None
     fs = float(np.asarray(get("fs"), np.float64).reshape(()))
-    q = np.asarray(estimate_orientation(gyr, acc, mag, fs=fs, params=params), dtype=np.float64)
+    validate_imu(gyr, acc, mag, fs)
+    # padded to a bucket's length with zero rows (no rotation; accelerometer and magnetometer rows
+    # skipped): the filter is causal, so the recording's own samples are those of an unpadded run,
+    # and recordings of any length in the bucket share one compiled filter
+    n = gyr.shape[1]
+    length = fine_bucket_length(n)
+    pad = [np.moveaxis(pad_rows(np.moveaxis(x, 1, 0), length, 0.0), 0, 1) if x is not None else None for x in (gyr, acc, mag)]
+    q = np.asarray(estimate_orientation(*pad, fs=fs, params=params, validate=False), dtype=np.float64)[:, :n]
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return q[0], q[1]
 

@@ -17,6 +17,7 @@ import kneejax
 from kneejax import batching, sim
 from kneejax.batch_mode import estimate_files, up_to_date
 from kneejax.calibration import Calibration
+from kneejax.estimator import estimate_one
 from kneejax.outputs import estimate_file, record_path
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -58,6 +59,19 @@ def test_bucket_lengths_and_group_sizes():
     assert batching.group_size(batching.PIECE, n_devices=2) == 2 and batching.group_size(1 << 15, n_devices=3) == 6
 
 
+@pytest.mark.parametrize("n", [1, 8192, 8193, 9216, 9217, 16385, 86_400, 131_073, 460_800, 10**7 + 3])
+def test_fine_buckets_hold_a_recording_with_at_most_an_eighth_more_samples(n):
+    length = batching.fine_bucket_length(n)
+    assert length >= n and (length <= max(batching.BUCKET_BASE, n * 9 / 8))
+    assert batching.fine_bucket_length(length) == length  # a bucket's own length is not padded again
+    assert len({batching.fine_bucket_length(m) for m in range(n, 2 * n + 1, max(1, n // 97))}) <= 9  # 8 per doubling
+
+
+def test_fine_buckets_by_hand():
+    assert [batching.fine_bucket_length(n) for n in (2948, 8193, 11_082, 16_384, 16_385, 86_400)] == [
+        8192, 9216, 11_264, 16_384, 18_432, 90_112]
+
+
 def test_padded_fields_mark_the_padding_invalid(cohort):
     _, s, _ = cohort[0]
     row = batching.padded_fields(s, batching.bucket_length(s.n))
@@ -65,6 +79,28 @@ def test_padded_fields_mark_the_padding_invalid(cohort):
     np.testing.assert_array_equal(row["thigh_gyr"][s.n:], np.broadcast_to(row["thigh_gyr"][s.n - 1], row["thigh_gyr"][s.n:].shape))
     with pytest.raises(ValueError, match="do not fit"):
         batching.padded_fields(s, s.n - 1)
+
+
+def test_one_recording_is_estimated_padded_to_its_bucket(cohort):
+    """``kneejax.estimate`` pads a recording to its bucket's length and cuts the result back: the
+    unpadded call's angles to float rounding, and a recording of another length in the bucket
+    calls the program already compiled."""
+    _, s, c = cohort[0]
+    sig = kneejax.Signals.from_session(kneejax.with_orientation(s))
+    assert batching.fine_bucket_length(s.n) > s.n
+    got, want = kneejax.estimate(sig, c), estimate_one(sig, c, kneejax.Params.default())
+    assert got.fe.shape == want.fe.shape == (s.n,)
+    assert _max_diff(got, want) < TOL_DEG
+    np.testing.assert_array_equal(np.asarray(got.update), np.asarray(want.update))
+    np.testing.assert_array_equal(np.asarray(got.since_update), np.asarray(want.since_update))
+    for k in ("longest_gap_s", "update_share", "calibration_residual"):
+        assert float(getattr(got, k)) == pytest.approx(float(getattr(want, k)), rel=1e-6), k
+    assert bool(got.result == want.result)
+    shorter = kneejax.Signals.from_session(kneejax.with_orientation(s), 0, s.n - 101)
+    programs = estimate_one._cache_size()
+    r = kneejax.estimate(shorter, c)
+    assert estimate_one._cache_size() == programs  # only the small pad and cut compiled for the new length
+    assert r.fe.shape == (s.n - 101,) and r.status == "successful"
 
 
 @pytest.fixture(scope="module")

@@ -68,7 +68,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("kneejax.soa",),
     ("kneejax.least_squares",),
     ("kneejax.aot", "kneejax.cache", "kneejax.progress"),
-    ("kneejax._xla", "kneejax._version", "kneejax._numerics"),
+    ("kneejax._xla", "kneejax._version", "kneejax._numerics", "kneejax.shapes"),
 ]
 
 #: third-party packages that kneejax does not require (pyproject's extras): imported inside the

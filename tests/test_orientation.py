@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 from jaxtyping import TypeCheckError
 
 from kneejax.orientation import OrientationParams, estimate_orientation, orientation_errors, validate_imu
@@ -296,6 +297,13 @@ def test_pair_is_9d_whenever_both_magnetometers_are_present(three_imus):
     # one magnetometer missing: 6D for both (a 9D and a 6D frame would not share the vertical heading)
     q_t6, q_s6 = estimate_pair(_pair_recording(three_imus, mags=(True, False)))
     assert _angle_deg(q_t6, six[0]).max() < 1e-3 and _angle_deg(q_s6, six[1]).max() < 1e-3
+    # padded to its bucket's length (the filter is causal): a recording of another length in the
+    # bucket gets the same orientations for its samples, from the compiled filter already there
+    short = {k: v[:N - 37] if np.ndim(v) else v for k, v in d.items()}
+    with compilations() as seen:
+        q_short, _ = estimate_pair(short)
+    assert "/jax/core/compile/backend_compile_duration" not in seen, seen
+    np.testing.assert_array_equal(q_short, q_t[:N - 37])
 
 
 def test_orientation_runs_once_per_session(three_imus, monkeypatch):
@@ -307,7 +315,7 @@ def test_orientation_runs_once_per_session(three_imus, monkeypatch):
     z3 = jnp.zeros(3)
     dummy = kneejax.Calibration(a0_thigh=z3, a0_shank=z3, n_thigh=z3, n_shank=z3)
 
-    def fake_estimate(signals, calibration, params):  # the estimator itself is not what is counted here
+    def fake_estimate(signals, calibration, params, most=None):  # the estimator itself is not what is counted here
         seen.append((signals, calibration))
         z = jnp.zeros(signals.valid.shape)
         return kneejax.Result(fe=z, ie=z, aa=z, case1a=z, case1b=z, correction_wxyz=(z, z, z, z), since_update=z,
@@ -315,7 +323,7 @@ def test_orientation_runs_once_per_session(three_imus, monkeypatch):
 
     monkeypatch.setattr(api, "estimate_pair", lambda rec: calls.append(rec) or (np.tile([1.0, 0, 0, 0], (rec.n, 1)),) * 2)
     monkeypatch.setattr(api, "calibrate_windows", lambda *a, **k: dummy)
-    monkeypatch.setattr(api, "estimate_one", fake_estimate)
+    monkeypatch.setattr(api, "estimate_bucketed", fake_estimate)
     d = _pair_recording(three_imus)
     s = kneejax.Session(fs=FS, thigh_quat=None, shank_quat=None, still=np.array([0, 100]), hinge_cal=np.array([100, 400]),
                         **{k: v for k, v in d.items() if k != "fs"})
