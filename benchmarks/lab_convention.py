@@ -3,7 +3,7 @@ simulated people scored against a lab's landmark truth, and one knee of a real w
 held out from the other (issue 26, part 5).
 
     python benchmarks/lab_convention.py [--seeds 1 2 3 4 5 6] [--duration 30] [--lab-turn [medial-posterior medial-anterior person]]
-                                        [--folds lopo|pairs] [--steps 12] [--patience 5] [--superior] [--offsets auto|each|shared-y]
+                                        [--folds lopo|pairs] [--steps 12] [--patience 5] [--superior] [--offsets auto|each|shared-y] [--min-time-constant 1]
                                         [--real-walking DIR | --no-real-walking] [--json OUT]
 
 **People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors, no
@@ -18,11 +18,12 @@ or ``medial-anterior``), or each person's own way (``person``: people from many 
 **Per held-out person**: ``kneejax tune`` on all the others with that person as ``--holdout``
 (``--folds lopo``), or on one person of the other movement and knee (``--folds pairs``: 1 with 2,
 3 with 4, ..., both ways; issue 26's held-back case of one labelled recording), with
-``--correction auto``, and ``--steps``, ``--patience``, ``--superior``, ``--offsets`` passed on, through kneejax's
+``--correction auto``, and ``--steps``, ``--patience``, ``--superior``, ``--offsets``, ``--min-time-constant`` passed on, through kneejax's
 command line in a process of its own, as a user runs it. From its
 PARAMS.json: the held-out person's RMS error over the bouts (FE / IE / AA, deg) with the defaults
 (what ``kneejax estimate`` gives) and with the fitted parameters (``kneejax estimate --params
-P.json``), the change of their mean, and the fitted hinge-axis offsets (deg about the anatomical
+P.json``), the change of their mean, the correlation of IE and AA with the truth both ways
+(:func:`held_out_r`, from ``kneejax estimate``'s CSV), and the fitted hinge-axis offsets (deg about the anatomical
 ``Y`` / ``Z``, thigh and shank, right-knee form, mirrored on a left knee). Pooled per mode: the
 mean over the held-out people.
 
@@ -47,6 +48,9 @@ import time
 import numpy as np
 
 from kneejax import sim, sim_human
+from kneejax.angles import knee_signs
+from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
+from tuning.knees import knee_in_file
 from tuning.loss import OFFSETS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -105,7 +109,8 @@ def tune_fold(train: list[str], held: str, out: str, args) -> dict:
     programs come from kneejax's cache, and no fold's memory stays); the held-out figures of its
     PARAMS.json."""
     argv = [sys.executable, "-m", "kneejax", "tune", *train, "--holdout", held, "--out", out,
-            "--steps", str(args.steps), "--patience", str(args.patience), "--offsets", args.offsets] + (["--superior"] if args.superior else [])
+            "--steps", str(args.steps), "--patience", str(args.patience), "--offsets", args.offsets,
+            "--min-time-constant", str(args.min_time_constant)] + (["--superior"] if args.superior else [])
     run = subprocess.run(argv, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[1:])} exited with {run.returncode}:\n{(run.stdout + run.stderr)[-2000:]}")
@@ -115,8 +120,28 @@ def tune_fold(train: list[str], held: str, out: str, args) -> dict:
     before, after = (np.asarray(per[col][held]) for col in ("paper's defaults", "gradient fit"))
     off = p["calibration"]["hinge_offsets_deg"]
     return {"defaults": before.tolist(), "tuned": after.tolist(),
+            "r_defaults": held_out_r(held, None, out + ".csv"), "r_tuned": held_out_r(held, out, out + ".csv"),
             "change_pct": float(100 * (after.mean() - before.mean()) / before.mean()),
-            "hinge_offsets_deg": {seg: list(off[seg]) for seg in ("thigh", "shank")}, "correction": p["params"]["correction"]}
+            "hinge_offsets_deg": {seg: list(off[seg]) for seg in ("thigh", "shank")}, "correction": p["params"]["correction"],
+            "settings": p["params"].get(p["params"]["correction"], {})}
+
+
+def held_out_r(held: str, params: str | None, csv: str) -> list[float]:
+    """The held-out person's correlation of FE / IE / AA with its truth over its trials (pooled, both
+    in kneejax's computed convention),
+    from ``kneejax estimate HELD [--params P] --out CSV`` as a user runs it: whether the angles
+    follow the knee or only sit near its mean (a correction that follows the hinge model sample
+    by sample flattens IE and AA: a smaller RMS, r near 0)."""
+    argv = [sys.executable, "-m", "kneejax", "estimate", held, "--out", csv] + (["--params", params] if params else [])
+    run = subprocess.run(argv, capture_output=True, text=True)
+    if run.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv[1:])} exited with {run.returncode}:\n{(run.stdout + run.stderr)[-2000:]}")
+    knee = knee_in_file(held)  # the CSV is signed for the knee, the truth as the file says (tuning.knees)
+    angles = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=(1, 2, 3)) * np.asarray(knee_signs(knee.side))
+    with np.load(held) as z:
+        truth, trials = z["truth_deg"] * knee.truth_signs(), z["trials"]
+    idx = np.concatenate([np.arange(a, b) for a, b in trials])
+    return [float(np.corrcoef(angles[idx, k], truth[idx, k])[0, 1]) for k in range(3)]
 
 
 def training_seeds(seed: int, seeds: list[int], folds: str) -> list[int]:
@@ -150,20 +175,23 @@ def _three(v) -> str:
     return " / ".join(f"{x:.2f}" for x in v)
 
 
+def _r(before, after) -> str:
+    return " / ".join(f"{before[k]:+.2f} -> {after[k]:+.2f}" for k in (1, 2))
+
+
 def table(res: dict) -> str:
     """One row per held-out person and mode, and each mode's mean."""
-    lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned | change | "
-             "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|"]
+    lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned | change | r IE / AA, defaults -> tuned | "
+             "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|---|"]
     for mode, folds in res.items():
         for seed, f in folds.items():
             off = "; ".join(" / ".join(f"{x:+.1f}" for x in f["hinge_offsets_deg"][seg]) for seg in ("thigh", "shank"))
             who = f"{seed} knee (trained on the other)" if mode == REAL else f"{seed} ({', '.join(person(seed))})"
             lines.append(f"| {mode} | {who} | {_three(f['defaults'])} | {_three(f['tuned'])} | "
-                         f"{f['change_pct']:+.0f}% | {off} |")
-        before = np.mean([f["defaults"] for f in folds.values()], axis=0)
-        after = np.mean([f["tuned"] for f in folds.values()], axis=0)
+                         f"{f['change_pct']:+.0f}% | {_r(f['r_defaults'], f['r_tuned'])} | {off} |")
+        before, after, r0, r1 = (np.mean([f[k] for f in folds.values()], axis=0) for k in ("defaults", "tuned", "r_defaults", "r_tuned"))
         lines.append(f"| {mode} | **mean of {len(folds)}** | {_three(before)} | {_three(after)} | "
-                     f"{100 * (after.mean() - before.mean()) / before.mean():+.0f}% | |")
+                     f"{100 * (after.mean() - before.mean()) / before.mean():+.0f}% | {_r(r0, r1)} | |")
     return "\n".join(lines)
 
 
@@ -180,6 +208,7 @@ def main(argv=None) -> int:
     p.add_argument("--patience", type=int, default=5, help="kneejax tune --patience")
     p.add_argument("--superior", action="store_true", help="kneejax tune --superior")
     p.add_argument("--offsets", choices=OFFSETS, default="auto", help="kneejax tune --offsets")
+    p.add_argument("--min-time-constant", type=float, default=MIN_TIME_CONSTANT_S, help="kneejax tune --min-time-constant")
     p.add_argument("--real-walking", default=real_walking.DATA, metavar="DIR", help="the gaittoolbox folder (default ../shared/data/gaittoolbox)")
     p.add_argument("--no-real-walking", dest="real_walking", action="store_const", const=None, help="leave the real walking out")
     p.add_argument("--json", help="write the figures here")

@@ -12,8 +12,8 @@ import pytest
 import kneejax
 from kneejax import units
 from kneejax.case2 import interpolate_corrections_soa
-from kneejax.corrections import Smoother
-from kneejax.corrections.smoother import SmootherState, information, piece_state, smooth_soa
+from kneejax.corrections import Smoother, Tracked
+from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S, SmootherState, information, piece_state, smooth_soa
 from kneejax.criteria import hinge_criteria
 from kneejax.estimator import Signals, estimate_signals
 
@@ -123,6 +123,47 @@ def test_gait_frequency_heading_change_is_not_swallowed():
     amp = 2 * np.abs(np.mean(err[inner] * np.sin(2 * np.pi * t[inner])))  # the swing's share in the estimate
     assert amp < 0.01 * np.radians(8.0)
     assert np.max(np.abs(err[inner])) < np.radians(0.3)  # and the drift is tracked
+
+
+_smooth = jax.jit(lambda m, p: smooth_soa(m, p, FS))
+
+
+def _swing_passed(p: Smoother, channel: str, f: float = 1.0) -> float:
+    """The share of a relative swing at ``f`` Hz (IE or AA in gait) that the smoothed correction
+    takes in, measured at quality 1 between updates in the ``"heading"`` or the ``"tilt"`` (about x)."""
+    t = np.arange(int(30 * FS)) / FS
+    swing = np.radians(8.0) * np.sin(2 * np.pi * f * t)
+    w = np.full(len(t), 1.0 / (float(p.hinge_sd) ** 2 * FS))
+    if channel == "heading":
+        corr, _ = _smooth(_measured(swing, w), p)
+        got = _heading_of(corr)
+    else:
+        tilt = np.stack([swing, np.zeros_like(t)], 1)
+        corr, _ = _smooth(_measured(np.zeros_like(t), w, float(p.tilt_share) * w, tilt), p)
+        got = 2 * np.arctan2(np.asarray(corr[1], np.float64), np.asarray(corr[0], np.float64))
+    inner = slice(int(5 * FS), int(25 * FS))
+    return float(2 * np.mean(got[inner] * np.sin(2 * np.pi * f * t[inner])) / np.radians(8.0))
+
+
+def test_time_constants_and_their_floor_keep_a_gait_cycle_out_of_the_correction():
+    """Settings a fit reaches without a floor (a 0.05 s heading time constant: a huge walk, a tiny
+    ``hinge_sd``; a 0.13 s tilt one) take most of a 1 Hz swing into the correction;
+    :meth:`Smoother.with_min_time_constant` caps the walks at :data:`MIN_TIME_CONSTANT_S`. Each
+    passes ``1 / (1 + (2 pi f tau)^2)`` of the swing: the time constants are what they say."""
+    fast = Smoother(heading_rw=0.88, tilt_rw=1.0, hinge_sd=0.04)
+    capped = fast.with_min_time_constant(MIN_TIME_CONSTANT_S)
+    assert float(capped.hinge_sd) == float(fast.hinge_sd)
+    np.testing.assert_allclose([float(x) for x in capped.time_constants()], MIN_TIME_CONSTANT_S, rtol=1e-5)
+    for p in (fast, capped):
+        for channel, tau in zip(("heading", "tilt"), p.time_constants()):
+            np.testing.assert_allclose(_swing_passed(p, channel), 1.0 / (1.0 + (2 * np.pi * float(tau)) ** 2), rtol=0.05)
+    assert min(_swing_passed(fast, c) for c in ("heading", "tilt")) > 0.5
+    default = Smoother()
+    assert all(float(x) > MIN_TIME_CONSTANT_S for x in default.time_constants())
+    same = lambda a, b: jax.tree.all(jax.tree.map(lambda x, y: bool(np.all(np.asarray(x) == np.asarray(y))), a, b))  # noqa: E731
+    assert same(default.with_min_time_constant(MIN_TIME_CONSTANT_S), default) and same(fast.with_min_time_constant(0.0), fast)
+    tracked = Tracked(smoother=fast).with_min_time_constant(MIN_TIME_CONSTANT_S)
+    assert float(tracked.smoother.heading_rw) == float(capped.heading_rw)
 
 
 @pytest.mark.parametrize("reverse", [False, True])

@@ -17,7 +17,8 @@ import pytest
 import kneejax
 import tuning
 from kneejax import sim
-from tuning.loss import evaluate, value_and_grad
+from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
+from tuning.loss import N_SETTINGS, evaluate, value_and_grad
 
 
 @pytest.fixture(scope="module")
@@ -239,6 +240,31 @@ def test_params_trace_for_every_correction(correction):
     assert shapes.acc_tol.shape == ()
 
 
+@pytest.mark.parametrize("correction", ["tracked", "smoother"])
+def test_fitted_settings_keep_the_smoother_s_time_constants(correction, tmp_path):
+    """Any point of the fitted box (the walks at their top, ``hinge_sd`` at its bottom) runs, and
+    writes, a smoother whose time constants are at least ``min_time_constant_s`` (by default
+    :data:`~kneejax.corrections.smoother.MIN_TIME_CONSTANT_S`; 0: the box's corner, 0.035 s); the
+    defaults stay as they are; PARAMS.json keeps what the fit ran with."""
+    u = np.zeros(N_SETTINGS, np.float32)
+    u[[0, 1, 3]] = 5.0, 5.0, -5.0  # heading_rw, tilt_rw up; hinge_sd down (kneejax.corrections.smoother.SETTINGS)
+    start = tuning.Tunable.from_values(0.02, np.radians(3.0), np.radians(30.0), 0.99, correction=correction)
+    fast = dataclasses.replace(start, smoother=jnp.asarray(u))
+
+    def taus(t):
+        variant = t.params(temperature=0.0).correction
+        return [float(x) for x in getattr(variant, "smoother", variant).time_constants()]
+
+    np.testing.assert_allclose(taus(fast), MIN_TIME_CONSTANT_S, rtol=1e-4)
+    assert min(taus(start)) > 3.0
+    free = dataclasses.replace(fast, min_time_constant_s=0.0)
+    assert taus(free)[0] == pytest.approx(0.035, rel=1e-3)
+    path = tmp_path / "P.json"
+    tuning.save_tuned(path, free, {"min_time_constant_s": 0.0})
+    back = tuning.tunable_from_json(json.loads(path.read_text()))
+    assert back.min_time_constant_s == 0.0 and taus(back)[0] == pytest.approx(taus(free)[0], rel=0.01)  # the box clipped at 0.999
+
+
 def test_paper_point_and_rate_condition():
     # the paper's point: the rate condition off, the window the default
     p = tuning.Tunable.paper().params(temperature=0.0)
@@ -405,7 +431,8 @@ def test_a_left_knees_hinge_offsets_move_without_superior(human, data, fitted):
 
 def test_tune_refuses_a_session_without_a_side(human, tmp_path, capsys):
     """``kneejax tune`` on a file that names no knee: exit status 2, the file and the fix named,
-    no PARAMS.json; a --knee that contradicts the file's key, or names no session, likewise."""
+    no PARAMS.json; a --knee that contradicts the file's key, or names no session, or a negative
+    --min-time-constant, likewise."""
     from kneejax.cli import main
 
     d, _, _ = human
@@ -417,7 +444,8 @@ def test_tune_refuses_a_session_without_a_side(human, tmp_path, capsys):
     for argv, words in (([str(bare)], [f"{bare}: which knee?", f"--knee {bare}=left", "--knee right"]),
                         ([str(keyed), "--knee", f"{keyed}=right"], ["its 'knee' key says 'left'", "'right'"]),
                         ([str(bare), "--knee", "up"], ["--knee up: expected right, left, or FILE=right"]),
-                        ([str(bare), "--knee", f"{tmp_path / 'other.npz'}=left"], ["other.npz=...: not a training or held-out session"])):
+                        ([str(bare), "--knee", f"{tmp_path / 'other.npz'}=left"], ["other.npz=...: not a training or held-out session"]),
+                        ([str(keyed), "--min-time-constant", "-1"], ["--min-time-constant must be a finite number of seconds"])):
         assert main(["tune", *argv, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert all(w in err for w in words) and "Traceback" not in err, err

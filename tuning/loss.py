@@ -46,6 +46,7 @@ from kneejax.api import NOT_A_HINGE_CORRECTION, with_orientation
 from kneejax.batching import estimate_cohort, window_index
 from kneejax.calibration import Calibration, adjust_calibration
 from kneejax.corrections import AbstractCorrection, from_name, name_of
+from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
 from kneejax.estimator import Signals, estimate_signals
 from kneejax.evaluation import bucketed, trial_mask, trial_windows
 from kneejax.files import atomic_write
@@ -120,6 +121,10 @@ class Tunable(eqx.Module):
             the two rows (:meth:`hinge_offsets_deg`). Their difference is the standing knee's AA in
             the truth's frames: the person's frontal alignment (varus / valgus), which one person's
             recording cannot tell from a lab's convention.
+        min_time_constant_s: static; the shortest time constant the fitted settings give the
+            smoother's track, s (``kneejax tune --min-time-constant``; 0: the box alone): the walks
+            are capped there (:meth:`variant`), so that the fit cannot turn the drift track into one
+            that follows the hinge model sample by sample (docs/tuning.md).
         (Offsets are in degrees so that every fitted coordinate has a scale of about one.)
     """
 
@@ -133,6 +138,7 @@ class Tunable(eqx.Module):
     smoother: Float[Array, "6"] = eqx.field(default_factory=lambda: jnp.zeros(N_SETTINGS, jnp.float32))
     correction: str = eqx.field(default="paper", static=True)
     shared_y: bool = eqx.field(default=False, static=True)
+    min_time_constant_s: float = eqx.field(default=MIN_TIME_CONSTANT_S, static=True)
 
     @classmethod
     def paper(cls, temperature: float = 0.1) -> Tunable:
@@ -175,13 +181,14 @@ class Tunable(eqx.Module):
 
     def variant(self, correction: str | None = None) -> AbstractCorrection:
         """The correction variant ``correction`` (default: the tunable's own) with its own settings
-        from :attr:`smoother` (SI units)."""
+        from :attr:`smoother` (SI units), its time constants at least :attr:`min_time_constant_s`
+        (:meth:`~kneejax.corrections.base.AbstractCorrection.with_min_time_constant`)."""
         variant = from_name(self.correction if correction is None else correction)
         own = variant.settings()
         if not own:
             return variant
         v = _from_box(self.smoother[: len(own)], jnp.asarray(settings_centre(variant)), SMOOTHER_SPAN)
-        return variant.with_settings(**{k: v[i] for i, k in enumerate(own)})
+        return variant.with_settings(**{k: v[i] for i, k in enumerate(own)}).with_min_time_constant(self.min_time_constant_s)
 
     def params(self, temperature=None, correction: str | None = None) -> kneejax.Params:
         """The :class:`kneejax.Params` these values give; ``temperature=0`` for the hard path;
@@ -455,10 +462,12 @@ def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     """Inverse of :func:`tunable_to_json` (a file without ``calibration`` gives zero offsets)."""
     params = kneejax.Params.from_json_dict(d.get("params", d), source=source)
     hinge, sup = offsets_from_json(d.get("calibration") or {}, source)
-    return Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
+    t = Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
                                hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
                                window_s=float(params.window_s), correction=name_of(params.correction),
                                smoother=[float(v) for v in params.correction.settings().values()] or None)
+    floor = (d.get("meta") or {}).get("min_time_constant_s", MIN_TIME_CONSTANT_S)  # what the fit ran with
+    return dataclasses.replace(t, min_time_constant_s=float(floor))
 
 
 def save_tuned(path, tunable: Tunable, meta: dict | None = None) -> None:

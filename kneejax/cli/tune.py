@@ -33,7 +33,8 @@ from tuning.population import simulate_population
 from .. import progress, sim
 from ..angles import KNEES
 from ..api import NOT_A_HINGE_CORRECTION
-from ..corrections import names_with_settings
+from ..corrections import Smoother, names_with_settings
+from ..corrections.smoother import MIN_TIME_CONSTANT_S
 from ..files import session_files
 from ..hinge_agreement import WINDOW_S
 from ..readers.c3d import with_c3d_truth
@@ -86,6 +87,9 @@ def add_arguments(p) -> None:
                    "(docs/corrections.md); auto (default): what kneejax estimate runs without one, paper for sessions with "
                    f"a flexion-only hinge_cal ({NOT_A_HINGE_CORRECTION} where the paper's updates disagree as no hinge's do "
                    "on any of them), tracked for sessions calibrated from their ordinary movement")
+    p.add_argument("--min-time-constant", type=float, default=MIN_TIME_CONSTANT_S, metavar="S",
+                   help=f"smoother, tracked: the fitted track follows the hinge no faster than this (s; default "
+                   f"{MIN_TIME_CONSTANT_S:g}: a faster one flattens real IE / AA; 0: the settings' box alone; docs/tuning.md)")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
 
 
@@ -178,10 +182,15 @@ def _knee_counts(knees) -> str:
 
 def describe(t) -> str:
     """One line: a :class:`Tunable`'s hard-path values in the units of PARAMS.json."""
-    p = t.params(temperature=0.0).to_json_dict()
+    params = t.params(temperature=0.0)
+    p = params.to_json_dict()
     keys = ["acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min"] + (["still_rate_max_dps", "window_s"] if t.rate_condition_on else [])
+    own = params.correction.settings()
+    track = getattr(params.correction, "smoother", params.correction)  # tracked's track is its smoother
+    taus = " (time constants heading / tilt {:.3g} / {:.3g} s)".format(*map(float, track.time_constants())) if isinstance(track, Smoother) else ""
     return (", ".join(f"{k} {p[k]:.4g}" for k in keys) + ("" if t.rate_condition_on else ", rate condition off")
-            + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets_deg()), precision=2).replace("\n", ""))
+            + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets_deg()), precision=2).replace("\n", "")
+            + (f"; {p['correction']}: " + ", ".join(f"{k} {float(v):.4g}" for k, v in own.items()) + taus if own else ""))
 
 
 def _axes_line(label, per):
@@ -237,6 +246,9 @@ def cli_tune(args) -> int:
     train_files, hold_files = session_files(args.train), session_files(args.holdout)
     if not train_files:
         raise ValueError("no training sessions (*.npz)")
+    floor = getattr(args, "min_time_constant", MIN_TIME_CONSTANT_S)
+    if not np.isfinite(floor) or floor < 0:
+        raise CliError(f"--min-time-constant must be a finite number of seconds, at least 0; got {floor}")
     # each session's knee first: an unnamed side fails before anything is computed or written
     knees = session_knees(train_files + hold_files, getattr(args, "knee", []))
     truths = parse_truths(getattr(args, "truth", []), train_files + hold_files)
@@ -257,7 +269,8 @@ def cli_tune(args) -> int:
     hold = prepare(hold_sessions, calibrate_sessions(hold_sessions, method), knees=hold_knees, whole=whole) if hold_sessions else None
     print(f"  training set: {train.n_windows} {'whole recordings' if whole else 'trial windows'} in {len(train.groups)} "
           f"batches, {train.n_samples} samples; correction {correction}", flush=True)
-    paper = dataclasses.replace(Tunable.paper(), correction=correction, shared_y=shared_y(getattr(args, "offsets", "auto"), train_files))
+    paper = dataclasses.replace(Tunable.paper(), correction=correction, shared_y=shared_y(getattr(args, "offsets", "auto"), train_files),
+                                min_time_constant_s=float(floor))
     if paper.shared_y and not args.no_axes:
         print("  hinge offsets about Y: one for both segments (a single training recording cannot tell a person's standing AA "
               "from a convention; --offsets each fits each segment's)", flush=True)
@@ -310,7 +323,7 @@ def cli_tune(args) -> int:
         "hard_rms_deg": {name: {col: float(np.mean(per)) for col, per in v.items()} for name, v in rows.items()},
         "session_rms_deg": {name: {col: {str(src): [float(x) for x in rms] for src, rms in zip(sets[name].names, np.asarray(per))}
                                    for col, per in v.items()} for name, v in rows.items()},
-        "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start,
+        "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start, "min_time_constant_s": float(floor),
     }
     save_tuned(args.out, res.tunable, meta)
     print(f"wrote {args.out}")

@@ -182,6 +182,13 @@ class AbstractCorrection(eqx.Module, Generic[_Border]):
             raise ValueError(f"unknown setting(s) {sorted(unknown)} of the correction; known: {sorted(self.settings())}")
         return dataclasses.replace(self, **values) if values else self
 
+    def with_min_time_constant(self, seconds: float) -> AbstractCorrection:
+        """The variant with its own settings (:meth:`settings`) changed so that the correction
+        follows the hinge no faster than with time constant ``seconds`` (s): how ``kneejax tune``
+        keeps a fitted drift track a drift track (:attr:`tuning.Tunable.min_time_constant_s`).
+        The variant itself where it tracks nothing between updates (the default)."""
+        return self
+
     def chain(self, measured: Soa, ref: Soa | None = None) -> Soa:
         """The measurements with their quaternion signs chained (:func:`kneejax.case2.continuous_signs_soa`,
         for Case 2's averages); ``ref``: the last measured correction before these."""

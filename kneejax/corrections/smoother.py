@@ -58,6 +58,7 @@ states at its borders (:func:`border_states`).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
@@ -320,6 +321,11 @@ def compose_soa(heading, tilt):
 
 #: the smoother's own settings (:meth:`Smoother.settings`), in the order ``kneejax tune`` fits them
 SETTINGS = ("heading_rw", "tilt_rw", "update_sd", "hinge_sd", "residual", "tilt_share")
+#: the shortest time constant (:meth:`Smoother.time_constants`) that ``kneejax tune`` gives the
+#: smoother by default, s (``--min-time-constant``): a faster track follows the hinge model sample by
+#: sample and takes the IE / AA of a 1 Hz gait cycle into the world-frame correction by more than
+#: ``1 / (1 + (2 pi f tau)^2)`` = 2.5%; the world frames' drift is slower than that
+MIN_TIME_CONSTANT_S = 1.0
 
 
 def _stationary() -> Stationary:
@@ -361,6 +367,23 @@ class Smoother(AbstractCorrection[SmootherBorder]):
 
     def settings(self):
         return {k: getattr(self, k) for k in SETTINGS}
+
+    def time_constants(self) -> tuple[Float[Array, ""], Float[Array, ""]]:
+        """The smoother's time constants for the between-update information at quality 1, s:
+        heading ``hinge_sd / heading_rw``, tilt ``hinge_sd / (sqrt(tilt_share) tilt_rw)`` (a
+        random walk measured with noise density ``sd`` follows it with ``sd / rw``; the tilt's
+        density is ``hinge_sd / sqrt(tilt_share)``)."""
+        return self.hinge_sd / self.heading_rw, self.hinge_sd / (jnp.sqrt(self.tilt_share) * self.tilt_rw)
+
+    def with_min_time_constant(self, seconds: float) -> Smoother:
+        """The random walks capped so that both :meth:`time_constants` are at least ``seconds``
+        (a static float; 0 or less: unchanged). A fit on one recording otherwise reaches 0.04 s, a
+        walk at the top of its range and ``hinge_sd`` at the bottom (docs/tuning.md)."""
+        if seconds <= 0:
+            return self
+        cap = self.hinge_sd / seconds
+        return dataclasses.replace(self, heading_rw=jnp.minimum(self.heading_rw, cap),
+                                   tilt_rw=jnp.minimum(self.tilt_rw, cap / jnp.sqrt(self.tilt_share)))
 
     def measure(self, signals, calibration, params, a, b, weight):
         return measurements_soa(a, b, weight, signals, calibration, params, self)

@@ -151,6 +151,9 @@ class Tracked(AbstractCorrection[TrackedBorder]):
     def with_settings(self, **values):
         return dataclasses.replace(self, smoother=self.smoother.with_settings(**values))
 
+    def with_min_time_constant(self, seconds):
+        return dataclasses.replace(self, smoother=self.smoother.with_min_time_constant(seconds))
+
     def measure(self, signals, calibration, params, a, b, weight):
         soft = measurements_soa(a, b, jnp.zeros_like(weight), signals, calibration, params, self.smoother)
         return tuple(soft) + tuple(a) + tuple(b)  # its tilt channels are not used: H is a heading
