@@ -50,6 +50,9 @@ import numpy as np
 from kneejax import sim, sim_human
 from kneejax.angles import knee_signs
 from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
+from kneejax.evaluation import trial_mask
+from kneejax.metrics import agreement
+from kneejax.session import load_session
 from tuning.knees import knee_in_file
 from tuning.loss import OFFSETS
 
@@ -136,12 +139,9 @@ def held_out_r(held: str, params: str | None, csv: str) -> list[float]:
     run = subprocess.run(argv, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[1:])} exited with {run.returncode}:\n{(run.stdout + run.stderr)[-2000:]}")
-    knee = knee_in_file(held)  # the CSV is signed for the knee, the truth as the file says (tuning.knees)
+    knee, session = knee_in_file(held), load_session(held)  # the CSV is signed for the knee, the truth as the file says
     angles = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=(1, 2, 3)) * np.asarray(knee_signs(knee.side))
-    with np.load(held) as z:
-        truth, trials = z["truth_deg"] * knee.truth_signs(), z["trials"]
-    idx = np.concatenate([np.arange(a, b) for a, b in trials])
-    return [float(np.corrcoef(angles[idx, k], truth[idx, k])[0, 1]) for k in range(3)]
+    return [float(r) for r in agreement(angles, session.truth_deg * knee.truth_signs(), trial_mask(session)).r]
 
 
 def training_seeds(seed: int, seeds: list[int], folds: str) -> list[int]:

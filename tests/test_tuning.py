@@ -252,8 +252,7 @@ def test_fitted_settings_keep_the_smoother_s_time_constants(correction, tmp_path
     fast = dataclasses.replace(start, smoother=jnp.asarray(u))
 
     def taus(t):
-        variant = t.params(temperature=0.0).correction
-        return [float(x) for x in getattr(variant, "smoother", variant).time_constants()]
+        return [float(x) for x in t.params(temperature=0.0).correction.time_constants()]
 
     np.testing.assert_allclose(taus(fast), MIN_TIME_CONSTANT_S, rtol=1e-4)
     assert min(taus(start)) > 3.0

@@ -33,7 +33,7 @@ from tuning.population import simulate_population
 from .. import progress, sim
 from ..angles import KNEES
 from ..api import NOT_A_HINGE_CORRECTION
-from ..corrections import Smoother, names_with_settings
+from ..corrections import names_with_settings
 from ..corrections.smoother import MIN_TIME_CONSTANT_S
 from ..files import session_files
 from ..hinge_agreement import WINDOW_S
@@ -185,9 +185,8 @@ def describe(t) -> str:
     params = t.params(temperature=0.0)
     p = params.to_json_dict()
     keys = ["acc_tol_g", "tilt_max_deg", "rate_min_dps", "align_min"] + (["still_rate_max_dps", "window_s"] if t.rate_condition_on else [])
-    own = params.correction.settings()
-    track = getattr(params.correction, "smoother", params.correction)  # tracked's track is its smoother
-    taus = " (time constants heading / tilt {:.3g} / {:.3g} s)".format(*map(float, track.time_constants())) if isinstance(track, Smoother) else ""
+    own, taus = params.correction.settings(), params.correction.time_constants()
+    taus = " (time constants heading / tilt {:.3g} / {:.3g} s)".format(*map(float, taus)) if taus else ""
     return (", ".join(f"{k} {p[k]:.4g}" for k in keys) + ("" if t.rate_condition_on else ", rate condition off")
             + "; hinge offsets (deg) " + np.array2string(np.asarray(t.hinge_offsets_deg()), precision=2).replace("\n", "")
             + (f"; {p['correction']}: " + ", ".join(f"{k} {float(v):.4g}" for k, v in own.items()) + taus if own else ""))

@@ -182,6 +182,12 @@ class AbstractCorrection(eqx.Module, Generic[_Border]):
             raise ValueError(f"unknown setting(s) {sorted(unknown)} of the correction; known: {sorted(self.settings())}")
         return dataclasses.replace(self, **values) if values else self
 
+    def time_constants(self) -> tuple[Float[Array, ""], ...]:
+        """The time constants (s) with which the correction follows the hinge between updates
+        (:meth:`kneejax.corrections.Smoother.time_constants`); none, ``()``, where it tracks
+        nothing between updates (the default)."""
+        return ()
+
     def with_min_time_constant(self, seconds: float) -> AbstractCorrection:
         """The variant with its own settings (:meth:`settings`) changed so that the correction
         follows the hinge no faster than with time constant ``seconds`` (s): how ``kneejax tune``

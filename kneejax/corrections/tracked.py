@@ -151,6 +151,9 @@ class Tracked(AbstractCorrection[TrackedBorder]):
     def with_settings(self, **values):
         return dataclasses.replace(self, smoother=self.smoother.with_settings(**values))
 
+    def time_constants(self):
+        return self.smoother.time_constants()  # its track is the smoother's heading channels
+
     def with_min_time_constant(self, seconds):
         return dataclasses.replace(self, smoother=self.smoother.with_min_time_constant(seconds))
 
