@@ -310,7 +310,8 @@ def run(args) -> tuple[dict, dict]:
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
                                                  tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
-                                                 vendor_heading=args.vendor_heading, frontal=args.frontal)
+                                                 vendor_heading=args.vendor_heading, frontal=args.frontal,
+                                                 beyond_fe=args.beyond_fe)
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -407,6 +408,9 @@ def main(argv=None) -> int:
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
     p.add_argument("--frontal", default="small", choices=list(sim_human.FRONTALS),
                    help="the gait's frontal plane: the same small one for everyone, or each person's at gait-lab amplitudes (sim_human.FRONTALS)")
+    p.add_argument("--beyond-fe", default="small", choices=list(sim_human.BEYOND_FE),
+                   help="the knee's IE / AA that do not come with FE: the gait's small stance wave, or each person's waves at the share "
+                        "a lab's truth shows on real walking (sim_human.BEYOND_FE)")
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),
@@ -423,7 +427,8 @@ def main(argv=None) -> int:
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
     extra = (("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
              + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
-             + ("" if a.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes"))
+             + ("" if a.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes")
+             + ("" if a.beyond_fe == "small" else ", IE / AA beyond FE at gait-lab amplitudes"))
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
     block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "

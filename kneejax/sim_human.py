@@ -45,6 +45,9 @@ The knee (per subject, drawn from the seed; :class:`Subject`)
 * AA, coupled to FE (``c_aa FE``, c_aa 0.04-0.10, random sign: varus or valgus coupling), a stance
   "thrust" and laxity: about 5-10 deg of AA range in gait. In landings a valgus that grows with
   the flexion since contact (``landing_valgus`` 0.06-0.14 deg per deg, +-30% per landing).
+* ``beyond_fe="gait_lab"`` (:data:`BEYOND_FE`) adds IE and AA that do not come with FE: each
+  person's waves through the gait cycle (:func:`_beyond_fe`), a bump at each landing
+  (:func:`_landing_beyond_fe`) and the IE of a turn over the planted foot (:func:`_turn_ie`).
 * Soft tissue: each IMU rotates relative to its bone, a damped oscillation excited at each heel
   strike / landing (thigh 8-14 Hz, 0.5-2 deg; shank 12-20 Hz, about half), about a random axis.
 * ``loose_strap`` (deg): a persistent oscillation of one IMU (``strap_segment``) about one axis
@@ -162,6 +165,28 @@ VENDOR_HEADINGS = ("own", "field")
 FRONTALS = ("small", "gait_lab")
 #: the ``"small"`` frontal plane, deg: hip adduction, hip abduction, pelvic obliquity
 FRONTAL_SMALL_DEG = (4.0, 3.0, 3.0)
+#: the knee's IE and AA beyond flexion (``beyond_fe=``): ``"small"``, what the gait adds to the
+#: couplings with FE (a stance IE wave, load-dependent laxity): 7-52% of the truth's SD lies beyond
+#: a cubic in FE on simulated walking, where a lab's truth on real walking has 69-99% (docs/human.md,
+#: "IE and AA beyond flexion"); ``"gait_lab"``, each person's own IE and AA waves through the gait
+#: cycle and at each landing, not locked to FE (:func:`_beyond_fe`), at :data:`BEYOND_FE_SD_DEG`
+BEYOND_FE = ("small", "gait_lab")
+#: their SD over a gait cycle, (low, high) deg, drawn per person: IE, AA. What a lab's truth shows
+#: on real walking beyond FE (gaittoolbox, Vicon: IE 3.3-4.0, AA 3.0-3.4), which skin-marker and
+#: bone-pin studies put at the size of the IE / AA motion itself (Reinschmidt et al. 1997; Benoit
+#: et al. 2006); the IMUs see it as the lab does (on the held-back sports recordings constant frames
+#: fit the lab's truth to 0.5-0.8 deg)
+BEYOND_FE_SD_DEG = ((2.0, 4.5), (1.5, 3.5))
+#: the harmonics of the gait cycle the waves are made of, and their relative weights
+BEYOND_FE_HARMONICS = (1.0, 0.7, 0.4)
+#: the share of the pelvis's turn over a stance that the knee takes as IE (the foot stays planted),
+#: (low, high) per person: a 180 deg turn in 2-3 s then gives 8-17 deg; the real walking's 180 deg
+#: turn in about 2 s gives both knees about 20 deg, external on the knee inside the turn, internal
+#: outside it, in the Vicon truth and the IMUs alike (docs/human.md)
+BEYOND_FE_TURN = (0.2, 0.4)
+#: and at most about this much, rad (a soft limit, ``L tanh(x / L)``): beyond it the foot pivots
+#: rather than the knee (a cut's 45-90 deg change of direction over one stance)
+TURN_IE_LIMIT = 20 * (np.pi / 180.0)
 #: a 9D filter's magnetic time constant, s: the heading follows the local field's through a
 #: low-pass this long (Gaussian, this standard deviation)
 VENDOR_MAG_TAU_S = 1.0
@@ -196,6 +221,9 @@ class Subject(NamedTuple):
     lab_frames: np.ndarray  # (2, 3, 3): thigh, shank landmark frames in functional coordinates, right knee
     landing_valgus: float  # valgus per flexion since contact in landings, rad/rad
     frontal_deg: tuple  # (hip adduction in loading response, hip abduction in swing, pelvic obliquity), deg
+    beyond_fe_sd: tuple  # (IE, AA) SD over a gait cycle of their waves beyond FE, rad (0: ``beyond_fe="small"``)
+    beyond_fe_wave: np.ndarray  # (2, harmonics, 2): IE, AA waves' cosine and sine weights (:func:`_beyond_fe`)
+    beyond_fe_turn: float  # the share of a turn over a stance the knee takes as IE (:func:`_turn_ie`; 0: ``"small"``)
 
 
 def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5, lab_turn: float | None = None) -> Subject:
@@ -231,7 +259,10 @@ def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg
         mocap_rotvec=np.stack([off, off + diff]),
     )
     lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn)
-    return Subject(**base, lab_frames=lab, landing_valgus=r(0.06, 0.14), frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
+    later = dict(landing_valgus=r(0.06, 0.14), frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
+    beyond_sd = tuple(r(lo, hi) * _D for lo, hi in BEYOND_FE_SD_DEG)
+    wave = rng.standard_normal((2, len(BEYOND_FE_HARMONICS), 2)) * np.asarray(BEYOND_FE_HARMONICS)[:, None]
+    return Subject(**base, lab_frames=lab, **later, beyond_fe_sd=beyond_sd, beyond_fe_wave=wave, beyond_fe_turn=r(*BEYOND_FE_TURN))
 
 
 def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> np.ndarray:
@@ -339,8 +370,9 @@ def lab_angles(R_ts, o_thigh, o_shank, zero_at_stand: bool = False):
 class _Track:
     """Per-sample kinematic inputs on the fine grid (angles rad, clinical right-leg sense)."""
 
-    def __init__(self, n_fine, dt):
+    def __init__(self, n_fine, dt, r_beyond):
         self.n, self.dt = n_fine, dt
+        self.r_beyond = r_beyond  # the generator of the IE / AA beyond FE (:func:`_beyond_fe`), the run's own
         self.t = np.arange(n_fine) * dt
         def z(*s):
             return np.zeros((n_fine, *s))
@@ -349,6 +381,7 @@ class _Track:
         self.pelvis = z(3)       # tilt (anterior +), obliquity, rotation
         self.hip = z(3)          # flexion, abduction, internal rotation
         self.knee = z(3)         # FE, IE (internal +), AA (abduction +)
+        self.turn_ie = z()       # IE from turns over a planted foot, kneejax's computed sense (:func:`_turn_ie`)
         self.vel = z(3)          # pelvis velocity (world), m/s, where the pelvis leads
         self.offset = z(3)       # pelvis position offsets (bob, sway), m, world
         self.ankle_fixed = np.zeros(n_fine, bool)  # closed chain: the ankle stays where it is
@@ -466,8 +499,10 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
     load = _vm(ph, 0.12, 0.06) + 0.8 * _vm(ph, 0.45, 0.06)  # double-hump vertical load in stance
     lax = _per_cycle(rng, ph, 1.0, nc) - 1.0
     lax2 = _per_cycle(rng, ph, 1.0, nc) - 1.0
-    tr.knee[sl, 1] += env * (subj.ie_stance * np.sin(2 * np.pi * (ph - 0.1)) * _vm(ph, 0.3, 0.12) + subj.laxity_ie * lax * load + ie_extra)
-    tr.knee[sl, 2] += env * (subj.aa_thrust * _vm(ph, 0.2, 0.07) + subj.laxity_aa * lax2 * load)
+    ie_free, aa_free = _beyond_fe(tr, subj, ph, nc)
+    tr.knee[sl, 1] += env * (subj.ie_stance * np.sin(2 * np.pi * (ph - 0.1)) * _vm(ph, 0.3, 0.12) + subj.laxity_ie * lax * load + ie_extra
+                             + ie_free)
+    tr.knee[sl, 2] += env * (subj.aa_thrust * _vm(ph, 0.2, 0.07) + subj.laxity_aa * lax2 * load + aa_free)
     tr.hip[sl, 0] += env * hip
     adduction, abduction, obliquity = subj.frontal_deg
     tr.hip[sl, 1] += env * (-adduction * _D * _vm(ph, 0.25, 0.12) + abduction * _D * _vm(ph, 0.7, 0.1))
@@ -481,6 +516,7 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
             psi = psi + ang * _smoothstep((t - tt) / dur)
     tr.psi[sl] = psi
     tr.psi[sl.stop:] = psi[-1]
+    tr.turn_ie[sl] += env * _turn_ie(subj, t, ph, psi, to_c)
     v = speed * env
     fwd = np.stack([np.sin(psi), -np.cos(psi), np.zeros_like(psi)], -1)  # body -Y: Rz(psi) (0, -1, 0)
     tr.vel[sl] += v[:, None] * fwd
@@ -498,6 +534,57 @@ def _gait(tr, rng, subj, t0, t1, *, stride_s, speed, fe_ic, knee, hip_amp=20 * _
         strong = np.interp(at[inside], t, env) > 0.5
         tr.events[name].extend(at[inside][strong])
     return strikes
+
+
+def _beyond_fe(tr, subj, ph, n_cycles):
+    """IE and AA (rad, clinical right-knee sense) of a gait bout at phases ``ph`` that do not come with
+    FE (``beyond_fe="gait_lab"``): each person's wave over the cycle, a sum of the cycle's first
+    harmonics (:attr:`Subject.beyond_fe_wave`, scaled to the SD :attr:`Subject.beyond_fe_sd`), its
+    amplitude varying by 25% from cycle to cycle, on a level that wanders by 40% of that SD (the
+    foot's placement, laxity). Drawn from the track's own generator, so that the rest of the run
+    keeps its draws; zeros where the person's SD is 0 (``"small"``)."""
+    h = 2 * np.pi * np.arange(1, len(BEYOND_FE_HARMONICS) + 1)[:, None] * ph
+    out = []
+    for sd, w in zip(subj.beyond_fe_sd, subj.beyond_fe_wave):
+        if sd == 0:
+            out.append(np.zeros_like(ph))
+            continue
+        shape = (w[:, :1] * np.cos(h) + w[:, 1:] * np.sin(h)).sum(0) / np.sqrt(0.5 * np.sum(w**2))
+        level = _per_cycle(tr.r_beyond, ph, 0.4, n_cycles) - 1.0
+        out.append(sd * (shape * _per_cycle(tr.r_beyond, ph, 0.25, n_cycles) + level))
+    return out
+
+
+def _turn_ie(subj, t, ph, psi, to_c):
+    """The knee's IE (rad, kneejax's computed sense: the same sign on either side) as the body turns
+    over a planted foot (``beyond_fe="gait_lab"``): the tibia stays with the foot while the femur
+    turns with the pelvis, so the knee takes :attr:`Subject.beyond_fe_turn` of the heading's change
+    ``psi`` (rad, counter-clockwise seen from above) since each heel strike, with the opposite sign;
+    it blends in over the first 10% of the cycle and out over the swing's first quarter cycle (the
+    foot in the air lets the shank turn back), so that it is smooth (C1), and saturates softly at
+    :data:`TURN_IE_LIMIT`."""
+    if subj.beyond_fe_turn == 0:
+        return np.zeros_like(t)
+    k = np.floor(ph)
+    u = ph - k
+    since_strike = psi - np.interp(np.interp(k, ph, t), t, psi)
+    w = _smoothstep(u / 0.1) * (1 - _smoothstep((u - to_c) / 0.25))
+    return TURN_IE_LIMIT * np.tanh(-subj.beyond_fe_turn * since_strike * w / TURN_IE_LIMIT)
+
+
+def _landing_beyond_fe(tr, subj, t, t_contact):
+    """IE and AA (rad) of one landing that do not follow its flexion (``beyond_fe="gait_lab"``): a
+    bump of each person's SD times 1-2, either sign, peaking 30-300 ms after the contact (the foot's
+    pronation and the knee's laxity under load, not the flexion's course), 50-200 ms wide."""
+    out = []
+    for sd in subj.beyond_fe_sd:
+        if sd == 0:
+            out.append(np.zeros_like(t))
+            continue
+        r = tr.r_beyond
+        amp = sd * r.uniform(1.0, 2.0) * r.choice([-1.0, 1.0])
+        out.append(amp * np.exp(-0.5 * ((t - t_contact - r.uniform(0.03, 0.3)) / r.uniform(0.05, 0.2)) ** 2))
+    return out
 
 
 def _walking_knee(subj):
@@ -675,6 +762,9 @@ def _drop_landing(tr, rng, subj, t0, t1):
         # valgus collapse, growing with the flexion since contact (Ford et al. 2003; Hewett et al. 2005)
         tr.knee[sl, 2] += subj.landing_valgus * rng.uniform(0.7, 1.3) * (fe_max - 15 * _D) * land
         tr.knee[sl, 1] += rng.uniform(3, 8) * _D * land * rng.choice([-1.0, 1.0])
+        ie_free, aa_free = _landing_beyond_fe(tr, subj, t, t_land)
+        tr.knee[sl, 1] += ie_free
+        tr.knee[sl, 2] += aa_free
         # flight: free fall while the pelvis leads; after contact the foot is on the ground
         fall = (t > t_off) & (t < t_land)
         tr.vel[sl, 2] += np.where(fall, -_G * (t - t_off), 0.0)
@@ -722,6 +812,9 @@ def _cutting(tr, rng, subj, t0, t1):
         tr.knee[sl, 2] += rng.uniform(3, 8) * _D * plant
         tr.knee[sl, 1] += rng.uniform(5, 10) * _D * plant * np.sign(cut) + rng.uniform(-5, 5) * _D * np.exp(-0.5 * ((t - tc - 0.15) / 0.08) ** 2)
         tr.hip[sl, 2] += 10 * _D * plant * np.sign(cut)
+        ie_free, aa_free = _landing_beyond_fe(tr, subj, t, contact)
+        tr.knee[sl, 1] += ie_free
+        tr.knee[sl, 2] += aa_free
         tr.impacts.append((contact, 3.0))
         tr.events["landing_contact"].append(contact)
         a += run + 2 * stride + 0.8
@@ -900,6 +993,7 @@ def simulate_human(
     acc_range: Number | None = None,
     vendor_heading: str = "own",
     frontal: str = "small",
+    beyond_fe: str = "small",
 ) -> dict:
     """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
 
@@ -945,6 +1039,11 @@ def simulate_human(
         frontal: one of :data:`FRONTALS`: the frontal plane of the gait (walking, stairs, the
             cutting's run-up and walk back), the same for everyone (``"small"``) or each
             person's at gait-lab amplitudes (``"gait_lab"``).
+        beyond_fe: one of :data:`BEYOND_FE`: the knee's IE and AA that do not come with FE, the
+            gait's small stance wave and laxity (``"small"``) or, on top of them, each person's
+            waves through the gait cycle and at each landing at the share a lab's truth shows on
+            real walking (``"gait_lab"``, :data:`BEYOND_FE_SD_DEG`). The rest of the person and
+            the run are the same draws either way.
 
     Returns:
         A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
@@ -982,9 +1081,13 @@ def simulate_human(
     if frontal not in FRONTALS:
         raise ValueError(f"frontal must be one of {FRONTALS}, got {frontal!r}")
     subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn)
+    if beyond_fe not in BEYOND_FE:
+        raise ValueError(f"beyond_fe must be one of {BEYOND_FE}, got {beyond_fe!r}")
     if frontal == "small":
         subj = subj._replace(frontal_deg=FRONTAL_SMALL_DEG)
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(8)]
+    if beyond_fe == "small":
+        subj = subj._replace(beyond_fe_sd=(0.0, 0.0), beyond_fe_turn=0.0)
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(9)]
     r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
     sgn = 1.0 if side == "right" else -1.0
 
@@ -999,7 +1102,7 @@ def simulate_human(
     dt = 1.0 / (fs * K)
     pad = 8 * K
     m = K * (n + 1) + 2 * pad
-    tr = _Track(m, dt)
+    tr = _Track(m, dt, rngs[8])
     t_off = pad * dt  # sample k of the output is fine index pad + K k
     if k_cal:
         _flexion_only(tr, r_cal, t_off + k_cal0 / fs, t_off + (k_cal0 + k_cal) / fs)
@@ -1017,10 +1120,11 @@ def simulate_human(
     ie_c, aa_c = knee_coupling(fe, subj.screw_home, subj.ie_per_fe, subj.aa_per_fe)
     ie = tr.knee[:, 1] + tr.coupling * ie_c
     aa = tr.knee[:, 2] + tr.coupling * aa_c
+    turn = tr.turn_ie  # in the computed sense already: a turn over the planted foot reads the same on either side
     if not knee3d:
-        ie, aa = 0 * ie, 0 * aa
+        ie, aa, turn = 0 * ie, 0 * aa, 0 * turn
     # mirror for a left leg: y/z rotations and x offsets change sign
-    knee = np.stack([fe, sgn * ie, sgn * aa], -1)
+    knee = np.stack([fe, sgn * ie + turn, sgn * aa], -1)
     hip = tr.hip * np.array([1.0, sgn, sgn])
     pel = tr.pelvis * np.array([1.0, sgn, sgn])
     e_tilt = sgn * subj.hinge_tilt
@@ -1137,6 +1241,8 @@ def simulate_human(
     out["sim_vendor_heading"] = np.array(vendor_heading)
     out["sim_frontal"] = np.array(frontal)
     out["sim_subject_frontal_deg"] = np.asarray(subj.frontal_deg, np.float64)
+    out["sim_beyond_fe"] = np.array(beyond_fe)
+    out["sim_subject_beyond_fe_sd_deg"] = np.degrees(np.asarray(subj.beyond_fe_sd, np.float64))
     out["sim_truth"] = np.array(truth)
     for k, v in subj._asdict().items():
         if np.ndim(v) == 0:

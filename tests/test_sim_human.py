@@ -375,13 +375,14 @@ def test_vendor_worlds_north_from_the_field_share_a_heading():
 
 def test_simulate_command_writes_9d_vendor_worlds(tmp_path):
     """``kneejax simulate --human ... --vendor-heading field``: the recording's vendor worlds share
-    north (and ``--frontal`` reaches the simulator)."""
+    north (and ``--frontal`` and ``--beyond-fe`` reach the simulator)."""
     from kneejax import cli
 
     assert cli.main(["simulate", "--human", "walking", "--seed", "1", "--duration", "4", "--vendor-heading", "field",
-                     "--frontal", "gait_lab", "--out-dir", str(tmp_path)]) == 0
+                     "--frontal", "gait_lab", "--beyond-fe", "gait_lab", "--out-dir", str(tmp_path)]) == 0
     with np.load(tmp_path / "human_walking_1.npz") as d:
         assert str(d["sim_vendor_heading"]) == "field" and str(d["sim_frontal"]) == "gait_lab"
+        assert str(d["sim_beyond_fe"]) == "gait_lab"
         e = [_world_error(d, seg) for seg in ("thigh", "shank")]
     assert np.max(np.abs(np.degrees(np.arctan2(e[0][:, 1, 0], e[0][:, 0, 0])))) < 20.0
 
@@ -408,3 +409,55 @@ def test_the_gait_lab_frontal_plane_tilts_the_thigh_s_hinge():
     assert sh.draw_subject(2).frontal_deg != sh.draw_subject(3).frontal_deg
     with pytest.raises(ValueError, match="frontal"):
         sh.simulate_human("walking", 1, duration_s=20.0, frontal="perry")
+
+
+def _beyond_cubic_in_fe_deg(d):
+    """SD over the bouts of the functional truth's IE and AA less their cubic fit on its FE, deg."""
+    t = np.asarray(d["sim_truth_functional_deg"])[_bouts(d)]
+    return np.array([np.std(t[:, j] - np.polyval(np.polyfit(t[:, 0], t[:, j], 3), t[:, 0])) for j in (1, 2)])
+
+
+def test_ie_and_aa_beyond_fe_at_gait_lab_amplitudes():
+    """``beyond_fe="gait_lab"``: each person's IE and AA waves through the gait cycle, which no function
+    of FE explains, of the drawn SD (IE more: the turns, below); a bump of 1-2 times it 30-300 ms after each landing; the knee's
+    FE and the rest of the run the same draws as ``"small"``, which adds nothing."""
+    for seed in (1, 2):
+        small, lab = (sh.simulate_human("walking", seed, duration_s=20.0, beyond_fe=b) for b in ("small", "gait_lab"))
+        assert str(lab["sim_beyond_fe"]) == "gait_lab"
+        np.testing.assert_array_equal(small["sim_subject_beyond_fe_sd_deg"], 0.0)
+        sd = lab["sim_subject_beyond_fe_sd_deg"]
+        assert all(lo <= s <= hi for s, (lo, hi) in zip(sd, sh.BEYOND_FE_SD_DEG))
+        np.testing.assert_allclose(small["sim_truth_functional_deg"][:, 0], lab["sim_truth_functional_deg"][:, 0], atol=1e-9)
+        added = np.sqrt(_beyond_cubic_in_fe_deg(lab) ** 2 - _beyond_cubic_in_fe_deg(small) ** 2)
+        assert np.all(0.6 * sd < added) and added[1] < 1.5 * sd[1], (seed, added, sd)  # IE: the walk's turns add more
+    small, lab = (sh.simulate_human("drop_landing", 2, duration_s=18.0, beyond_fe=b) for b in ("small", "gait_lab"))
+    diff = np.abs(lab["sim_truth_functional_deg"] - small["sim_truth_functional_deg"])[:, 1:]
+    sd, fs = lab["sim_subject_beyond_fe_sd_deg"], 100
+    for k in lab["sim_landing_contact"]:
+        peak = diff[k:k + int(0.6 * fs)].max(axis=0)
+        assert np.all((0.95 * sd < peak) & (peak < 2.05 * sd)), (k, peak, sd)
+        assert np.all(diff[k - fs] < 0.01 * sd)
+    assert sh.draw_subject(2).beyond_fe_sd != sh.draw_subject(3).beyond_fe_sd
+    with pytest.raises(ValueError, match="beyond_fe"):
+        sh.simulate_human("walking", 1, duration_s=20.0, beyond_fe="large")
+
+
+def test_a_turn_over_the_planted_foot_turns_the_knee():
+    """:func:`sim_human._turn_ie`: over each stance the knee takes the person's share of the
+    heading's change since the heel strike, opposite in sign (the tibia stays with the foot), and
+    lets it go over the swing's first quarter cycle, smoothly, up to a soft limit; nothing for
+    ``"small"``'s people."""
+    subj = sh.draw_subject(1)
+    fs, rate = 400.0, np.radians(90.0)  # a 90 deg/s turn, counter-clockwise seen from above
+    t = np.arange(0.0, 4.0, 1 / fs)
+    ph = t / 1.0  # 1 s strides
+    ie = sh._turn_ie(subj, t, ph, rate * t, sh.TOE_OFF_PHASE)
+    toe_off = np.searchsorted(ph, 2 + sh.TOE_OFF_PHASE)
+    lim = sh.TURN_IE_LIMIT
+    np.testing.assert_allclose(ie[toe_off], lim * np.tanh(-subj.beyond_fe_turn * rate * sh.TOE_OFF_PHASE / lim), rtol=1e-3)
+    assert np.max(np.abs(sh._turn_ie(subj, t, ph, 10 * rate * t, sh.TOE_OFF_PHASE))) < lim  # the foot pivots beyond it
+    assert np.all(np.abs(ie[(ph % 1 > sh.TOE_OFF_PHASE + 0.25) | (ph % 1 == 0)]) < 1e-12)
+    # C1: a jump of the rate by f * rate would show as f * rate * fs in the second difference (times fs^2)
+    assert np.max(np.abs(np.diff(ie, 2))) * fs**2 < 0.25 * subj.beyond_fe_turn * rate * fs
+    np.testing.assert_array_equal(sh._turn_ie(subj._replace(beyond_fe_turn=0.0), t, ph, rate * t, sh.TOE_OFF_PHASE), 0.0)
+    assert sh.BEYOND_FE_TURN[0] <= subj.beyond_fe_turn <= sh.BEYOND_FE_TURN[1]

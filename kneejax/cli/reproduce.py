@@ -52,7 +52,7 @@ def _simulate_human(args) -> int:
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
                                      lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
-                                     frontal=args.frontal)
+                                     frontal=args.frontal, beyond_fe=args.beyond_fe)
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -94,6 +94,9 @@ def add_command(sub) -> None:
     s.add_argument("--frontal", choices=sim_human.FRONTALS, default="small",
                    help="--human: the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
                    "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
+    s.add_argument("--beyond-fe", choices=sim_human.BEYOND_FE, default="small",
+                   help="--human: the knee's IE / AA that do not come with FE, the gait's small stance wave or each person's "
+                   "waves through the gait cycle and at each landing (kneejax.sim_human.BEYOND_FE)")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
