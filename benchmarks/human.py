@@ -310,8 +310,9 @@ def run(args) -> tuple[dict, dict]:
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
                                                  tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
+                                                 lab_x_offset_deg=args.lab_x_offset,
                                                  vendor_heading=args.vendor_heading, frontal=args.frontal,
-                                                 beyond_fe=args.beyond_fe)
+                                                 beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -403,6 +404,8 @@ def main(argv=None) -> int:
                    help="axis errors against the functional axes or against the frames of --truth (the lab's)")
     p.add_argument("--lab-turn", default="person", choices=list(sim_human.LAB_TURNS),
                    help="--truth lab: the landmark frames turned each person's own way, or one way for everyone (one lab; sim_human.LAB_TURNS)")
+    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
+                   help="--truth lab: the range (deg) the landmark X is drawn in from the flexion axis (sim_human.LAB_X_OFFSET_DEG)")
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
     p.add_argument("--vendor-heading", default="own", choices=list(sim_human.VENDOR_HEADINGS),
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
@@ -411,6 +414,9 @@ def main(argv=None) -> int:
     p.add_argument("--beyond-fe", default="small", choices=list(sim_human.BEYOND_FE),
                    help="the knee's IE / AA that do not come with FE: the gait's small stance wave, or each person's waves at the share "
                         "a lab's truth shows on real walking (sim_human.BEYOND_FE)")
+    p.add_argument("--knee-turn", default="none", choices=list(sim_human.KNEE_TURNS),
+                   help="the thigh swings about the knee's flexion axis, or about the hip's with each person's femur turned from it "
+                        "(sim_human.KNEE_TURNS)")
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),
@@ -428,7 +434,9 @@ def main(argv=None) -> int:
     extra = (("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
              + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
              + ("" if a.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes")
-             + ("" if a.beyond_fe == "small" else ", IE / AA beyond FE at gait-lab amplitudes"))
+             + ("" if a.beyond_fe == "small" else ", IE / AA beyond FE at gait-lab amplitudes")
+             + ("" if a.knee_turn == "none" else ", each femur turned from the hip's flexion axis")
+             + ("" if tuple(a.lab_x_offset) == sim_human.LAB_X_OFFSET_DEG else f", landmark X {a.lab_x_offset[0]:g}-{a.lab_x_offset[1]:g} deg off"))
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
     block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "

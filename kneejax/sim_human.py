@@ -12,7 +12,8 @@ The body (world: ``z`` up, ``x`` magnetic north; segment frames as ``docs/CONVEN
 Every segment frame has ``X`` to the body's left, ``Y`` posterior, ``Z`` up in the standing pose::
 
     R_W/pelvis = Rz(psi) Rz(rot) Ry(obliquity) Rx(tilt)                 (heading psi: walking path)
-    R_W/thigh  = R_W/pelvis Rz(hip_rot) Ry(hip_abd) Rx(-hip_flex) Ry(e)  (e: hinge frontal tilt)
+    R_W/thigh  = R_W/pelvis Rz(hip_rot) Ry(hip_abd) Rx(-hip_flex) Rz(k) Ry(e)  (e: hinge frontal tilt,
+                                                                    k: the knee's turn, ``knee_turn``)
     R_W/shank  = R_W/thigh  Rx(FE) Rz(IE) Ry(AA)                        (the knee, Eqs. 1-4 frames)
 
 The thigh and shank frames are the *functional* anatomical frames of Eqs. 1-4: ``X`` the true
@@ -187,6 +188,17 @@ BEYOND_FE_TURN = (0.2, 0.4)
 #: and at most about this much, rad (a soft limit, ``L tanh(x / L)``): beyond it the foot pivots
 #: rather than the knee (a cut's 45-90 deg change of direction over one stance)
 TURN_IE_LIMIT = 20 * (np.pi / 180.0)
+#: the knee's flexion axis against the hip's (``knee_turn=``): ``"none"``, the thigh swings about
+#: the knee's own flexion axis, as the functional frames were built; ``"gait_lab"``, each person's
+#: femur turned about its long axis from the hip's flexion axis by :data:`KNEE_TURN_DEG` (the mean
+#: transverse hip angle of their gait, femoral anteversion: the thigh swings in the plane of
+#: progression while the knee's axis points its own way, the feet in or out with it), so that the
+#: thigh's swing plane is not across the knee's axis
+KNEE_TURNS = ("none", "gait_lab")
+#: that turn, (low, high) deg, internal positive, drawn uniformly per person (both knees alike,
+#: mirrored): normative gait data put the mean transverse hip angle within about +-10 deg and its
+#: spread between people at several degrees (Kadaba et al. 1990)
+KNEE_TURN_DEG = (-12.0, 12.0)
 #: a 9D filter's magnetic time constant, s: the heading follows the local field's through a
 #: low-pass this long (Gaussian, this standard deviation)
 VENDOR_MAG_TAU_S = 1.0
@@ -224,11 +236,14 @@ class Subject(NamedTuple):
     beyond_fe_sd: tuple  # (IE, AA) SD over a gait cycle of their waves beyond FE, rad (0: ``beyond_fe="small"``)
     beyond_fe_wave: np.ndarray  # (2, harmonics, 2): IE, AA waves' cosine and sine weights (:func:`_beyond_fe`)
     beyond_fe_turn: float  # the share of a turn over a stance the knee takes as IE (:func:`_turn_ie`; 0: ``"small"``)
+    knee_turn: float  # the femur's turn from the hip's flexion axis, rad, internal + (``knee_turn="gait_lab"``; else 0)
 
 
-def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5, lab_turn: float | None = None) -> Subject:
+def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg: Number = 1.5, lab_turn: float | None = None,
+                 lab_x_offset_deg=LAB_X_OFFSET_DEG) -> Subject:
     """A subject from ``seed`` (the same person whichever ``side`` is simulated), measured by a lab
-    whose landmark frames turn ``lab_turn`` about the vertical (:data:`LAB_TURNS`)."""
+    whose landmark frames turn ``lab_turn`` about the vertical (:data:`LAB_TURNS`), their ``X``
+    ``lab_x_offset_deg`` (low, high) from the flexion axis (:func:`_draw_lab_frames`)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5B1EC7]))
     height = rng.uniform(1.55, 1.95)
     r = rng.uniform
@@ -258,17 +273,18 @@ def draw_subject(seed: int, mocap_offset_deg=MOCAP_OFFSET_DEG, mocap_scatter_deg
         wobble_shank=(r(0.25, 1.0) * _D, r(12, 20), r(0.15, 0.3)),
         mocap_rotvec=np.stack([off, off + diff]),
     )
-    lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn)
+    lab = _draw_lab_frames(rng, base["hinge_tilt"], lab_turn, lab_x_offset_deg)
     later = dict(landing_valgus=r(0.06, 0.14), frontal_deg=(r(7, 11), r(4, 7), r(3, 5)))
     beyond_sd = tuple(r(lo, hi) * _D for lo, hi in BEYOND_FE_SD_DEG)
     wave = rng.standard_normal((2, len(BEYOND_FE_HARMONICS), 2)) * np.asarray(BEYOND_FE_HARMONICS)[:, None]
-    return Subject(**base, lab_frames=lab, **later, beyond_fe_sd=beyond_sd, beyond_fe_wave=wave, beyond_fe_turn=r(*BEYOND_FE_TURN))
+    return Subject(**base, lab_frames=lab, **later, beyond_fe_sd=beyond_sd, beyond_fe_wave=wave, beyond_fe_turn=r(*BEYOND_FE_TURN), knee_turn=r(*KNEE_TURN_DEG) * _D)
 
 
-def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> np.ndarray:
+def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None, x_offset_deg=LAB_X_OFFSET_DEG) -> np.ndarray:
     """A person's thigh and shank landmark frames, (2, 3, 3), right knee (:func:`landmark_frame`).
 
-    The offset of ``X`` from the flexion axis uniform in :data:`LAB_X_OFFSET_DEG` for the thigh, the
+    The offset of ``X`` from the flexion axis uniform in ``x_offset_deg`` (low, high; by default
+    :data:`LAB_X_OFFSET_DEG`) for the thigh, the
     shank's uniform within :data:`LAB_X_OFFSET_SPREAD_DEG` of it (and in the range), both turned the
     same way about the vertical: the same knee's landmarks serve both, so the lab's standing knee
     has a few degrees of IE, not tens. That way is the person's own, drawn +-1 at random (``None``:
@@ -284,7 +300,9 @@ def _draw_lab_frames(rng, hinge_tilt: float, lab_turn: float | None = None) -> n
         raise ValueError(f"lab_turn must be one of {sorted(LAB_TURNS.values(), key=str)} (sim_human.LAB_TURNS), got {lab_turn!r}")
     turn = own_turn if lab_turn is None else float(lab_turn)
     lean = rng.uniform(-_LAB_LEAN_MAX, _LAB_LEAN_MAX)
-    lo, hi = LAB_X_OFFSET_DEG
+    lo, hi = (float(v) for v in x_offset_deg)
+    if not 0.0 <= lo <= hi <= 45.0:
+        raise ValueError(f"lab_x_offset_deg must be (low, high) with 0 <= low <= high <= 45 deg, got {tuple(x_offset_deg)!r}")
     x_thigh = rng.uniform(lo, hi)
     x_shank = rng.uniform(max(lo, x_thigh - LAB_X_OFFSET_SPREAD_DEG), min(hi, x_thigh + LAB_X_OFFSET_SPREAD_DEG))
     frames = [landmark_frame(x * _D, rng.uniform(*LAB_X_ELEVATION_DEG) * _D, lean, hinge_tilt, turn) for x in (x_thigh, x_shank)]
@@ -989,11 +1007,13 @@ def simulate_human(
     mocap_offset_deg=MOCAP_OFFSET_DEG,
     mocap_scatter_deg: Number = 1.5,
     lab_turn: float | None = None,
+    lab_x_offset_deg=LAB_X_OFFSET_DEG,
     sway: bool = True,
     acc_range: Number | None = None,
     vendor_heading: str = "own",
     frontal: str = "small",
     beyond_fe: str = "small",
+    knee_turn: str = "none",
 ) -> dict:
     """Simulate one recording of a person's leg, deterministic from ``seed`` (the subject and the run).
 
@@ -1029,6 +1049,9 @@ def simulate_human(
         lab_turn: the way the lab's landmark ``X`` turns from the flexion axis about the vertical:
             ``None``, each person's own (:func:`draw_subject`), or +1 / -1 (right-knee sense,
             :data:`LAB_TURNS`) for everyone: one lab's convention.
+        lab_x_offset_deg: (low, high) deg: the range the lab's landmark ``X`` is drawn in, from
+            the flexion axis (:data:`LAB_X_OFFSET_DEG`; docs/human.md, "The knee's axis against
+            the thigh's swing" for a lab whose ``X`` is nearer the knee's axis).
         sway: postural sway in the still stand.
         acc_range: accelerometer full scale, m/s^2 per axis; ``None``: 16 g, unlimited for
             ``sensors="ideal"``; ``inf``: unlimited.
@@ -1044,6 +1067,9 @@ def simulate_human(
             waves through the gait cycle and at each landing at the share a lab's truth shows on
             real walking (``"gait_lab"``, :data:`BEYOND_FE_SD_DEG`). The rest of the person and
             the run are the same draws either way.
+        knee_turn: one of :data:`KNEE_TURNS`: the thigh swings about the knee's flexion axis
+            (``"none"``) or about the hip's, the femur turned from it by the person's
+            :data:`KNEE_TURN_DEG` (``"gait_lab"``); the same draws either way.
 
     Returns:
         A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
@@ -1080,13 +1106,17 @@ def simulate_human(
         raise ValueError(f"duration_s={duration_s:g} is too short for {movement!r}: one bout needs at least {MIN_DURATION_S[movement]:g} s")
     if frontal not in FRONTALS:
         raise ValueError(f"frontal must be one of {FRONTALS}, got {frontal!r}")
-    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn)
+    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn, lab_x_offset_deg)
     if beyond_fe not in BEYOND_FE:
         raise ValueError(f"beyond_fe must be one of {BEYOND_FE}, got {beyond_fe!r}")
+    if knee_turn not in KNEE_TURNS:
+        raise ValueError(f"knee_turn must be one of {KNEE_TURNS}, got {knee_turn!r}")
     if frontal == "small":
         subj = subj._replace(frontal_deg=FRONTAL_SMALL_DEG)
     if beyond_fe == "small":
         subj = subj._replace(beyond_fe_sd=(0.0, 0.0), beyond_fe_turn=0.0)
+    if knee_turn == "none":
+        subj = subj._replace(knee_turn=0.0)
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 0x40A1]).spawn(9)]
     r_motion, r_mount, r_env, r_imu, r_ven, r_cal = rngs[0], rngs[1], rngs[2], rngs[3:5], rngs[5:7], rngs[7]
     sgn = 1.0 if side == "right" else -1.0
@@ -1130,7 +1160,7 @@ def simulate_human(
     e_tilt = sgn * subj.hinge_tilt
 
     R_wp = _mm(_rz(tr.psi), _rz(pel[:, 2]), _ry(pel[:, 1]), _rx(pel[:, 0]))
-    R_wt = _mm(R_wp, _rz(hip[:, 2]), _ry(hip[:, 1]), _rx(-hip[:, 0]), _ry(np.full(m, e_tilt)))
+    R_wt = _mm(R_wp, _rz(hip[:, 2]), _ry(hip[:, 1]), _rx(-hip[:, 0]), _rz(np.full(m, sgn * subj.knee_turn)), _ry(np.full(m, e_tilt)))
     R_ts = _mm(_rx(knee[:, 0]), _rz(knee[:, 1]), _ry(knee[:, 2]))
     R_ws = _mm(R_wt, R_ts)
 
@@ -1242,6 +1272,8 @@ def simulate_human(
     out["sim_frontal"] = np.array(frontal)
     out["sim_subject_frontal_deg"] = np.asarray(subj.frontal_deg, np.float64)
     out["sim_beyond_fe"] = np.array(beyond_fe)
+    out["sim_knee_turn"] = np.array(knee_turn)
+    out["sim_lab_x_offset_deg"] = np.asarray(lab_x_offset_deg, np.float64)
     out["sim_subject_beyond_fe_sd_deg"] = np.degrees(np.asarray(subj.beyond_fe_sd, np.float64))
     out["sim_truth"] = np.array(truth)
     for k, v in subj._asdict().items():

@@ -375,14 +375,16 @@ def test_vendor_worlds_north_from_the_field_share_a_heading():
 
 def test_simulate_command_writes_9d_vendor_worlds(tmp_path):
     """``kneejax simulate --human ... --vendor-heading field``: the recording's vendor worlds share
-    north (and ``--frontal`` and ``--beyond-fe`` reach the simulator)."""
+    north (and ``--frontal``, ``--beyond-fe``, ``--knee-turn`` and ``--lab-x-offset`` reach the simulator)."""
     from kneejax import cli
 
     assert cli.main(["simulate", "--human", "walking", "--seed", "1", "--duration", "4", "--vendor-heading", "field",
-                     "--frontal", "gait_lab", "--beyond-fe", "gait_lab", "--out-dir", str(tmp_path)]) == 0
+                     "--frontal", "gait_lab", "--beyond-fe", "gait_lab", "--knee-turn", "gait_lab", "--truth", "lab", "--lab-x-offset", "0", "7",
+                     "--out-dir", str(tmp_path)]) == 0
     with np.load(tmp_path / "human_walking_1.npz") as d:
         assert str(d["sim_vendor_heading"]) == "field" and str(d["sim_frontal"]) == "gait_lab"
-        assert str(d["sim_beyond_fe"]) == "gait_lab"
+        assert str(d["sim_beyond_fe"]) == "gait_lab" and str(d["sim_knee_turn"]) == "gait_lab"
+        np.testing.assert_array_equal(d["sim_lab_x_offset_deg"], [0.0, 7.0])
         e = [_world_error(d, seg) for seg in ("thigh", "shank")]
     assert np.max(np.abs(np.degrees(np.arctan2(e[0][:, 1, 0], e[0][:, 0, 0])))) < 20.0
 
@@ -461,3 +463,51 @@ def test_a_turn_over_the_planted_foot_turns_the_knee():
     assert np.max(np.abs(np.diff(ie, 2))) * fs**2 < 0.25 * subj.beyond_fe_turn * rate * fs
     np.testing.assert_array_equal(sh._turn_ie(subj._replace(beyond_fe_turn=0.0), t, ph, rate * t, sh.TOE_OFF_PHASE), 0.0)
     assert sh.BEYOND_FE_TURN[0] <= subj.beyond_fe_turn <= sh.BEYOND_FE_TURN[1]
+
+
+def _thigh_swing_turn_deg(d):
+    """The turn about the thigh's superior axis from its true hinge to the principal axis of its
+    gyro over the bouts (the plane the thigh swings in), deg, counter-clockwise about ``Z``."""
+    g = np.asarray(d["thigh_gyr"])[_bouts(d)]
+    axis = np.linalg.svd(g, full_matrices=False)[2][0]
+    n, z = (np.asarray(d[k], float) for k in ("true_n_thigh", "true_z_thigh"))
+    axis = axis * np.sign(axis @ n)
+    return float(np.degrees(np.arctan2(np.cross(n, axis) @ z, axis @ n)))
+
+
+def test_a_femur_turned_from_the_hip_s_axis_turns_the_thigh_s_swing_plane():
+    """``knee_turn="gait_lab"``: the thigh swings about the hip's flexion axis, so the plane it
+    swings in turns from the knee's axis by the person's drawn turn (internal positive, mirrored on
+    a left leg); the knee's own angles are the same draws as with ``"none"``."""
+    turn = np.degrees(sh.draw_subject(1).knee_turn)
+    assert sh.KNEE_TURN_DEG[0] <= turn <= sh.KNEE_TURN_DEG[1] and abs(turn) > 3.0  # seed 1: a turn to see
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        none, lab = (sh.simulate_human("walking", 1, duration_s=20.0, sensors="ideal", side=side, knee_turn=k)
+                     for k in ("none", "gait_lab"))
+        assert str(lab["sim_knee_turn"]) == "gait_lab" and none["sim_subject_knee_turn"] == 0.0
+        np.testing.assert_allclose(_thigh_swing_turn_deg(lab) - _thigh_swing_turn_deg(none), -sign * turn, atol=0.5)
+        np.testing.assert_allclose(lab["sim_truth_functional_deg"], none["sim_truth_functional_deg"], atol=1e-9)
+    with pytest.raises(ValueError, match="knee_turn"):
+        sh.simulate_human("walking", 1, duration_s=20.0, knee_turn="out")
+
+
+def test_a_lab_s_landmark_offset_range_keeps_the_person():
+    """``lab_x_offset_deg``: the landmark ``X`` drawn in another range from the flexion axis (here a
+    lab whose ``X`` lies near the knee's axis), every other drawn value the person's; a range that
+    is not one is an error."""
+    offsets = []
+    for seed in range(20):
+        own, near = sh.draw_subject(seed), sh.draw_subject(seed, lab_x_offset_deg=(0.0, 7.0))
+        for f in sh.Subject._fields:
+            if f != "lab_frames":
+                np.testing.assert_array_equal(getattr(own, f), getattr(near, f), err_msg=f)
+        offsets += [_deg_between(o[:, 0], [1.0, 0, 0]) for o in near.lab_frames]
+    # at least as far as the X's elevation above the functional hinge's tilt allows (at most 4 + 3)
+    assert max(offsets) <= 7.0 + 1e-9 and min(offsets) < 3.0
+    d = sh.simulate_human("walking", 1, duration_s=4.0, truth="lab", lab_x_offset_deg=(0.0, 7.0))
+    np.testing.assert_array_equal(d["sim_lab_x_offset_deg"], [0.0, 7.0])
+    for seg in ("thigh", "shank"):
+        assert _deg_between(d[f"true_lab_n_{seg}"], d[f"true_n_{seg}"]) <= 7.0 + 1e-6
+    for bad in ((7.0, 0.0), (-1.0, 5.0), (10.0, 60.0)):
+        with pytest.raises(ValueError, match="lab_x_offset_deg"):
+            sh.draw_subject(1, lab_x_offset_deg=bad)

@@ -51,8 +51,10 @@ def _simulate_human(args) -> int:
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
-                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
-                                     frontal=args.frontal, beyond_fe=args.beyond_fe)
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], lab_x_offset_deg=args.lab_x_offset,
+                                     vendor_heading=args.vendor_heading,
+                                     frontal=args.frontal, beyond_fe=args.beyond_fe,
+                                     knee_turn=args.knee_turn)
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -88,6 +90,9 @@ def add_command(sub) -> None:
                    help="--human: truth_deg in the functional frames, a marker model's, or a lab's landmark frames (kneejax.sim_human.TRUTHS)")
     s.add_argument("--lab-turn", choices=list(sim_human.LAB_TURNS), default="person",
                    help="--human --truth lab: the landmark X turned from the flexion axis each person's own way, or one way for all (one lab's convention)")
+    s.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
+                   help="--human --truth lab: the range (deg) the landmark X is drawn in from the flexion axis "
+                   "(kneejax.sim_human.LAB_X_OFFSET_DEG)")
     s.add_argument("--vendor-heading", choices=sim_human.VENDOR_HEADINGS, default="own",
                    help="--human: each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
                    "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
@@ -97,6 +102,9 @@ def add_command(sub) -> None:
     s.add_argument("--beyond-fe", choices=sim_human.BEYOND_FE, default="small",
                    help="--human: the knee's IE / AA that do not come with FE, the gait's small stance wave or each person's "
                    "waves through the gait cycle and at each landing (kneejax.sim_human.BEYOND_FE)")
+    s.add_argument("--knee-turn", choices=sim_human.KNEE_TURNS, default="none",
+                   help="--human: the thigh swings about the knee's flexion axis, or about the hip's with each person's femur "
+                   "turned from it (kneejax.sim_human.KNEE_TURNS)")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
