@@ -58,6 +58,7 @@ from kneejax import sim_human
 from kneejax.api import hinge_test
 from kneejax.crosstalk import minimise_crosstalk
 from kneejax.frames import axis_direction
+from kneejax.metrics import beyond_fe_share
 from kneejax.uncertainty import judged, uncertainty_of
 
 DOC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "docs", "human.md")
@@ -263,6 +264,9 @@ def score(est: Estimate, d: dict, axes: str = "functional") -> dict:
     mean, sd = (np.mean(err, axis=0), np.std(err, axis=0)) if ok.all() else (nan3, nan3)
     r = np.array([np.corrcoef(e[ok, i], t[ok, i])[0, 1] if np.std(e[ok, i]) > 0 else np.nan for i in range(3)])
     out = {"rms": rms, "mean": mean, "sd": sd, "r": r, "note": est.note, "sigma": nan3 if est.sigma is None else est.sigma}
+    # how much of IE / AA no function of the truth's FE explains: the truth's, the estimate's, the error's
+    out["beyond_fe"] = (np.stack([beyond_fe_share(x[:, 1:], t[:, 0], ok) for x in (t, e, err)]) if ok.all()
+                        else np.full((3, 2), np.nan))
     ref = truth_axes_prefix(d, axes)
     for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
         out[k] = axis_error_deg(getattr(est, k), d[f"{ref}{k}"])
@@ -282,6 +286,7 @@ def pooled(rows: list[dict]) -> dict:
     ratio = np.array([r["sigma"][1:] / r["rms"][1:] for r in rows])
     out["ratio_min"], out["ratio_max"] = ratio.min(axis=0), ratio.max(axis=0)
     out["r"] = np.mean([r["r"] for r in rows], axis=0)
+    out["beyond_fe"] = np.mean([r["beyond_fe"] for r in rows], axis=0)
     for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
         out[k] = float(np.mean([r[k] for r in rows]))
     for k in ("dir_thigh", "dir_shank"):
@@ -369,6 +374,17 @@ def directions(res: dict, methods: list[str], ref: str) -> str:
     return "\n".join(lines)
 
 
+def beyond_fe_table(res: dict, methods: list[str]) -> str:
+    """The share of IE's and AA's SD beyond a cubic in the truth's FE (:func:`kneejax.metrics.beyond_fe_share`),
+    mean over the subjects, of the truth, the estimate and the error: near 0 where it follows flexion."""
+    lines = ["| movement | protocol | strap | method | beyond FE, IE / AA: truth | estimate | error |", "|---|---|---|---|---|---|---|"]
+    for (mv, proto, strap, meth), v in res.items():
+        if meth in methods:
+            cells = " | ".join(f"{_f(b[0])} / {_f(b[1])}" for b in v["beyond_fe"])
+            lines.append(f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {cells} |")
+    return "\n".join(lines)
+
+
 def analog(methods: list[str], seeds) -> str:
     """AA slope and r on the knee analog's vertical_aa scenario, per kneejax option."""
     from kneejax import metrics, scenarios
@@ -438,7 +454,7 @@ def main(argv=None) -> int:
              + ("" if a.knee_turn == "none" else ", each femur turned from the hip's flexion axis")
              + ("" if tuple(a.lab_x_offset) == sim_human.LAB_X_OFFSET_DEG else f", landmark X {a.lab_x_offset[0]:g}-{a.lab_x_offset[1]:g} deg off"))
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
-    block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
+    block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\n{beyond_fe_table(res, methods)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "
              f"Made by `{cmd.strip()}`.")
     notes = sorted({n for v in res.values() for n in v["notes"] if n != "given" and not n.startswith("detected")})

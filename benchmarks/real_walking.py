@@ -51,6 +51,9 @@ in those best frames (fitted on the whole window), per segment, and where it poi
 sense), from the walk's fit and at the stand. **Uncertainty**: the IE / AA
 1 sigma kneejax reports (:func:`kneejax.uncertainty.uncertainty_of` over the walking window) and
 its ratio to the RMS, raw and demeaned (the criterion of docs/human.md: between 0.5 and 2).
+**Beyond FE** (:func:`kneejax.metrics.beyond_fe_share`): the share of IE's and AA's SD that no
+cubic in the truth's FE explains, for the truth, the estimate and the error (``benchmarks/human.py``
+prints the same for the simulated people).
 **The stand against the walk** (:func:`stand_against_walk`, with the raw ``.mat``): how far each
 lab segment frame is turned against its IMU at the stand and after the walk, compared with the
 walk's constant relation; the vendor heading against its own gyroscope over the walk; the IE level
@@ -79,7 +82,7 @@ from kneejax.angles import knee_signs
 from kneejax.api import hinge_test
 from kneejax.corrections import name_of
 from kneejax.frames import axis_direction
-from kneejax.metrics import angle_error
+from kneejax.metrics import angle_error, beyond_fe_share
 from kneejax.movement_calibration import calibrate_movement, hinge_sway
 from kneejax.readers.xsens import read_xsens_file
 from kneejax.uncertainty import judged, uncertainty_of
@@ -629,6 +632,10 @@ def evaluate_pair(data: str, pair: tuple, variants, qmt=None, with_floor: bool =
         row = {"correction": correction, "lag_samples": sync_lag(truth[:, 0], angles[:, 0], start),
                "angles": agreement(angles[win], truth, stand),
                "stand_deg": angles[slice(*session.still)].mean(axis=0).tolist()}
+        # how much of IE / AA no function of the truth's FE explains: the truth's, the estimate's, the error's
+        err, every = angles[win] - truth, np.ones(n, bool)
+        row["beyond_fe"] = {k: beyond_fe_share(x[:, 1:], truth[:, 0], every).tolist()
+                            for k, x in (("truth", truth), ("estimate", angles[win]), ("error", err))}
         if cal is not None:
             walking = np.zeros(len(angles), bool)
             walking[win] = True
@@ -693,6 +700,12 @@ def table(rows: list[dict]) -> str:
                     cells = [f"{d[seg]['turn']:+.1f} / {d[seg]['elevation']:+.1f}" if d else ""
                              for d in (row["lab_axis_direction_deg"], row.get("lab_axis_direction_stand_deg")) for seg in ("thigh", "shank")]
                     lines.append(f"| {p['pair']} | {v} | {' | '.join(cells)} |")
+    lines += ["", "| pair | variant | beyond FE, IE / AA (the share of the SD no cubic in the truth's FE explains): truth | estimate | error |",
+              "|---|---|---|---|---|"]
+    for p in rows:
+        for v, row in p["variants"].items():
+            cells = " | ".join(" / ".join(f"{x:.2f}" for x in row["beyond_fe"][k]) for k in ("truth", "estimate", "error"))
+            lines.append(f"| {p['pair']} | {v} | {cells} |")
     if any("floor" in p for p in rows):
         lines += ["", "| pair | IMU lag behind Vicon, thigh / shank (samples) | floor RMS FE / IE / AA (held-out half) | "
                   "the same, demeaned | heading between the IMUs' worlds (deg, halves) | "

@@ -89,3 +89,31 @@ def agreement(estimate: Float[ArrayLike, "... 3"], truth: Float[ArrayLike, "... 
         slope = xp.where(stt > eps, ste / xp.maximum(stt, eps), xp.nan)
     b = me - slope * mt
     return AxisMetrics(rom=rom, rms=rms_error(estimate, truth, m[..., 0]), r=r, slope=slope, b=b)
+
+
+def beyond_fe_share(values: Float[ArrayLike, "N K"], fe: Float[ArrayLike, " N"], mask: Shaped[ArrayLike, " N"],
+                    degree: int = 3) -> Float[np.ndarray, " K"]:
+    """The share of each column's SD that no polynomial in FE explains (host NumPy, not traced).
+
+    Over the masked samples, the SD of what is left of each column of ``values`` after its
+    least-squares polynomial of ``degree`` in ``fe``, over the column's SD: 0 for IE or AA that are
+    a function of flexion (screw-home, a varus / valgus coupling, the cross-talk of a misplaced
+    axis), near 1 for IE or AA of their own. Pass the truth's FE as ``fe`` for a truth, an
+    estimate or their difference alike.
+
+    Args:
+        values: ``(N, K)`` deg (e.g. IE and AA columns of a truth, an estimate or the error).
+        fe: ``(N,)`` deg, the flexion the columns are explained by.
+        mask: ``(N,)`` the samples to use.
+        degree: of the polynomial.
+
+    Returns:
+        ``(K,)``; NaN for a column that does not vary over the mask.
+    """
+    m = np.asarray(mask, bool)
+    x, f = np.asarray(values, np.float64)[m], np.asarray(fe, np.float64)[m]
+    fit = np.polynomial.polynomial.polyvander(f, degree)
+    left = x - fit @ np.linalg.lstsq(fit, x, rcond=None)[0]
+    sd = x.std(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(sd > 1e-12, left.std(axis=0) / np.where(sd > 1e-12, sd, 1.0), np.nan)
