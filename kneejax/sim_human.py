@@ -182,7 +182,7 @@ BEYOND_FE_SD_DEG = ((2.0, 4.5), (1.5, 3.5))
 BEYOND_FE_HARMONICS = (1.0, 0.7, 0.4)
 #: the share of the pelvis's turn over a stance that the knee takes as IE (the foot stays planted),
 #: (low, high) per person: a 180 deg turn in 2-3 s then gives 8-17 deg; the real walking's 180 deg
-#: turn in about 2 s gives both knees about 20 deg, external on the knee inside the turn, internal
+#: turn in about 2 s gives both knees about 20 deg, internal on the knee inside the turn, external
 #: outside it, in the Vicon truth and the IMUs alike (docs/human.md)
 BEYOND_FE_TURN = (0.2, 0.4)
 #: and at most about this much, rad (a soft limit, ``L tanh(x / L)``): beyond it the foot pivots

@@ -453,7 +453,7 @@ def test_a_turn_over_the_planted_foot_turns_the_knee():
     fs, rate = 400.0, np.radians(90.0)  # a 90 deg/s turn, counter-clockwise seen from above
     t = np.arange(0.0, 4.0, 1 / fs)
     ph = t / 1.0  # 1 s strides
-    ie = sh._turn_ie(subj, t, ph, rate * t, sh.TOE_OFF_PHASE)
+    ie = sh._turn_ie(subj, t, ph, rate * t, sh.TOE_OFF_PHASE)  # a left turn: a right knee, outside it, turns externally
     toe_off = np.searchsorted(ph, 2 + sh.TOE_OFF_PHASE)
     lim = sh.TURN_IE_LIMIT
     np.testing.assert_allclose(ie[toe_off], lim * np.tanh(-subj.beyond_fe_turn * rate * sh.TOE_OFF_PHASE / lim), rtol=1e-3)
