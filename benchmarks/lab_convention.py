@@ -70,14 +70,15 @@ def person(seed: int) -> tuple[str, str]:
     return KINDS[seed % 2]
 
 
-def write_people(folder: str, seeds, duration_s: float, lab_turn) -> dict[int, str]:
-    """The people's sessions as NPZ files in ``folder``: ``{seed: path}``."""
+def write_people(folder: str, seeds, duration_s: float, lab_turn, **simulator) -> dict[int, str]:
+    """The people's sessions as NPZ files in ``folder``: ``{seed: path}``; ``simulator``: further
+    :func:`kneejax.sim_human.simulate_human` options (``beyond_fe``, ``knee_turn``, ``lab_x_offset_deg``)."""
     paths = {}
     for seed in seeds:
         movement, knee = person(seed)
         paths[seed] = os.path.join(folder, f"{movement}_{knee}_{seed}.npz")
         sim.save_session(paths[seed], sim_human.simulate_human(movement, seed, side=knee, truth="lab",
-                                                               duration_s=duration_s, lab_turn=lab_turn))
+                                                               duration_s=duration_s, lab_turn=lab_turn, **simulator))
     return paths
 
 
@@ -158,7 +159,8 @@ def run(args) -> dict:
     out = {}
     for mode in args.lab_turn:
         with tempfile.TemporaryDirectory() as tmp:
-            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode])
+            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode], beyond_fe=args.beyond_fe,
+                                 knee_turn=args.knee_turn, lab_x_offset_deg=tuple(args.lab_x_offset))
             folds = {}
             for seed in args.seeds:
                 t0 = time.perf_counter()
@@ -201,6 +203,10 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="movement seconds per person (cutting needs 14)")
     p.add_argument("--lab-turn", nargs="*", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
                    help="the landmark frames turned one way for everyone (one lab), or each person's own way; none: no simulated people")
+    p.add_argument("--beyond-fe", default="small", choices=list(sim_human.BEYOND_FE), help="the simulator's IE / AA beyond FE (sim_human.BEYOND_FE)")
+    p.add_argument("--knee-turn", default="none", choices=list(sim_human.KNEE_TURNS), help="the simulator's femur turned from the hip's axis (sim_human.KNEE_TURNS)")
+    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
+                   help="the range (deg) of the simulated landmark X from the flexion axis (sim_human.LAB_X_OFFSET_DEG)")
     p.add_argument("--folds", choices=("lopo", "pairs"), default="lopo",
                    help="lopo: each person held out, the others trained on; pairs: trained on one person, held out the "
                         "next of the other movement and knee (1 and 2, 3 and 4, ...), both ways")
