@@ -56,6 +56,7 @@ from doc_tables import replace_block  # noqa: E402
 import kneejax
 from kneejax import sim_human
 from kneejax.api import hinge_test
+from kneejax.cli.common import add_person_arguments, person_options
 from kneejax.crosstalk import minimise_crosstalk
 from kneejax.frames import axis_direction
 from kneejax.metrics import beyond_fe_share
@@ -315,9 +316,7 @@ def run(args) -> tuple[dict, dict]:
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
                                                  tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
-                                                 lab_x_offset_deg=args.lab_x_offset,
-                                                 vendor_heading=args.vendor_heading, frontal=args.frontal,
-                                                 beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
+                                                 vendor_heading=args.vendor_heading, frontal=args.frontal, **person_options(args))
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -420,19 +419,12 @@ def main(argv=None) -> int:
                    help="axis errors against the functional axes or against the frames of --truth (the lab's)")
     p.add_argument("--lab-turn", default="person", choices=list(sim_human.LAB_TURNS),
                    help="--truth lab: the landmark frames turned each person's own way, or one way for everyone (one lab; sim_human.LAB_TURNS)")
-    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
-                   help="--truth lab: the range (deg) the landmark X is drawn in from the flexion axis (sim_human.LAB_X_OFFSET_DEG)")
     p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
     p.add_argument("--vendor-heading", default="own", choices=list(sim_human.VENDOR_HEADINGS),
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
     p.add_argument("--frontal", default="small", choices=list(sim_human.FRONTALS),
                    help="the gait's frontal plane: the same small one for everyone, or each person's at gait-lab amplitudes (sim_human.FRONTALS)")
-    p.add_argument("--beyond-fe", default="small", choices=list(sim_human.BEYOND_FE),
-                   help="the knee's IE / AA that do not come with FE: the gait's small stance wave, or each person's waves at the share "
-                        "a lab's truth shows on real walking (sim_human.BEYOND_FE)")
-    p.add_argument("--knee-turn", default="none", choices=list(sim_human.KNEE_TURNS),
-                   help="the thigh swings about the knee's flexion axis, or about the hip's with each person's femur turned from it "
-                        "(sim_human.KNEE_TURNS)")
+    add_person_arguments(p)
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),

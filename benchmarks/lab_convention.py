@@ -49,6 +49,7 @@ import numpy as np
 
 from kneejax import sim, sim_human
 from kneejax.angles import knee_signs
+from kneejax.cli.common import add_person_arguments, person_options
 from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
 from kneejax.evaluation import trial_mask
 from kneejax.metrics import agreement
@@ -159,8 +160,7 @@ def run(args) -> dict:
     out = {}
     for mode in args.lab_turn:
         with tempfile.TemporaryDirectory() as tmp:
-            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode], beyond_fe=args.beyond_fe,
-                                 knee_turn=args.knee_turn, lab_x_offset_deg=tuple(args.lab_x_offset))
+            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode], **person_options(args))
             folds = {}
             for seed in args.seeds:
                 t0 = time.perf_counter()
@@ -203,10 +203,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="movement seconds per person (cutting needs 14)")
     p.add_argument("--lab-turn", nargs="*", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
                    help="the landmark frames turned one way for everyone (one lab), or each person's own way; none: no simulated people")
-    p.add_argument("--beyond-fe", default="small", choices=list(sim_human.BEYOND_FE), help="the simulator's IE / AA beyond FE (sim_human.BEYOND_FE)")
-    p.add_argument("--knee-turn", default="none", choices=list(sim_human.KNEE_TURNS), help="the simulator's femur turned from the hip's axis (sim_human.KNEE_TURNS)")
-    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
-                   help="the range (deg) of the simulated landmark X from the flexion axis (sim_human.LAB_X_OFFSET_DEG)")
+    add_person_arguments(p, "the simulated people: ")
     p.add_argument("--folds", choices=("lopo", "pairs"), default="lopo",
                    help="lopo: each person held out, the others trained on; pairs: trained on one person, held out the "
                         "next of the other movement and knee (1 and 2, 3 and 4, ...), both ways")

@@ -9,6 +9,7 @@ from .. import sim, sim_human
 from ..evaluation import DATA_DIR, MOVEMENTS, evaluate_session, format_tables, load_sessions, results_json
 from ..figures import write_figures  # matplotlib is imported when figures are made
 from ..files import atomic_write
+from .common import add_person_arguments, person_options
 
 
 def run_reproduce(args) -> int:
@@ -51,10 +52,8 @@ def _simulate_human(args) -> int:
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
-                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], lab_x_offset_deg=args.lab_x_offset,
-                                     vendor_heading=args.vendor_heading,
-                                     frontal=args.frontal, beyond_fe=args.beyond_fe,
-                                     knee_turn=args.knee_turn)
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
+                                     frontal=args.frontal, **person_options(args))
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -90,21 +89,13 @@ def add_command(sub) -> None:
                    help="--human: truth_deg in the functional frames, a marker model's, or a lab's landmark frames (kneejax.sim_human.TRUTHS)")
     s.add_argument("--lab-turn", choices=list(sim_human.LAB_TURNS), default="person",
                    help="--human --truth lab: the landmark X turned from the flexion axis each person's own way, or one way for all (one lab's convention)")
-    s.add_argument("--lab-x-offset", type=float, nargs=2, default=list(sim_human.LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
-                   help="--human --truth lab: the range (deg) the landmark X is drawn in from the flexion axis "
-                   "(kneejax.sim_human.LAB_X_OFFSET_DEG)")
     s.add_argument("--vendor-heading", choices=sim_human.VENDOR_HEADINGS, default="own",
                    help="--human: each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
                    "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
     s.add_argument("--frontal", choices=sim_human.FRONTALS, default="small",
                    help="--human: the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
                    "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
-    s.add_argument("--beyond-fe", choices=sim_human.BEYOND_FE, default="small",
-                   help="--human: the knee's IE / AA that do not come with FE, the gait's small stance wave or each person's "
-                   "waves through the gait cycle and at each landing (kneejax.sim_human.BEYOND_FE)")
-    s.add_argument("--knee-turn", choices=sim_human.KNEE_TURNS, default="none",
-                   help="--human: the thigh swings about the knee's flexion axis, or about the hip's with each person's femur "
-                   "turned from it (kneejax.sim_human.KNEE_TURNS)")
+    add_person_arguments(s, "--human: ")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
