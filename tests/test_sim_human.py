@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from kneejax import sim
+from kneejax import metrics, sim
 from kneejax import sim_human as sh
 
 FS = 100.0
@@ -415,14 +415,15 @@ def test_the_gait_lab_frontal_plane_tilts_the_thigh_s_hinge():
 
 def _beyond_cubic_in_fe_deg(d):
     """SD over the bouts of the functional truth's IE and AA less their cubic fit on its FE, deg."""
-    t = np.asarray(d["sim_truth_functional_deg"])[_bouts(d)]
-    return np.array([np.std(t[:, j] - np.polyval(np.polyfit(t[:, 0], t[:, j], 3), t[:, 0])) for j in (1, 2)])
+    t, m = np.asarray(d["sim_truth_functional_deg"]), _bouts(d)
+    return metrics.beyond_fe_share(t[:, 1:], t[:, 0], m) * t[m, 1:].std(axis=0)
 
 
 def test_ie_and_aa_beyond_fe_at_gait_lab_amplitudes():
     """``beyond_fe="gait_lab"``: each person's IE and AA waves through the gait cycle, which no function
-    of FE explains, of the drawn SD (IE more: the turns, below); a bump of 1-2 times it 30-300 ms after each landing; the knee's
-    FE and the rest of the run the same draws as ``"small"``, which adds nothing."""
+    of FE explains, of the drawn SD (IE more: the turns, below); a bump of 1-2 times it 30-300 ms
+    after each landing; the knee's FE and the rest of the run the same draws as ``"small"``, which
+    adds nothing."""
     for seed in (1, 2):
         small, lab = (sh.simulate_human("walking", seed, duration_s=20.0, beyond_fe=b) for b in ("small", "gait_lab"))
         assert str(lab["sim_beyond_fe"]) == "gait_lab"
