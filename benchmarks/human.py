@@ -56,7 +56,6 @@ from doc_tables import replace_block  # noqa: E402
 import kneejax
 from kneejax import sim_human
 from kneejax.api import hinge_test
-from kneejax.cli.common import add_person_arguments, person_options
 from kneejax.crosstalk import minimise_crosstalk
 from kneejax.frames import axis_direction
 from kneejax.metrics import beyond_fe_share
@@ -316,7 +315,7 @@ def run(args) -> tuple[dict, dict]:
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
                                                  sensors=args.sensors, truth=args.truth, duration_s=args.duration,
                                                  tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
-                                                 vendor_heading=args.vendor_heading, frontal=args.frontal, **person_options(args))
+                                                 vendor_heading=args.vendor_heading, frontal=args.frontal, **sim_human.person_options(args))
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
@@ -424,7 +423,7 @@ def main(argv=None) -> int:
                    help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
     p.add_argument("--frontal", default="small", choices=list(sim_human.FRONTALS),
                    help="the gait's frontal plane: the same small one for everyone, or each person's at gait-lab amplitudes (sim_human.FRONTALS)")
-    add_person_arguments(p)
+    sim_human.add_person_arguments(p)
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
     p.add_argument("--options", nargs="+", default=[k for k in OPTIONS if k not in ONE_WORLD], choices=list(OPTIONS),

@@ -49,7 +49,6 @@ import numpy as np
 
 from kneejax import sim, sim_human
 from kneejax.angles import knee_signs
-from kneejax.cli.common import add_person_arguments, person_options
 from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
 from kneejax.evaluation import trial_mask
 from kneejax.metrics import agreement
@@ -160,7 +159,7 @@ def run(args) -> dict:
     out = {}
     for mode in args.lab_turn:
         with tempfile.TemporaryDirectory() as tmp:
-            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode], **person_options(args))
+            paths = write_people(tmp, args.seeds, args.duration, sim_human.LAB_TURNS[mode], **sim_human.person_options(args))
             folds = {}
             for seed in args.seeds:
                 t0 = time.perf_counter()
@@ -203,7 +202,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="movement seconds per person (cutting needs 14)")
     p.add_argument("--lab-turn", nargs="*", default=list(sim_human.LAB_TURNS), choices=list(sim_human.LAB_TURNS),
                    help="the landmark frames turned one way for everyone (one lab), or each person's own way; none: no simulated people")
-    add_person_arguments(p, "the simulated people: ")
+    sim_human.add_person_arguments(p, "the simulated people: ")
     p.add_argument("--folds", choices=("lopo", "pairs"), default="lopo",
                    help="lopo: each person held out, the others trained on; pairs: trained on one person, held out the "
                         "next of the other movement and knee (1 and 2, 3 and 4, ...), both ways")

@@ -561,12 +561,11 @@ def _beyond_fe(tr, subj, ph, n_cycles):
     amplitude varying by 25% from cycle to cycle, on a level that wanders by 40% of that SD (the
     foot's placement, laxity). Drawn from the track's own generator, so that the rest of the run
     keeps its draws; zeros where the person's SD is 0 (``"small"``)."""
+    if not any(subj.beyond_fe_sd):
+        return [np.zeros_like(ph)] * 2
     h = 2 * np.pi * np.arange(1, len(BEYOND_FE_HARMONICS) + 1)[:, None] * ph
     out = []
     for sd, w in zip(subj.beyond_fe_sd, subj.beyond_fe_wave):
-        if sd == 0:
-            out.append(np.zeros_like(ph))
-            continue
         shape = (w[:, :1] * np.cos(h) + w[:, 1:] * np.sin(h)).sum(0) / np.sqrt(0.5 * np.sum(w**2))
         level = _per_cycle(tr.r_beyond, ph, 0.4, n_cycles) - 1.0
         out.append(sd * (shape * _per_cycle(tr.r_beyond, ph, 0.25, n_cycles) + level))
@@ -594,12 +593,10 @@ def _landing_beyond_fe(tr, subj, t, t_contact):
     """IE and AA (rad) of one landing that do not follow its flexion (``beyond_fe="gait_lab"``): a
     bump of each person's SD times 1-2, either sign, peaking 30-300 ms after the contact (the foot's
     pronation and the knee's laxity under load, not the flexion's course), 50-200 ms wide."""
-    out = []
+    if not any(subj.beyond_fe_sd):
+        return [np.zeros_like(t)] * 2
+    r, out = tr.r_beyond, []
     for sd in subj.beyond_fe_sd:
-        if sd == 0:
-            out.append(np.zeros_like(t))
-            continue
-        r = tr.r_beyond
         amp = sd * r.uniform(1.0, 2.0) * r.choice([-1.0, 1.0])
         out.append(amp * np.exp(-0.5 * ((t - t_contact - r.uniform(0.03, 0.3)) / r.uniform(0.05, 0.2)) ** 2))
     return out
@@ -1280,6 +1277,25 @@ def simulate_human(
         if np.ndim(v) == 0:
             out[f"sim_subject_{k}"] = np.float64(v)
     return out
+
+
+def add_person_arguments(p, lead: str = "") -> None:
+    """The simulated person's options that :func:`person_options` reads, on an argparse parser
+    (``kneejax simulate --human`` and the benchmarks share them); ``lead`` starts each help."""
+    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
+                   help=f"{lead}the range (deg) the landmark X of a lab's truth is drawn in from the flexion axis "
+                   "(kneejax.sim_human.LAB_X_OFFSET_DEG)")
+    p.add_argument("--beyond-fe", choices=BEYOND_FE, default=BEYOND_FE[0],
+                   help=f"{lead}the knee's IE / AA that do not come with FE, the gait's small stance wave or each person's "
+                   "waves through the gait cycle, at each landing and in turns (kneejax.sim_human.BEYOND_FE)")
+    p.add_argument("--knee-turn", choices=KNEE_TURNS, default=KNEE_TURNS[0],
+                   help=f"{lead}the thigh swings about the knee's flexion axis, or about the hip's with each person's femur "
+                   "turned from it (kneejax.sim_human.KNEE_TURNS)")
+
+
+def person_options(args) -> dict:
+    """The :func:`simulate_human` keywords of :func:`add_person_arguments`' parsed options."""
+    return dict(lab_x_offset_deg=tuple(args.lab_x_offset), beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
 
 
 def _field_heading(b_w, fs):

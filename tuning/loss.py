@@ -463,9 +463,9 @@ def tunable_from_json(d: dict, source: str = "<dict>") -> Tunable:
     params = kneejax.Params.from_json_dict(d.get("params", d), source=source)
     hinge, sup = offsets_from_json(d.get("calibration") or {}, source)
     t = Tunable.from_values(float(params.acc_tol), float(params.tilt_max), float(params.rate_min), float(params.align_min),
-                               hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
-                               window_s=float(params.window_s), correction=name_of(params.correction),
-                               smoother=[float(v) for v in params.correction.settings().values()] or None)
+                            hinge_offsets=hinge, superior_offsets=sup, still_rate_max=float(params.still_rate_max),
+                            window_s=float(params.window_s), correction=name_of(params.correction),
+                            smoother=[float(v) for v in params.correction.settings().values()] or None)
     floor = (d.get("meta") or {}).get("min_time_constant_s", MIN_TIME_CONSTANT_S)  # what the fit ran with
     return dataclasses.replace(t, min_time_constant_s=float(floor))
 

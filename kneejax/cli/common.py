@@ -1,5 +1,4 @@
-"""What the commands share: the one-line error, the options of ``estimate`` and ``plot``, and the
-simulated person's options of ``simulate --human`` and the benchmarks."""
+"""What the commands share: the one-line error, and the options of ``estimate`` and ``plot``."""
 
 from __future__ import annotations
 
@@ -10,7 +9,6 @@ from ..corrections import CORRECTIONS
 from ..params import MAX_GAP_S
 from ..readers import FORMATS, GYR_UNITS, QUAT_ORDERS, TIME_UNITS
 from ..session import SessionError
-from ..sim_human import BEYOND_FE, KNEE_TURNS, LAB_X_OFFSET_DEG
 
 
 class CliError(ValueError):
@@ -37,24 +35,6 @@ def add_result_arguments(p) -> None:
                    help="which knee: left negates IE and AA, so that positive is internal rotation and abduction on "
                    "either side (default: the knee the recording names, its NPZ 'knee' key or the qmt reader's --side; "
                    "else right, the angles as computed; a --knee the recording contradicts is an error; docs/CONVENTIONS.md)")
-
-
-def add_person_arguments(p, lead: str = "") -> None:
-    """The simulated person's options :func:`person_options` reads (argparse); ``lead`` starts each help."""
-    p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
-                   help=f"{lead}the range (deg) the landmark X of a lab's truth is drawn in from the flexion axis "
-                   "(kneejax.sim_human.LAB_X_OFFSET_DEG)")
-    p.add_argument("--beyond-fe", choices=BEYOND_FE, default=BEYOND_FE[0],
-                   help=f"{lead}the knee's IE / AA that do not come with FE, the gait's small stance wave or each person's "
-                   "waves through the gait cycle, at each landing and in turns (kneejax.sim_human.BEYOND_FE)")
-    p.add_argument("--knee-turn", choices=KNEE_TURNS, default=KNEE_TURNS[0],
-                   help=f"{lead}the thigh swings about the knee's flexion axis, or about the hip's with each person's femur "
-                   "turned from it (kneejax.sim_human.KNEE_TURNS)")
-
-
-def person_options(args) -> dict:
-    """The :func:`kneejax.sim_human.simulate_human` keywords of :func:`add_person_arguments`' options."""
-    return dict(lab_x_offset_deg=tuple(args.lab_x_offset), beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
 
 
 def add_reader_arguments(p) -> None:

@@ -9,7 +9,6 @@ from .. import sim, sim_human
 from ..evaluation import DATA_DIR, MOVEMENTS, evaluate_session, format_tables, load_sessions, results_json
 from ..figures import write_figures  # matplotlib is imported when figures are made
 from ..files import atomic_write
-from .common import add_person_arguments, person_options
 
 
 def run_reproduce(args) -> int:
@@ -53,7 +52,7 @@ def _simulate_human(args) -> int:
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
                                      side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
                                      lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
-                                     frontal=args.frontal, **person_options(args))
+                                     frontal=args.frontal, **sim_human.person_options(args))
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -95,7 +94,7 @@ def add_command(sub) -> None:
     s.add_argument("--frontal", choices=sim_human.FRONTALS, default="small",
                    help="--human: the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
                    "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
-    add_person_arguments(s, "--human: ")
+    sim_human.add_person_arguments(s, "--human: ")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
 
