@@ -6,11 +6,13 @@ held out from the other (issue 26, part 5).
                                         [--folds lopo|pairs] [--steps 12] [--patience 5] [--superior] [--offsets auto|each|shared-y] [--min-time-constant 1]
                                         [--real-walking DIR | --no-real-walking] [--json OUT]
 
-**People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors, no
-flexion-only movement (the IMU-only recordings a lab wants angles from for the rest of its people):
-odd seeds a cutting on the right knee, even seeds a drop landing on the left knee (the two kinds
-of sports recording of issue 26), as the simulator writes them (``sim_side`` names the knee, the
-truth in kneejax's computed convention). ``--lab-turn`` (:data:`kneejax.sim_human.LAB_TURNS`):
+**People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors (or
+``--sensors``, ``--vendor-heading`` and the person's options of
+:func:`kneejax.sim_human.add_person_arguments`), no flexion-only movement (the IMU-only
+recordings a lab wants angles from for the rest of its people): odd seeds a cutting on the right
+knee, even seeds a drop landing on the left knee (the two kinds of sports recording of issue 26),
+as the simulator writes them (``sim_side`` names the knee, the truth in kneejax's computed
+convention). ``--lab-turn`` (:data:`kneejax.sim_human.LAB_TURNS`):
 the lab's landmark ``X`` turned from the flexion axis one way for all its people
 (``medial-posterior``, as the real walking's lab frames are from kneejax's axes, docs/human.md;
 or ``medial-anterior``), or each person's own way (``person``: people from many labs).
@@ -72,7 +74,7 @@ def person(seed: int) -> tuple[str, str]:
 
 def write_people(folder: str, seeds, duration_s: float, lab_turn, **simulator) -> dict[int, str]:
     """The people's sessions as NPZ files in ``folder``: ``{seed: path}``; ``simulator``: further
-    :func:`kneejax.sim_human.simulate_human` options (``beyond_fe``, ``knee_turn``, ``lab_x_offset_deg``)."""
+    :func:`kneejax.sim_human.simulate_human` options (:func:`kneejax.sim_human.person_options`)."""
     paths = {}
     for seed in seeds:
         movement, knee = person(seed)
@@ -229,7 +231,8 @@ def main(argv=None) -> int:
         p.error("nothing to run: no --lab-turn and no real walking")
     res = run(a)
     cmd = "python benchmarks/lab_convention.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    what = ([f"simulated: consumer sensors, {a.duration:g} s, no flexion-only movement"] if a.lab_turn else []) + \
+    what = ([f"simulated: {a.sensors} sensors{sim_human.person_description(a)}, {a.duration:g} s, no flexion-only movement"]
+            if a.lab_turn else []) + \
            (["real walking: Xsens MTx, over its walking window with Vicon truth"] if REAL in res else [])
     print(f"{table(res)}\n\nRMS error over the bouts against the lab's truth, deg; {'; '.join(what)}. Made by `{cmd.strip()}`.")
     if a.json:

@@ -115,5 +115,4 @@ def beyond_fe_share(values: Float[ArrayLike, "N K"], fe: Float[ArrayLike, " N"],
     fit = np.polynomial.polynomial.polyvander(f, degree)
     left = x - fit @ np.linalg.lstsq(fit, x, rcond=None)[0]
     sd = x.std(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(sd > 1e-12, left.std(axis=0) / np.where(sd > 1e-12, sd, 1.0), np.nan)
+    return np.where(sd > 1e-12, left.std(axis=0) / np.where(sd > 1e-12, sd, 1.0), np.nan)

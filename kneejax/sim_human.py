@@ -13,7 +13,9 @@ Every segment frame has ``X`` to the body's left, ``Y`` posterior, ``Z`` up in t
 
     R_W/pelvis = Rz(psi) Rz(rot) Ry(obliquity) Rx(tilt)                 (heading psi: walking path)
     R_W/thigh  = R_W/pelvis Rz(hip_rot) Ry(hip_abd) Rx(-hip_flex) Rz(k) Ry(e)  (e: hinge frontal tilt,
-                                                                    k: the knee's turn, ``knee_turn``)
+                                                                    k: the knee's turn, ``knee_turn``;
+                                                                    in squats and sit-to-stand a hip
+                                                                    rotation: KNEE_PLANE_MOVEMENTS)
     R_W/shank  = R_W/thigh  Rx(FE) Rz(IE) Ry(AA)                        (the knee, Eqs. 1-4 frames)
 
 The thigh and shank frames are the *functional* anatomical frames of Eqs. 1-4: ``X`` the true
@@ -199,6 +201,12 @@ KNEE_TURNS = ("none", "gait_lab")
 #: mirrored): normative gait data put the mean transverse hip angle within about +-10 deg and its
 #: spread between people at several degrees (Kadaba et al. 1990)
 KNEE_TURN_DEG = (-12.0, 12.0)
+#: the movements whose thigh flexes in the knee's plane, whatever the knee's turn: with the feet
+#: planted and the knees over the toes (a squat, rising from a chair) hip, knee and ankle flex
+#: about parallel axes, so the turn is the whole leg's plane (``k`` added to the hip's rotation; the
+#: standing pose is the femur's turn's). In gait, landings and cuts the thigh swings in the plane of
+#: progression
+KNEE_PLANE_MOVEMENTS = frozenset({"squats", "sit_to_stand"})
 #: a 9D filter's magnetic time constant, s: the heading follows the local field's through a
 #: low-pass this long (Gaussian, this standard deviation)
 VENDOR_MAG_TAU_S = 1.0
@@ -1066,7 +1074,8 @@ def simulate_human(
             the run are the same draws either way.
         knee_turn: one of :data:`KNEE_TURNS`: the thigh swings about the knee's flexion axis
             (``"none"``) or about the hip's, the femur turned from it by the person's
-            :data:`KNEE_TURN_DEG` (``"gait_lab"``); the same draws either way.
+            :data:`KNEE_TURN_DEG` (``"gait_lab"``; in :data:`KNEE_PLANE_MOVEMENTS` the leg's plane
+            turned by it instead); the same draws either way.
 
     Returns:
         A session dict in the NPZ contract (``fs``, ``{thigh,shank}_{gyr,acc,mag,quat}``, ``still``,
@@ -1103,11 +1112,11 @@ def simulate_human(
         raise ValueError(f"duration_s={duration_s:g} is too short for {movement!r}: one bout needs at least {MIN_DURATION_S[movement]:g} s")
     if frontal not in FRONTALS:
         raise ValueError(f"frontal must be one of {FRONTALS}, got {frontal!r}")
-    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn, lab_x_offset_deg)
     if beyond_fe not in BEYOND_FE:
         raise ValueError(f"beyond_fe must be one of {BEYOND_FE}, got {beyond_fe!r}")
     if knee_turn not in KNEE_TURNS:
         raise ValueError(f"knee_turn must be one of {KNEE_TURNS}, got {knee_turn!r}")
+    subj = draw_subject(seed, mocap_offset_deg, mocap_scatter_deg, lab_turn, lab_x_offset_deg)
     if frontal == "small":
         subj = subj._replace(frontal_deg=FRONTAL_SMALL_DEG)
     if beyond_fe == "small":
@@ -1157,7 +1166,11 @@ def simulate_human(
     e_tilt = sgn * subj.hinge_tilt
 
     R_wp = _mm(_rz(tr.psi), _rz(pel[:, 2]), _ry(pel[:, 1]), _rx(pel[:, 0]))
-    R_wt = _mm(R_wp, _rz(hip[:, 2]), _ry(hip[:, 1]), _rx(-hip[:, 0]), _rz(np.full(m, sgn * subj.knee_turn)), _ry(np.full(m, e_tilt)))
+    # the knee's turn: the femur's about its long axis after the hip's flexion, or the whole leg's
+    # (a constant hip rotation) where the thigh flexes in the knee's plane
+    plane = movement in KNEE_PLANE_MOVEMENTS
+    k_femur, k_leg = (0.0, sgn * subj.knee_turn) if plane else (sgn * subj.knee_turn, 0.0)
+    R_wt = _mm(R_wp, _rz(hip[:, 2] + k_leg), _ry(hip[:, 1]), _rx(-hip[:, 0]), _rz(np.full(m, k_femur)), _ry(np.full(m, e_tilt)))
     R_ts = _mm(_rx(knee[:, 0]), _rz(knee[:, 1]), _ry(knee[:, 2]))
     R_ws = _mm(R_wt, R_ts)
 
@@ -1280,8 +1293,16 @@ def simulate_human(
 
 
 def add_person_arguments(p, lead: str = "") -> None:
-    """The simulated person's options that :func:`person_options` reads, on an argparse parser
-    (``kneejax simulate --human`` and the benchmarks share them); ``lead`` starts each help."""
+    """The simulated person's options that :func:`person_options` reads, and how the person is
+    recorded (sensor grade, vendor worlds), on an argparse parser (``kneejax simulate --human`` and
+    the benchmarks share them); ``lead`` starts each help."""
+    p.add_argument("--sensors", choices=SENSORS, default="consumer", help=f"{lead}sensor grade (kneejax.sim_human.SENSORS)")
+    p.add_argument("--vendor-heading", choices=VENDOR_HEADINGS, default="own",
+                   help=f"{lead}each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
+                   "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
+    p.add_argument("--frontal", choices=FRONTALS, default="small",
+                   help=f"{lead}the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
+                   "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
     p.add_argument("--lab-x-offset", type=float, nargs=2, default=list(LAB_X_OFFSET_DEG), metavar=("LOW", "HIGH"),
                    help=f"{lead}the range (deg) the landmark X of a lab's truth is drawn in from the flexion axis "
                    "(kneejax.sim_human.LAB_X_OFFSET_DEG)")
@@ -1295,7 +1316,19 @@ def add_person_arguments(p, lead: str = "") -> None:
 
 def person_options(args) -> dict:
     """The :func:`simulate_human` keywords of :func:`add_person_arguments`' parsed options."""
-    return dict(lab_x_offset_deg=tuple(args.lab_x_offset), beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
+    return dict(sensors=args.sensors, vendor_heading=args.vendor_heading, frontal=args.frontal,
+                lab_x_offset_deg=tuple(args.lab_x_offset), beyond_fe=args.beyond_fe, knee_turn=args.knee_turn)
+
+
+def person_description(args) -> str:
+    """The options of :func:`add_person_arguments` that are not the defaults, in words, each after a
+    comma (``""`` for the default person and recording; the sensor grade is left to the caller)."""
+    lo, hi = args.lab_x_offset
+    return (("" if args.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
+            + ("" if args.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes")
+            + ("" if args.beyond_fe == "small" else ", IE / AA beyond FE at gait-lab amplitudes")
+            + ("" if args.knee_turn == "none" else ", each femur turned from the hip's flexion axis")
+            + ("" if (lo, hi) == LAB_X_OFFSET_DEG else f", landmark X {lo:g}-{hi:g} deg off"))
 
 
 def _field_heading(b_w, fs):

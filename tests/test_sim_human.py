@@ -512,3 +512,20 @@ def test_a_lab_s_landmark_offset_range_keeps_the_person():
     for bad in ((7.0, 0.0), (-1.0, 5.0), (10.0, 60.0)):
         with pytest.raises(ValueError, match="lab_x_offset_deg"):
             sh.draw_subject(1, lab_x_offset_deg=bad)
+
+
+def test_a_squat_flexes_the_thigh_in_the_knee_s_plane_whatever_its_turn():
+    """In :data:`~kneejax.sim_human.KNEE_PLANE_MOVEMENTS` the knee's turn is the whole leg's plane
+    (a hip rotation): the thigh's swing plane stays across the knee's axis as with ``"none"`` (up to
+    what the pelvis's tilt, now across the leg's plane, adds), not turned by the person's 11.6 deg as
+    in gait; the standing pose is turned by it and the knee's angles are the same."""
+    assert "squats" in sh.KNEE_PLANE_MOVEMENTS and "walking" not in sh.KNEE_PLANE_MOVEMENTS
+    turn = sh.draw_subject(1).knee_turn
+    none, lab = (sh.simulate_human("squats", 1, duration_s=10.0, sensors="ideal", knee_turn=k) for k in ("none", "gait_lab"))
+    assert abs(_thigh_swing_turn_deg(lab) - _thigh_swing_turn_deg(none)) < 0.25 * np.degrees(abs(turn))
+    np.testing.assert_allclose(lab["sim_truth_functional_deg"], none["sim_truth_functional_deg"], atol=1e-9)
+    a, b = none["still"]
+    # the standing pose: the thigh turned by the knee's turn about the vertical
+    for q_none, q_lab in zip(none["thigh_quat"][a:b:50], lab["thigh_quat"][a:b:50]):
+        R = Rotation.from_quat(q_none, scalar_first=True).inv() * Rotation.from_quat(q_lab, scalar_first=True)
+        assert abs(np.degrees(R.magnitude()) - np.degrees(abs(turn))) < 1.0

@@ -50,9 +50,8 @@ def _simulate_human(args) -> int:
     fs = 100.0 if args.fs is None else args.fs
     for k, mv in enumerate(args.human):
         d = sim_human.simulate_human(mv, args.seed + k, fs=fs, duration_s=args.duration, calibration_movement=args.calibration_movement,
-                                     side=args.side, sensors=args.sensors, loose_strap=args.loose_strap, truth=args.truth,
-                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], vendor_heading=args.vendor_heading,
-                                     frontal=args.frontal, **sim_human.person_options(args))
+                                     side=args.side, loose_strap=args.loose_strap, truth=args.truth,
+                                     lab_turn=sim_human.LAB_TURNS[args.lab_turn], **sim_human.person_options(args))
         path = os.path.join(args.out_dir, f"human_{mv}_{args.seed + k}.npz")
         sim.save_session(path, d)
         cal = "with" if "hinge_cal" in d else "without"
@@ -82,18 +81,11 @@ def add_command(sub) -> None:
                    help=f"simulated people instead of the knee analog, one recording per movement ({', '.join(sim_human.HUMAN_MOVEMENTS)})")
     s.add_argument("--calibration-movement", action="store_true", help="--human: a flexion-only movement (hinge_cal) after the still stand")
     s.add_argument("--side", choices=("right", "left"), default="right", help="--human: which leg")
-    s.add_argument("--sensors", choices=sim_human.SENSORS, default="consumer", help="--human: sensor grade")
     s.add_argument("--loose-strap", type=float, default=0.0, metavar="DEG", help="--human: loose-strap oscillation of the thigh IMU, deg (10 Hz)")
     s.add_argument("--truth", choices=sim_human.TRUTHS, default="functional",
                    help="--human: truth_deg in the functional frames, a marker model's, or a lab's landmark frames (kneejax.sim_human.TRUTHS)")
     s.add_argument("--lab-turn", choices=list(sim_human.LAB_TURNS), default="person",
                    help="--human --truth lab: the landmark X turned from the flexion axis each person's own way, or one way for all (one lab's convention)")
-    s.add_argument("--vendor-heading", choices=sim_human.VENDOR_HEADINGS, default="own",
-                   help="--human: each vendor orientation world's own heading (offset, drift), or north from the local magnetic "
-                   "field, shared by both IMUs up to its disturbance (9D; kneejax.sim_human.VENDOR_HEADINGS)")
-    s.add_argument("--frontal", choices=sim_human.FRONTALS, default="small",
-                   help="--human: the gait's frontal plane (hip adduction / abduction, pelvic obliquity), the same small one for "
-                   "everyone or each person's at gait-lab amplitudes (kneejax.sim_human.FRONTALS)")
     sim_human.add_person_arguments(s, "--human: ")
     s.add_argument("--duration", type=float, default=None, help="--human: seconds of movement (default per movement)")
     s.set_defaults(func=run_simulate)
