@@ -31,8 +31,11 @@ subjects) with its ratio to the RMS error (pooled, and the subjects' smallest an
 criterion of docs/human.md is each between 0.5 and 2). A second table: where the same axes' ``X``
 points from each method's hinge axes (:func:`kneejax.frames.axis_direction`, turn about the
 superior axis and elevation, right-knee sense, the mean over the subjects and the turns' range;
-benchmarks/real_walking.py has the same measure for the real walking). ``--analog`` adds the knee
-analog's ``vertical_aa`` scenario (AA moved with the leg vertical): AA slope and r per method.
+benchmarks/real_walking.py has the same measure for the real walking). A third: the share of IE's
+and AA's SD beyond a cubic in the truth's FE. A fourth: each subject's RMS, the smallest, median
+and largest over the subjects (a real recording is one person: docs/human.md compares it with
+that spread). ``--analog`` adds the knee analog's ``vertical_aa`` scenario (AA moved with the leg
+vertical): AA slope and r per method.
 """
 
 from __future__ import annotations
@@ -279,6 +282,13 @@ def score(est: Estimate, d: dict, axes: str = "functional") -> dict:
     return out
 
 
+def failed_score(e: Exception) -> dict:
+    """:func:`score`'s row for a method that raised: every figure NaN, the error as its note."""
+    return {**{k: np.full(3, np.nan) for k in ("rms", "mean", "sd", "r", "sigma")}, "note": f"failed: {type(e).__name__}: {e}"[:120],
+            **{k: float("nan") for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")},
+            **{k: np.full(2, np.nan) for k in ("dir_thigh", "dir_shank")}, "beyond_fe": np.full((3, 2), np.nan)}
+
+
 def pooled(rows: list[dict]) -> dict:
     """Subjects pooled: RMS, error mean and SD root-mean-square, r mean, axis errors mean."""
     out = {k: np.sqrt(np.mean([r[k] ** 2 for r in rows], axis=0)) for k in ("rms", "mean", "sd", "sigma")}
@@ -286,6 +296,7 @@ def pooled(rows: list[dict]) -> dict:
     ratio = np.array([r["sigma"][1:] / r["rms"][1:] for r in rows])
     out["ratio_min"], out["ratio_max"] = ratio.min(axis=0), ratio.max(axis=0)
     out["r"] = np.mean([r["r"] for r in rows], axis=0)
+    out["rms_subjects"] = np.array([r["rms"] for r in rows])  # (subjects, 3): FE, IE, AA, deg
     out["beyond_fe"] = np.mean([r["beyond_fe"] for r in rows], axis=0)
     for k in ("n_thigh", "n_shank", "z_thigh", "z_shank"):
         out[k] = float(np.mean([r[k] for r in rows]))
@@ -313,18 +324,16 @@ def run(args) -> tuple[dict, dict]:
                     t0 = time.perf_counter()
                     _CALIBRATIONS.clear()
                     d = sim_human.simulate_human(mv, seed, calibration_movement=(proto == "cal"), loose_strap=strap,
-                                                 sensors=args.sensors, truth=args.truth, duration_s=args.duration,
-                                                 tissue=not args.no_tissue, knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
-                                                 vendor_heading=args.vendor_heading, frontal=args.frontal, **sim_human.person_options(args))
+                                                 truth=args.truth, duration_s=args.duration, tissue=not args.no_tissue,
+                                                 knee3d=args.knee == "3d", lab_turn=sim_human.LAB_TURNS[args.lab_turn],
+                                                 **sim_human.person_options(args))
                     m = bout_mask(d)
                     ranges.setdefault(key, []).append(np.percentile(d["truth_deg"][m], [2, 98], axis=0))
                     for name, fn in methods.items():
                         try:
                             sc = score(fn(d), d, args.axes)
                         except Exception as e:  # noqa: BLE001 - a failing method is a result
-                            sc = {**{k: np.full(3, np.nan) for k in ("rms", "mean", "sd", "r", "sigma")}, "note": f"failed: {type(e).__name__}: {e}"[:120],
-                                  **{k: float("nan") for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")},
-                                  **{k: np.full(2, np.nan) for k in ("dir_thigh", "dir_shank")}}
+                            sc = failed_score(e)
                         res.setdefault(key + (name,), []).append(sc)
                     print(f"  {mv} {proto} strap {strap:g} seed {seed}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return {k: pooled(v) for k, v in res.items()}, {k: np.mean(v, axis=0) for k, v in ranges.items()}
@@ -332,6 +341,11 @@ def run(args) -> tuple[dict, dict]:
 
 def _f(x, nd=2):
     return "n/a" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _lead(mv: str, proto: str, strap: float, meth: str) -> str:
+    """A table row's first four cells: movement, protocol, strap, method."""
+    return f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | "
 
 
 def _ratios(v: dict) -> str:
@@ -351,7 +365,7 @@ def table(res: dict, ranges: dict, methods: list[str]) -> str:
             if v is None:
                 continue
             lines.append(
-                f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {_f(v['n_thigh'], 1)} / {_f(v['n_shank'], 1)} | "
+                f"{_lead(mv, proto, strap, meth)}{_f(v['n_thigh'], 1)} / {_f(v['n_shank'], 1)} | "
                 f"{_f(v['z_thigh'], 1)} / {_f(v['z_shank'], 1)} | {' / '.join(_f(x) for x in v['rms'])} | "
                 f"{_f(v['mean'][1])} / {_f(v['sd'][1])} | {_f(v['mean'][2])} / {_f(v['sd'][2])} | {' / '.join(_f(x) for x in v['r'])} | {rr} | "
                 f"{_f(v['sigma'][1], 1)} / {_f(v['sigma'][2], 1)} | {_ratios(v)} |")
@@ -368,7 +382,7 @@ def directions(res: dict, methods: list[str], ref: str) -> str:
             continue
         cells = [f"{_f(d[:, 0].mean(), 1)} / {_f(d[:, 1].mean(), 1)} ({_f(d[:, 0].min(), 1)} to {_f(d[:, 0].max(), 1)})"
                  for d in (v["dir_thigh"], v["dir_shank"])]
-        lines.append(f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {cells[0]} | {cells[1]} |")
+        lines.append(f"{_lead(mv, proto, strap, meth)}{cells[0]} | {cells[1]} |")
     return "\n".join(lines)
 
 
@@ -379,7 +393,21 @@ def beyond_fe_table(res: dict, methods: list[str]) -> str:
     for (mv, proto, strap, meth), v in res.items():
         if meth in methods:
             cells = " | ".join(f"{_f(b[0])} / {_f(b[1])}" for b in v["beyond_fe"])
-            lines.append(f"| {mv} | {proto} | {'off' if not strap else f'{strap:g} deg'} | {meth} | {cells} |")
+            lines.append(f"{_lead(mv, proto, strap, meth)}{cells} |")
+    return "\n".join(lines)
+
+
+def spread_table(res: dict, methods: list[str]) -> str:
+    """Each subject's RMS error: the smallest, the median and the largest over the subjects. One real
+    recording is one person: it is compared with the simulated people's spread, not only with their
+    pooled RMS."""
+    lines = ["| movement | protocol | strap | method | subjects | RMS FE / IE / AA per subject: min, median, max |",
+             "|---|---|---|---|---|---|"]
+    for (mv, proto, strap, meth), v in res.items():
+        if meth in methods:
+            s = v["rms_subjects"]
+            cells = " / ".join(f"{_f(np.nanmin(s[:, i]))}, {_f(np.nanmedian(s[:, i]))}, {_f(np.nanmax(s[:, i]))}" for i in range(3))
+            lines.append(f"{_lead(mv, proto, strap, meth)}{len(s)} | {cells} |")
     return "\n".join(lines)
 
 
@@ -418,11 +446,6 @@ def main(argv=None) -> int:
                    help="axis errors against the functional axes or against the frames of --truth (the lab's)")
     p.add_argument("--lab-turn", default="person", choices=list(sim_human.LAB_TURNS),
                    help="--truth lab: the landmark frames turned each person's own way, or one way for everyone (one lab; sim_human.LAB_TURNS)")
-    p.add_argument("--sensors", default="consumer", choices=list(sim_human.SENSORS))
-    p.add_argument("--vendor-heading", default="own", choices=list(sim_human.VENDOR_HEADINGS),
-                   help="each vendor world's own heading (offset, drift), or north from the local magnetic field (9D, shared; sim_human.VENDOR_HEADINGS)")
-    p.add_argument("--frontal", default="small", choices=list(sim_human.FRONTALS),
-                   help="the gait's frontal plane: the same small one for everyone, or each person's at gait-lab amplitudes (sim_human.FRONTALS)")
     sim_human.add_person_arguments(p)
     p.add_argument("--no-tissue", action="store_true", help="no soft-tissue wobble (exactness checks)")
     p.add_argument("--knee", default="3d", choices=["3d", "hinge"], help="hinge: IE = AA = 0 throughout (exactness checks)")
@@ -439,13 +462,9 @@ def main(argv=None) -> int:
     methods = list(a.options) + (["qmt"] if any(k[3] == "qmt" for k in res) else [])
     cmd = "python benchmarks/human.py " + " ".join(argv if argv is not None else sys.argv[1:])
     extra = (("" if not a.no_tissue else ", no soft tissue") + ("" if a.knee == "3d" else ", hinge knee")
-             + ("" if a.vendor_heading == "own" else ", vendor worlds north from the local field (9D)")
-             + ("" if a.frontal == "small" else ", the gait's frontal plane at gait-lab amplitudes")
-             + ("" if a.beyond_fe == "small" else ", IE / AA beyond FE at gait-lab amplitudes")
-             + ("" if a.knee_turn == "none" else ", each femur turned from the hip's flexion axis")
-             + ("" if tuple(a.lab_x_offset) == sim_human.LAB_X_OFFSET_DEG else f", landmark X {a.lab_x_offset[0]:g}-{a.lab_x_offset[1]:g} deg off"))
+             + sim_human.person_description(a))
     ref = "the functional axes" if a.axes == "functional" or a.truth == "functional" else f"the {a.truth} truth's axes"
-    block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\n{beyond_fe_table(res, methods)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
+    block = (f"{table(res, ranges, methods)}\n\n{directions(res, methods, ref)}\n\n{beyond_fe_table(res, methods)}\n\n{spread_table(res, methods)}\n\nErrors in degrees; {a.sensors} sensors{extra}, truth {a.truth}, "
              f"axis errors vs {ref}, seeds {a.seeds}. "
              f"Made by `{cmd.strip()}`.")
     notes = sorted({n for v in res.values() for n in v["notes"] if n != "given" and not n.startswith("detected")})

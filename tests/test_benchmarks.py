@@ -73,7 +73,8 @@ SMOKE: dict[str, Smoke] = {
                                 (r"\| analog `paper_fe` \| 1 \| \d+\.\d\d \| \d+ \| paper \|", r"\| person `walking` \| 1 \| "),
                                 json=True),
     "human.py": Smoke(("--movements", "walking", "--protocols", "cal", "nocal", "--seeds", "1", "--duration", "10", "--straps", "0"),
-                      (r"\| walking \| cal \| off \| paper \| \d+\.\d / \d+\.\d \|", r"\| walking \| nocal \| off \| tracked \| \d+\.\d / "),
+                      (r"\| walking \| cal \| off \| paper \| \d+\.\d / \d+\.\d \|", r"\| walking \| nocal \| off \| tracked \| \d+\.\d / ",
+                       r"\| walking \| nocal \| off \| tracked \| 1 \| \d+\.\d\d, \d+\.\d\d, \d+\.\d\d / "),
                       json=True, forbid=r"failed: "),
     "lab_convention.py": Smoke(("--seeds", "1", "2", "--duration", "14", "--steps", "2", "--patience", "2", "--lab-turn", "medial-posterior",
                                 "--folds", "pairs"),
@@ -247,3 +248,28 @@ def test_documented_benchmark_commands_parse(tmp_path):
     failed = [f"{', '.join(sorted(set(where[c])))}: python benchmarks/{shlex.join([c[0], *c[1]])}: {r}"
               for c, r in zip(commands, results) if r is not None and r.removeprefix("missing module: ") not in optional]
     assert not failed, "\n".join(failed)
+
+
+def test_human_s_failed_method_pools_with_the_scored_ones():
+    """benchmarks/human.py: a method that raises is a row of NaN with the same figures as a scored
+    one, so pooling the subjects (and every table) takes it beside them."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("human_bench", BENCHMARKS / "human.py")
+    human = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(human)
+    n = 200
+    t = np.stack([np.linspace(0, 60, n), np.sin(np.linspace(0, 9, n)), np.cos(np.linspace(0, 7, n))], 1)
+    axes = {f"true_{k}": np.array([1.0, 0.0, 0.0]) for k in ("n_thigh", "n_shank")}
+    axes.update({f"true_{k}": np.array([0.0, 0.0, 1.0]) for k in ("z_thigh", "z_shank")})
+    d = {"thigh_gyr": np.zeros((n, 3)), "trials": np.array([[10, 190]]), "truth_deg": t, **axes}
+    est = human.Estimate(t + 1.0, *(axes[f"true_{k}"] for k in ("n_thigh", "n_shank", "z_thigh", "z_shank")))
+    scored, failed = human.score(est, d), human.failed_score(ValueError("no axes"))
+    assert set(failed) == set(scored)
+    assert all(np.shape(failed[k]) == np.shape(scored[k]) for k in scored if k != "note")
+    pooled = human.pooled([scored, failed])
+    assert np.isnan(pooled["rms"]).all() and pooled["rms_subjects"].shape == (2, 3)
+    assert np.allclose(pooled["rms_subjects"][0], 1.0)
+    assert "no axes" in " ".join(pooled["notes"])
