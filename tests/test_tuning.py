@@ -20,6 +20,11 @@ from kneejax import sim
 from kneejax.corrections.smoother import MIN_TIME_CONSTANT_S
 from tuning.loss import N_SETTINGS, evaluate, value_and_grad
 
+#: a small fit (a 2-point screen, 3 steps): :func:`fitted`'s, and the cross-validation's folds
+_SMALL_FIT = dict(temperatures=(0.2,), steps=3, patience=3, screen=2)
+#: the labs' convention of :func:`conventions`: thigh / shank hinge axes turned about ``Y`` then ``Z``, deg
+_CONVENTION = np.array([[0.0, 8.0], [0.0, -6.0]])
+
 
 @pytest.fixture(scope="module")
 def human():
@@ -42,7 +47,7 @@ def data(human):
 @pytest.fixture(scope="module")
 def fitted(data):
     """A 3-step fit (a 2-point screen) on :func:`data`: hinge offsets only, no superior ones."""
-    return tuning.fit(data, temperatures=(0.2,), steps=3, patience=3, screen=2, verbose=False)
+    return tuning.fit(data, **_SMALL_FIT, verbose=False)
 
 
 def test_human_profile_is_a_valid_labelled_session(human):
@@ -468,3 +473,94 @@ def test_knee_option_per_file_folder_or_all(tmp_path):
         parse_knees(["right", "left"])
     with pytest.raises(CliError, match="expected right, left"):
         parse_knees(["=left"])
+
+
+@pytest.fixture(scope="module")
+def conventions(human):
+    """The human session labelled by three labs: ``a``'s landmark axes are kneejax's turned by
+    :data:`_CONVENTION` (hinge offsets, deg), ``same``'s likewise, ``opposite``'s by its negative;
+    each truth is kneejax's angles with those offsets applied (a convention the offsets can learn)."""
+    _, s, cal = human
+
+    def lab(h, name):
+        t = eqx.tree_at(lambda t: t.hinge_offsets, tuning.Tunable.paper(), jnp.asarray(h, jnp.float32))
+        return dataclasses.replace(s, truth_deg=np.asarray(kneejax.estimate(s, t.adjust(cal)).angles), source=name)
+
+    return {name: lab(sign * _CONVENTION, name) for name, sign in (("a", 1.0), ("same", 1.0), ("opposite", -1.0))}, cal
+
+
+@pytest.fixture(scope="module")
+def convention_pairs(conventions):
+    """``a`` with ``same`` and ``a`` with ``opposite``: each pair's training set and its
+    cross-validation (:data:`_SMALL_FIT` folds)."""
+    labs, cal = conventions
+    sets = {b: tuning.prepare([labs["a"], labs[b]], [cal, cal], knees=["right", "right"]) for b in ("same", "opposite")}
+    return {b: (d, tuning.cross_validate(d, tuning.Tunable.paper(), **_SMALL_FIT)) for b, d in sets.items()}
+
+
+def test_a_held_out_session_has_no_say_in_the_fit(convention_pairs):
+    """:meth:`tuning.TrainingSet.without` holds a session out: the loss is the others' mean, a point
+    that breaks only the held-out session stays admissible, and the fold's fit is the same whatever
+    the held-out session's truth (the fold that holds ``b`` out fits ``a`` alone, with ``b``'s
+    convention the same as ``a``'s or the opposite)."""
+    from tuning.fit import _HardPath
+
+    paper = tuning.Tunable.paper()
+    opposite = convention_pairs["opposite"][0]
+    held = opposite.without(1)
+    np.testing.assert_array_equal(np.asarray(held.weights), [1.0, 0.0])
+    value, per = tuning.hard_rms(paper, held)
+    assert abs(value - per[0].mean()) < 1e-5 and abs(per[1].mean() - per[0].mean()) > 0.05  # the two truths differ
+    # a's own convention: a better, b (the opposite lab's) worse than the fit admits, unless held out
+    own = eqx.tree_at(lambda t: t.hinge_offsets, paper, jnp.asarray(_CONVENTION, jnp.float32))
+    for d, admissible in ((opposite, False), (held, True)):
+        hard = _HardPath(d)
+        hard(paper)
+        assert hard(own)[1] is admissible
+    same, other = (convention_pairs[b][1].tunables[1] for b in ("same", "opposite"))
+    for k in ("hinge_offsets", "thresholds", "still_rate"):
+        np.testing.assert_array_equal(np.asarray(getattr(same, k)), np.asarray(getattr(other, k)))
+
+
+def test_cross_validation_tells_a_shared_convention_from_none(conventions, convention_pairs):
+    """The recording labelled twice in one lab's convention: each fold's fit carries to the other
+    (every held-out recording better, :attr:`~tuning.cross_validation.CrossValidation.learns`);
+    labelled by two labs of opposite conventions, each fold's fit makes the other worse. The figures are the held-out sessions'
+    hard-path RMS with the defaults and with the fold's fit."""
+    labs, cal = conventions
+    paper = tuning.Tunable.paper()
+    for b, learns in (("same", True), ("opposite", False)):
+        data, cv = convention_pairs[b]
+        np.testing.assert_allclose(cv.defaults, tuning.hard_rms(paper, data)[1], rtol=1e-6)
+        for k, t in enumerate(cv.tunables):
+            np.testing.assert_allclose(cv.held_out[k], tuning.hard_rms(t, data)[1][k], rtol=1e-6)
+        assert cv.learns is learns and cv.n_better == (2 if learns else 0), (b, cv.change)
+        assert abs(cv.gain - np.mean(cv.change)) < 1e-12 and cv.names == ("a", b)
+    with pytest.raises(ValueError, match="at least 2 training recordings"):
+        tuning.cross_validate(tuning.prepare([labs["a"]], [cal], knees=["right"]), paper)
+
+
+def test_tune_cross_validate_guard_writes_the_defaults_where_nothing_carries(human, conventions, tmp_path, capsys):
+    """``kneejax tune A B --cross-validate guard`` on two labs of opposite conventions: the held-out
+    figures printed, PARAMS.json the defaults (zero offsets, the paper's thresholds) with the folds
+    in its ``meta``; on one recording, a clear error and no PARAMS.json."""
+    from kneejax.cli import main
+
+    labs, _ = conventions
+    files = [str(tmp_path / f"{name}.npz") for name in ("a", "opposite")]
+    for path, name in zip(files, ("a", "opposite")):
+        sim.save_session(path, {**human[0], "truth_deg": labs[name].truth_deg, "knee": "right"})
+    out = tmp_path / "PARAMS.json"
+    assert main(["tune", files[0], "--cross-validate", "guard", "--out", str(out)]) == 2
+    assert "--cross-validate: at least 2 training recordings" in capsys.readouterr().err and not out.exists()
+    assert main(["tune", *files, "--cross-validate", "guard", "--out", str(out), "--steps", "3", "--patience", "3", "--screen", "2",
+                 "--temperatures", "0.2"]) == 0
+    text = capsys.readouterr().out
+    assert "held out a.npz" in text and "held out opposite.npz" in text and "nothing these recordings share to learn" in text
+    p = json.loads(out.read_text())
+    cv = p["meta"]["cross_validation"]
+    assert cv["mode"] == "guard" and cv["written"] == "defaults" and not cv["learns"] and cv["n_better"] == 0 and cv["gain"] > 0
+    assert set(cv["recordings"]) == set(files)
+    assert np.all(np.asarray(p["calibration"]["hinge_offsets_deg"]["thigh"]) == 0)
+    params = kneejax.load_params(out)
+    assert float(params.acc_tol) == pytest.approx(float(kneejax.Params().acc_tol), rel=1e-5)

@@ -116,12 +116,13 @@ class _HardPath:
 
     def __call__(self, tunable: Tunable) -> tuple[float, bool]:
         """The mean RMS (deg), and whether the point is admissible: it makes no training session
-        worse than the baseline (:func:`made_worse`)."""
+        (weight above 0: a held-out one does not count) worse than the baseline (:func:`made_worse`)."""
         self.calls += 1
         value, per = hard_rms(tunable, self.data)
         if self.baseline is None:
             self.baseline = per
-        return value, not bool(np.any(made_worse(self.baseline, per)))
+        trained = np.asarray(self.data.weights) > 0
+        return value, not bool(np.any(made_worse(self.baseline, per)[trained]))
 
 
 def _fn(diff, args):

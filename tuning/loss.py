@@ -275,11 +275,20 @@ class TrainingSet(eqx.Module):
 
     Attributes:
         groups: the :class:`WindowGroup` batches, longest first.
+        weights: (S,) each session's weight in :func:`loss` (1 as :func:`prepare` makes the set; 0
+            holds a session out of the fit with the shapes, so the compiled programs, unchanged:
+            :meth:`without`, :mod:`tuning.cross_validation`).
         names: static; the session sources.
     """
 
     groups: tuple
+    weights: Float[Array, " S"]
     names: tuple = eqx.field(static=True)
+
+    def without(self, k: int) -> TrainingSet:
+        """The same set with session ``k`` held out: weight 0 in :func:`loss` (and so in the fit, its
+        admissibility included), still scored in :func:`session_rms`."""
+        return eqx.tree_at(lambda d: d.weights, self, self.weights.at[k].set(0.0))
 
     @property
     def n_sessions(self) -> int:
@@ -366,7 +375,7 @@ def prepare(sessions, calibrations=None, length: int | None = None, margin_s: fl
             session=jnp.asarray(np.eye(len(sessions), dtype=np.float32)[np.asarray(member)].T),
             knee_sign=jnp.asarray(np.asarray(side, np.float32)),
         ))
-    return TrainingSet(groups=tuple(groups), names=tuple(s.source for s in sessions))
+    return TrainingSet(groups=tuple(groups), weights=jnp.ones(len(sessions), jnp.float32), names=tuple(s.source for s in sessions))
 
 
 def windows_whole(correction: str) -> bool:
@@ -429,8 +438,10 @@ def session_rms(tunable: Tunable, data: TrainingSet, temperature=None, correctio
 
 
 def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str | None = None) -> Float[Array, ""]:
-    """Mean over sessions and axes of the RMS error, degrees (differentiable in ``tunable``)."""
-    return jnp.mean(session_rms(tunable, data, temperature, correction))
+    """Mean over sessions (weighted by :attr:`TrainingSet.weights`) and axes of the RMS error,
+    degrees (differentiable in ``tunable``)."""
+    per = jnp.mean(session_rms(tunable, data, temperature, correction), axis=1)
+    return jnp.sum(data.weights * per) / jnp.sum(data.weights)
 
 
 #: the compiled evaluators: one value function (soft or hard path, by the temperature argument)
@@ -440,7 +451,8 @@ value_and_grad = eqx.filter_jit(eqx.filter_value_and_grad(lambda t, data, temper
 
 
 def hard_rms(tunable: Tunable, data: TrainingSet) -> tuple[float, np.ndarray]:
-    """Hard-path (paper's comparisons) mean RMS and the per-session (S, 3) table, host values."""
+    """Hard-path (paper's comparisons) mean RMS (:func:`loss`'s weighting) and the per-session
+    (S, 3) table (every session, held out or not), host values."""
     val, per = evaluate(tunable, data, jnp.float32(0.0))
     return float(val), np.asarray(per)
 

@@ -14,6 +14,7 @@ from tuning import (
     Knee,
     Tunable,
     calibrate_sessions,
+    cross_validate,
     fit,
     grid_search,
     hard_rms,
@@ -90,7 +91,16 @@ def add_arguments(p) -> None:
     p.add_argument("--min-time-constant", type=float, default=MIN_TIME_CONSTANT_S, metavar="S",
                    help=f"smoother, tracked: the fitted track follows the hinge no faster than this (s; default "
                    f"{MIN_TIME_CONSTANT_S:g}: a faster one flattens real IE / AA; 0: the settings' box alone; docs/tuning.md)")
+    p.add_argument("--cross-validate", choices=CROSS_VALIDATE, default=None,
+                   help="also fit once per training recording with it held out and score it (at least 2 recordings; "
+                   "tuning.cross_validation): report prints the held-out change and writes the fit; guard writes the "
+                   "defaults unless the held-out recordings gained on the whole and most of them gained")
     p.add_argument("--per-session", action="store_true", help="also print each session's RMS (FE, IE, AA)")
+
+
+#: ``--cross-validate``'s modes: the held-out figures reported, the fit written either way; or the
+#: defaults written where the held-out recordings did not gain (:attr:`tuning.CrossValidation.learns`)
+CROSS_VALIDATE = ("report", "guard")
 
 
 def parse_knees(values) -> tuple[str | None, dict[str, str]]:
@@ -248,6 +258,9 @@ def cli_tune(args) -> int:
     floor = getattr(args, "min_time_constant", MIN_TIME_CONSTANT_S)
     if not np.isfinite(floor) or floor < 0:
         raise CliError(f"--min-time-constant must be a finite number of seconds, at least 0; got {floor}")
+    cross = getattr(args, "cross_validate", None)
+    if cross is not None and len(train_files) < 2:
+        raise CliError(f"--cross-validate: at least 2 training recordings (one held out, the others fitted); got {len(train_files)}")
     # each session's knee first: an unnamed side fails before anything is computed or written
     knees = session_knees(train_files + hold_files, getattr(args, "knee", []))
     truths = parse_truths(getattr(args, "truth", []), train_files + hold_files)
@@ -274,9 +287,13 @@ def cli_tune(args) -> int:
         print("  hinge offsets about Y: one for both segments (a single training recording cannot tell a person's standing AA "
               "from a convention; --offsets each fits each segment's)", flush=True)
     still = not args.no_still_rate
-    res = fit(train, paper, temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience,
-              fit_axes=not args.no_axes, fit_superior=args.superior, fit_still_rate=still, screen=args.screen,
-              print_fn=progress.write)
+    fit_options = dict(temperatures=tuple(args.temperatures), steps=args.steps, patience=args.patience, fit_axes=not args.no_axes,
+                       fit_superior=args.superior, fit_still_rate=still, screen=args.screen)
+    res = fit(train, paper, **fit_options, print_fn=progress.write)
+    cv = None
+    if cross is not None:
+        print(f"  cross-validation: {train.n_sessions} fits, each with one training recording held out", flush=True)
+        cv = cross_validate(train, paper, say=progress.write, **fit_options)
     sets = {"training": train} if hold is None else {"training": train, "held-out": hold}
     columns = {"paper's defaults": paper, "gradient fit": res.tunable}
     searches = {}
@@ -324,7 +341,19 @@ def cli_tune(args) -> int:
                                    for col, per in v.items()} for name, v in rows.items()},
         "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start, "min_time_constant_s": float(floor),
     }
-    save_tuned(args.out, res.tunable, meta)
+    written = res.tunable
+    if cv is not None:
+        keep = cv.learns or cross == "report"
+        print(f"  cross-validation: held out, the fit on the others changed the RMS by {100 * cv.gain:+.1f}% "
+              f"({cv.n_better} of {len(cv.names)} recordings better): "
+              + ("a convention to learn" if cv.learns else "nothing these recordings share to learn")
+              + ("" if keep else f"; {args.out} holds the defaults (--cross-validate report: the fit)"), flush=True)
+        written = res.tunable if keep else paper
+        meta["cross_validation"] = {
+            "mode": cross, "written": "fit" if keep else "defaults", "learns": cv.learns, "gain": cv.gain, "n_better": cv.n_better,
+            "recordings": {str(n): {"defaults": [float(x) for x in b], "held_out": [float(x) for x in a], "change": float(c)}
+                           for n, b, a, c in zip(cv.names, cv.defaults, cv.held_out, cv.change)}}
+    save_tuned(args.out, written, meta)
     print(f"wrote {args.out}")
     return 0
 
