@@ -4,7 +4,7 @@ held out from the other (issue 26, part 5).
 
     python benchmarks/lab_convention.py [--seeds 1 2 3 4 5 6] [--duration 30] [--lab-turn [medial-posterior medial-anterior person]]
                                         [--folds lopo|pairs] [--steps 12] [--patience 5] [--superior] [--offsets auto|each|shared-y] [--min-time-constant 1]
-                                        [--real-walking DIR | --no-real-walking] [--json OUT]
+                                        [--cross-validate] [--real-walking DIR | --no-real-walking] [--json OUT]
 
 **People.** :func:`kneejax.sim_human.simulate_human` with ``truth="lab"``, consumer sensors (or
 ``--sensors``, ``--vendor-heading`` and the person's options of
@@ -21,7 +21,10 @@ or ``medial-anterior``), or each person's own way (``person``: people from many 
 (``--folds lopo``), or on one person of the other movement and knee (``--folds pairs``: 1 with 2,
 3 with 4, ..., both ways; issue 26's held-back case of one labelled recording), with
 ``--correction auto``, and ``--steps``, ``--patience``, ``--superior``, ``--offsets``, ``--min-time-constant`` passed on, through kneejax's
-command line in a process of its own, as a user runs it. From its
+command line in a process of its own, as a user runs it (``--cross-validate``: with
+``--cross-validate report`` where a fold trains on two or more people; the table then also
+says what that found inside the training set, and the held-out change of what ``guard`` writes
+from it: the fit where the training people gained held out, the defaults where they did not). From its
 PARAMS.json: the held-out person's RMS error over the bouts (FE / IE / AA, deg) with the defaults
 (what ``kneejax estimate`` gives) and with the fitted parameters (``kneejax estimate --params
 P.json``), the change of their mean, the correlation of IE and AA with the truth both ways
@@ -113,10 +116,14 @@ def real_walking_folds(data: str, args) -> dict:
 def tune_fold(train: list[str], held: str, out: str, args) -> dict:
     """``kneejax tune TRAIN --holdout HELD`` as a user runs it (its own process: the folds' compiled
     programs come from kneejax's cache, and no fold's memory stays); the held-out figures of its
-    PARAMS.json."""
+    PARAMS.json. With ``--cross-validate`` (two or more training recordings) also what that found
+    inside the training set (``cv``: its gain, recordings better, what ``guard`` writes) and the
+    held-out figures of what ``guard`` writes (``guarded``: the defaults' where it found no gain)."""
+    cross = args.cross_validate and len(train) > 1
     argv = [sys.executable, "-m", "kneejax", "tune", *train, "--holdout", held, "--out", out,
             "--steps", str(args.steps), "--patience", str(args.patience), "--offsets", args.offsets,
-            "--min-time-constant", str(args.min_time_constant)] + (["--superior"] if args.superior else [])
+            "--min-time-constant", str(args.min_time_constant)] + (["--superior"] if args.superior else []) + \
+        (["--cross-validate", "report"] if cross else [])
     run = subprocess.run(argv, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[1:])} exited with {run.returncode}:\n{(run.stdout + run.stderr)[-2000:]}")
@@ -125,7 +132,12 @@ def tune_fold(train: list[str], held: str, out: str, args) -> dict:
     per = p["meta"]["session_rms_deg"]["held-out"]
     before, after = (np.asarray(per[col][held]) for col in ("paper's defaults", "gradient fit"))
     off = p["calibration"]["hinge_offsets_deg"]
+    if cross:
+        cv = p["meta"]["cross_validation"]
+        cv = {"gain": cv["gain"], "n_better": cv["n_better"], "of": len(train), "learns": cv["learns"],
+              "changes": [r["change"] for r in cv["recordings"].values()]}
     return {"defaults": before.tolist(), "tuned": after.tolist(),
+            **({"cv": cv, "guarded": (after if cv["learns"] else before).tolist()} if cross else {}),
             "r_defaults": held_out_r(held, None, out + ".csv"), "r_tuned": held_out_r(held, out, out + ".csv"),
             "change_pct": float(100 * (after.mean() - before.mean()) / before.mean()),
             "hinge_offsets_deg": {seg: list(off[seg]) for seg in ("thigh", "shank")}, "correction": p["params"]["correction"],
@@ -182,19 +194,39 @@ def _r(before, after) -> str:
     return " / ".join(f"{before[k]:+.2f} -> {after[k]:+.2f}" for k in (1, 2))
 
 
+def _change(before, after) -> str:
+    before, after = np.mean(before), np.mean(after)
+    return f"{100 * (after - before) / before:+.0f}%"
+
+
+def _guard(f: dict) -> str:
+    """A fold's cross-validation cells: its gain inside the training set (recordings better) and the
+    held-out change of what ``--cross-validate guard`` writes; blank without one."""
+    if "cv" not in f:
+        return " | |"
+    cv = f["cv"]
+    return (f" {100 * cv['gain']:+.0f}% ({cv['n_better']} of {cv['of']}): {'fit' if cv['learns'] else 'defaults'} | "
+            f"{_change(f['defaults'], f['guarded'])} |")
+
+
 def table(res: dict) -> str:
     """One row per held-out person and mode, and each mode's mean."""
     lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned | change | r IE / AA, defaults -> tuned | "
-             "fitted hinge offsets about Y / Z, thigh; shank (deg) |", "|---|---|---|---|---:|---|---|"]
+             "fitted hinge offsets about Y / Z, thigh; shank (deg) | cross-validated in the training set: gain (better): "
+             "guard writes | guarded change |", "|---|---|---|---|---:|---|---|---|---:|"]
     for mode, folds in res.items():
         for seed, f in folds.items():
             off = "; ".join(" / ".join(f"{x:+.1f}" for x in f["hinge_offsets_deg"][seg]) for seg in ("thigh", "shank"))
             who = f"{seed} knee (trained on the other)" if mode == REAL else f"{seed} ({', '.join(person(seed))})"
             lines.append(f"| {mode} | {who} | {_three(f['defaults'])} | {_three(f['tuned'])} | "
-                         f"{f['change_pct']:+.0f}% | {_r(f['r_defaults'], f['r_tuned'])} | {off} |")
+                         f"{f['change_pct']:+.0f}% | {_r(f['r_defaults'], f['r_tuned'])} | {off} |{_guard(f)}")
         before, after, r0, r1 = (np.mean([f[k] for f in folds.values()], axis=0) for k in ("defaults", "tuned", "r_defaults", "r_tuned"))
+        guarded = [f["guarded"] for f in folds.values() if "guarded" in f]
+        kept = sum(f["cv"]["learns"] for f in folds.values() if "cv" in f)
+        tail = (f" fit on {kept} of {len(guarded)} | {_change(before, np.mean(guarded, axis=0))} |" if len(guarded) == len(folds)
+                else " | |")
         lines.append(f"| {mode} | **mean of {len(folds)}** | {_three(before)} | {_three(after)} | "
-                     f"{100 * (after.mean() - before.mean()) / before.mean():+.0f}% | {_r(r0, r1)} | |")
+                     f"{_change(before, after)} | {_r(r0, r1)} | |{tail}")
     return "\n".join(lines)
 
 
@@ -213,6 +245,9 @@ def main(argv=None) -> int:
     p.add_argument("--superior", action="store_true", help="kneejax tune --superior")
     p.add_argument("--offsets", choices=OFFSETS, default="auto", help="kneejax tune --offsets")
     p.add_argument("--min-time-constant", type=float, default=MIN_TIME_CONSTANT_S, help="kneejax tune --min-time-constant")
+    p.add_argument("--cross-validate", action="store_true",
+                   help="kneejax tune --cross-validate report in each fold of two or more training recordings (not --folds pairs, "
+                   "nor the real walking's): the held-out figures of what --cross-validate guard would write beside the fit's")
     p.add_argument("--real-walking", default=real_walking.DATA, metavar="DIR", help="the gaittoolbox folder (default ../shared/data/gaittoolbox)")
     p.add_argument("--no-real-walking", dest="real_walking", action="store_const", const=None, help="leave the real walking out")
     p.add_argument("--json", help="write the figures here")

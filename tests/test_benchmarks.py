@@ -273,3 +273,28 @@ def test_human_s_failed_method_pools_with_the_scored_ones():
     assert np.isnan(pooled["rms"]).all() and pooled["rms_subjects"].shape == (2, 3)
     assert np.allclose(pooled["rms_subjects"][0], 1.0)
     assert "no axes" in " ".join(pooled["notes"])
+
+
+def test_lab_convention_s_table_says_what_the_guard_writes():
+    """benchmarks/lab_convention.py: a fold cross-validated inside its training set gets its gain
+    and what ``--cross-validate guard`` writes; the mean row the guarded change over the folds (the
+    fit's held-out figures where the training people gained, the defaults' where they did not)."""
+    import importlib.util
+    import sys
+
+    sys.path.insert(0, str(BENCHMARKS))
+    spec = importlib.util.spec_from_file_location("lab_convention_bench", BENCHMARKS / "lab_convention.py")
+    lab = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lab)
+    fold = lambda tuned, gain: {"defaults": [1.0, 4.0, 4.0], "tuned": tuned, "change_pct": 100 * (sum(tuned) / 9.0 - 1.0),  # noqa: E731
+                                "r_defaults": [0.9, 0.5, 0.5], "r_tuned": [0.9, 0.6, 0.6],
+                                "hinge_offsets_deg": {"thigh": [0.0, 1.0], "shank": [0.0, -1.0]},
+                                "cv": {"gain": gain, "n_better": int(gain < 0) * 2, "of": 3, "learns": gain < 0},
+                                "guarded": tuned if gain < 0 else [1.0, 4.0, 4.0]}
+    text = lab.table({"medial-posterior": {1: fold([1.0, 2.0, 3.0], -0.2), 2: fold([1.0, 6.0, 8.0], 0.1)}})
+    rows = text.splitlines()
+    assert "| -20% (2 of 3): fit | -33% |" in rows[2] and "| +10% (0 of 3): defaults | +0% |" in rows[3]
+    # the mean: defaults 3.0, tuned (2.0 + 5.0) / 2 = 3.5 (+17%), guarded (2.0 + 3.0) / 2 = 2.5 (-17%)
+    assert "| +17% |" in rows[4] and rows[4].endswith("| fit on 1 of 2 | -17% |")
+    plain = {k: v for k, v in fold([1.0, 2.0, 3.0], -0.2).items() if k not in ("cv", "guarded")}
+    assert lab.table({"real walking": {"left": plain}}).splitlines()[2].endswith("| | |")
