@@ -210,23 +210,26 @@ def _guard(f: dict) -> str:
 
 
 def table(res: dict) -> str:
-    """One row per held-out person and mode, and each mode's mean."""
+    """One row per held-out person and mode, and each mode's mean; where any fold was
+    cross-validated (``--cross-validate``), two more columns (:func:`_guard`)."""
+    cross = any("cv" in f for folds in res.values() for f in folds.values())
     lines = ["| landmark X turned | held out | defaults FE / IE / AA | tuned | change | r IE / AA, defaults -> tuned | "
-             "fitted hinge offsets about Y / Z, thigh; shank (deg) | cross-validated in the training set: gain (better): "
-             "guard writes | guarded change |", "|---|---|---|---|---:|---|---|---|---:|"]
+             "fitted hinge offsets about Y / Z, thigh; shank (deg) |"
+             + (" cross-validated in the training set: gain (better): guard writes | guarded change |" if cross else ""),
+             "|---|---|---|---|---:|---|---|" + ("---|---:|" if cross else "")]
     for mode, folds in res.items():
         for seed, f in folds.items():
             off = "; ".join(" / ".join(f"{x:+.1f}" for x in f["hinge_offsets_deg"][seg]) for seg in ("thigh", "shank"))
             who = f"{seed} knee (trained on the other)" if mode == REAL else f"{seed} ({', '.join(person(seed))})"
             lines.append(f"| {mode} | {who} | {_three(f['defaults'])} | {_three(f['tuned'])} | "
-                         f"{f['change_pct']:+.0f}% | {_r(f['r_defaults'], f['r_tuned'])} | {off} |{_guard(f)}")
+                         f"{f['change_pct']:+.0f}% | {_r(f['r_defaults'], f['r_tuned'])} | {off} |" + (_guard(f) if cross else ""))
         before, after, r0, r1 = (np.mean([f[k] for f in folds.values()], axis=0) for k in ("defaults", "tuned", "r_defaults", "r_tuned"))
         guarded = [f["guarded"] for f in folds.values() if "guarded" in f]
         kept = sum(f["cv"]["learns"] for f in folds.values() if "cv" in f)
-        tail = (f" fit on {kept} of {len(guarded)} | {_change(before, np.mean(guarded, axis=0))} |" if len(guarded) == len(folds)
+        tail = (f" fit on {kept} of {len(guarded)} | {_change(before, np.mean(guarded, axis=0))} |" if guarded and len(guarded) == len(folds)
                 else " | |")
         lines.append(f"| {mode} | **mean of {len(folds)}** | {_three(before)} | {_three(after)} | "
-                     f"{_change(before, after)} | {_r(r0, r1)} | |{tail}")
+                     f"{_change(before, after)} | {_r(r0, r1)} | |" + (tail if cross else ""))
     return "\n".join(lines)
 
 

@@ -297,4 +297,5 @@ def test_lab_convention_s_table_says_what_the_guard_writes():
     # the mean: defaults 3.0, tuned (2.0 + 5.0) / 2 = 3.5 (+17%), guarded (2.0 + 3.0) / 2 = 2.5 (-17%)
     assert "| +17% |" in rows[4] and rows[4].endswith("| fit on 1 of 2 | -17% |")
     plain = {k: v for k, v in fold([1.0, 2.0, 3.0], -0.2).items() if k not in ("cv", "guarded")}
-    assert lab.table({"real walking": {"left": plain}}).splitlines()[2].endswith("| | |")
+    assert lab.table({"medial-posterior": {1: fold([1.0, 2.0, 3.0], -0.2)}, "real walking": {"left": plain}}).splitlines()[4].endswith("| | |")
+    assert "guard" not in lab.table({"real walking": {"left": plain}})  # no fold cross-validated: no such columns

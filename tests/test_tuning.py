@@ -525,8 +525,8 @@ def test_a_held_out_session_has_no_say_in_the_fit(convention_pairs):
 def test_cross_validation_tells_a_shared_convention_from_none(conventions, convention_pairs):
     """The recording labelled twice in one lab's convention: each fold's fit carries to the other
     (every held-out recording better, :attr:`~tuning.cross_validation.CrossValidation.learns`);
-    labelled by two labs of opposite conventions, each fold's fit makes the other worse. The figures are the held-out sessions'
-    hard-path RMS with the defaults and with the fold's fit."""
+    labelled by two labs of opposite conventions, each fold's fit makes the other worse. The
+    figures are the held-out sessions' hard-path RMS with the defaults and with the fold's fit."""
     labs, cal = conventions
     paper = tuning.Tunable.paper()
     for b, learns in (("same", True), ("opposite", False)):
