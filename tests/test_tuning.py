@@ -561,6 +561,7 @@ def test_tune_cross_validate_guard_writes_the_defaults_where_nothing_carries(hum
     cv = p["meta"]["cross_validation"]
     assert cv["mode"] == "guard" and cv["written"] == "defaults" and not cv["learns"] and cv["n_better"] == 0 and cv["gain"] > 0
     assert set(cv["recordings"]) == set(files)
+    assert all(r["change"] > 0 and len(r["defaults"]) == len(r["held_out"]) == 3 for r in cv["recordings"].values())
     assert np.all(np.asarray(p["calibration"]["hinge_offsets_deg"]["thigh"]) == 0)
     params = kneejax.load_params(out)
     assert float(params.acc_tol) == pytest.approx(float(kneejax.Params().acc_tol), rel=1e-5)

@@ -87,6 +87,7 @@ def cross_validate(data: TrainingSet, init: Tunable, say=None, **fit_options) ->
         tunables.append(res.tunable)
         if say is not None:
             change = 100 * (np.mean(per) - np.mean(defaults[k])) / np.mean(defaults[k])
-            say(f"  held out {os.path.basename(str(name))}: {' / '.join(f'{x:.2f}' for x in defaults[k])} -> {' / '.join(f'{x:.2f}' for x in per)} deg "
+            before, after = (" / ".join(f"{x:.2f}" for x in v) for v in (defaults[k], per))
+            say(f"  held out {os.path.basename(str(name))}: {before} -> {after} deg "
                 f"({change:+.0f}%; the fit on the other {data.n_sessions - 1}, {res.seconds:.0f} s)")
     return CrossValidation(names=data.names, defaults=np.asarray(defaults), held_out=np.asarray(held), tunables=tuple(tunables))
