@@ -498,6 +498,19 @@ def convention_pairs(conventions):
     return {b: (d, tuning.cross_validate(d, tuning.Tunable.paper(), **_SMALL_FIT)) for b, d in sets.items()}
 
 
+def test_sets_of_one_shape_share_their_programs_whatever_their_names(data):
+    """The compiled loss does not see the sessions' names (:meth:`tuning.TrainingSet.unnamed`): a
+    set of the same shapes under other names runs the programs compiled for the first."""
+    from tuning.loss import _evaluate
+
+    paper = tuning.Tunable.paper()
+    value = tuning.hard_rms(paper, data)[0]
+    programs = _evaluate._cached._cache_size()
+    renamed = dataclasses.replace(data, names=("lab_a.npz", "lab_b.npz"))
+    assert tuning.hard_rms(paper, renamed)[0] == value and renamed.names == ("lab_a.npz", "lab_b.npz")
+    assert _evaluate._cached._cache_size() == programs
+
+
 def test_a_held_out_session_has_no_say_in_the_fit(convention_pairs):
     """:meth:`tuning.TrainingSet.without` holds a session out: the loss is the others' mean, a point
     that breaks only the held-out session stays admissible, and the fold's fit is the same whatever

@@ -332,7 +332,7 @@ def fit(
         spec = _stage_filter(point, T, fit_axes, fit_superior, fit_still_rate)
         if spec is None:
             continue
-        best, ended = _stage(solver, point, spec, best, hard, data, stage, len(temperatures), float(T), steps, patience,
+        best, ended = _stage(solver, point, spec, best, hard, data.unnamed(), stage, len(temperatures), float(T), steps, patience,
                              history, say)
         stages.append(ended)
     return FitResult(

@@ -285,6 +285,11 @@ class TrainingSet(eqx.Module):
     weights: Float[Array, " S"]
     names: tuple = eqx.field(static=True)
 
+    def unnamed(self) -> TrainingSet:
+        """The same set without its names, as the compiled functions take it: the names are static
+        (part of jit's cache key), so sets of one shape share their programs only without them."""
+        return dataclasses.replace(self, names=())
+
     def without(self, k: int) -> TrainingSet:
         """The same set with session ``k`` held out: weight 0 in :func:`loss` (and so in the fit, its
         admissibility included), still scored in :func:`session_rms`."""
@@ -445,9 +450,20 @@ def loss(tunable: Tunable, data: TrainingSet, temperature=None, correction: str 
 
 
 #: the compiled evaluators: one value function (soft or hard path, by the temperature argument)
-#: and one value-and-gradient function; the correction variant is static
-evaluate = eqx.filter_jit(lambda t, data, temperature: (loss(t, data, temperature), session_rms(t, data, temperature)))
-value_and_grad = eqx.filter_jit(eqx.filter_value_and_grad(lambda t, data, temperature: loss(t, data, temperature)))
+#: and one value-and-gradient function; the correction variant is static, the set's names are not
+#: seen (:meth:`TrainingSet.unnamed`)
+_evaluate = eqx.filter_jit(lambda t, data, temperature: (loss(t, data, temperature), session_rms(t, data, temperature)))
+_value_and_grad = eqx.filter_jit(eqx.filter_value_and_grad(lambda t, data, temperature: loss(t, data, temperature)))
+
+
+def evaluate(tunable: Tunable, data: TrainingSet, temperature) -> tuple[Float[Array, ""], Float[Array, "S 3"]]:
+    """:func:`loss` and :func:`session_rms` at ``temperature`` (0: the hard path), compiled."""
+    return _evaluate(tunable, data.unnamed(), temperature)
+
+
+def value_and_grad(tunable: Tunable, data: TrainingSet, temperature) -> tuple[Float[Array, ""], Tunable]:
+    """:func:`loss` and its gradient in ``tunable`` at ``temperature``, compiled."""
+    return _value_and_grad(tunable, data.unnamed(), temperature)
 
 
 def hard_rms(tunable: Tunable, data: TrainingSet) -> tuple[float, np.ndarray]:
