@@ -22,6 +22,13 @@ from .fit import fit
 from .loss import TrainingSet, Tunable, hard_rms
 
 
+def relative_change(before, after) -> np.ndarray:
+    """The change of the RMS (the mean of FE, IE, AA over the last axis of the (..., 3) figures,
+    deg) from ``before`` to ``after``, a share of ``before``'s (-0.2: 20% smaller)."""
+    b = np.mean(before, axis=-1)
+    return (np.mean(after, axis=-1) - b) / b
+
+
 class CrossValidation(NamedTuple):
     """Each training recording scored by the fit that did not see it.
 
@@ -41,8 +48,7 @@ class CrossValidation(NamedTuple):
     def change(self) -> Float[np.ndarray, " S"]:
         """Each recording's held-out change of its RMS (the mean of FE, IE, AA), a share of its
         defaults' (-0.2: 20% smaller)."""
-        before = np.mean(self.defaults, axis=1)
-        return (np.mean(self.held_out, axis=1) - before) / before
+        return relative_change(self.defaults, self.held_out)
 
     @property
     def gain(self) -> float:
@@ -86,8 +92,7 @@ def cross_validate(data: TrainingSet, init: Tunable, say=None, **fit_options) ->
         held.append(per)
         tunables.append(res.tunable)
         if say is not None:
-            change = 100 * (np.mean(per) - np.mean(defaults[k])) / np.mean(defaults[k])
             before, after = (" / ".join(f"{x:.2f}" for x in v) for v in (defaults[k], per))
             say(f"  held out {os.path.basename(str(name))}: {before} -> {after} deg "
-                f"({change:+.0f}%; the fit on the other {data.n_sessions - 1}, {res.seconds:.0f} s)")
+                f"({100 * relative_change(defaults[k], per):+.0f}%; the fit on the other {data.n_sessions - 1}, {res.seconds:.0f} s)")
     return CrossValidation(names=data.names, defaults=np.asarray(defaults), held_out=np.asarray(held), tunables=tuple(tunables))

@@ -341,19 +341,17 @@ def cli_tune(args) -> int:
                                    for col, per in v.items()} for name, v in rows.items()},
         "evaluations": res.n_evaluations, "seconds": time.perf_counter() - t_start, "min_time_constant_s": float(floor),
     }
-    written = res.tunable
+    keep = cv is None or cross == "report" or cv.learns
     if cv is not None:
-        keep = cv.learns or cross == "report"
         print(f"  cross-validation: held out, the fit on the others changed the RMS by {100 * cv.gain:+.1f}% "
               f"({cv.n_better} of {len(cv.names)} recordings better): "
               + ("a convention to learn" if cv.learns else "nothing these recordings share to learn")
               + ("" if keep else f"; {args.out} holds the defaults (--cross-validate report: the fit)"), flush=True)
-        written = res.tunable if keep else paper
         meta["cross_validation"] = {
             "mode": cross, "written": "fit" if keep else "defaults", "learns": cv.learns, "gain": cv.gain, "n_better": cv.n_better,
             "recordings": {str(n): {"defaults": [float(x) for x in b], "held_out": [float(x) for x in a], "change": float(c)}
                            for n, b, a, c in zip(cv.names, cv.defaults, cv.held_out, cv.change)}}
-    save_tuned(args.out, written, meta)
+    save_tuned(args.out, res.tunable if keep else paper, meta)
     print(f"wrote {args.out}")
     return 0
 
